@@ -1,0 +1,6 @@
+//! Pure geometry for boothcap: frames, rigid transforms, filters and path processing.
+//!
+//! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
+
+pub mod kalman;
+pub mod math;
