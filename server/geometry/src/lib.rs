@@ -2,5 +2,6 @@
 //!
 //! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
 
+pub mod fusion;
 pub mod kalman;
 pub mod math;
