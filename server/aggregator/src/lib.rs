@@ -1,1 +1,261 @@
-//! boothcap-aggregator.
+//! The boothcap aggregator: ingest from capture nodes, clock sync, booth-frame transforms,
+//! fusion, sessions in SQLite, the REST API, the live WebSocket and the embedded dashboard.
+//!
+//! Built as `app(state) -> Router` for tests and `run(config, listener, shutdown)` for the binary.
+
+pub mod api;
+pub mod auth;
+pub mod clock;
+pub mod ingest;
+pub mod live;
+pub mod pipeline;
+pub mod registry;
+pub mod storage;
+pub mod web;
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+
+use axum::Router;
+use boothcap_geometry::fusion::FusionConfig;
+use boothcap_geometry::math::{Isometry3, RowMajor4, from_row_major};
+use thiserror::Error;
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+pub use storage::{Storage, StorageError};
+
+/// Nanoseconds since the Unix epoch on the aggregator's clock, the time base of fusion.
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// Why the aggregator could not start or stopped with an error.
+#[derive(Debug, Error)]
+pub enum AggregatorError {
+    #[error(transparent)]
+    Storage(#[from] StorageError),
+    #[error("refusing to listen on {0} without a token: set --token or BOOTHCAP_TOKEN")]
+    TokenRequired(SocketAddr),
+    #[error("calibration file {path}: {why}")]
+    Calibration { path: String, why: String },
+    #[error("server error: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Everything the aggregator is configured with.
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub data_dir: PathBuf,
+    /// Bearer token for `/api` and `/ws`; required off loopback.
+    pub token: Option<String>,
+    /// Serve the dashboard from this folder instead of the embedded copy (for editing).
+    pub web_dir: Option<PathBuf>,
+    /// JSON file `{"cameras": {"<node>": [[4×4 row-major booth_from_camera]]}}`.
+    pub calibration_file: Option<PathBuf>,
+    pub fusion: FusionConfig,
+    /// Maximum data messages per second per node before its connection is closed.
+    pub max_node_rate_hz: f64,
+}
+
+impl Config {
+    pub fn new(data_dir: PathBuf) -> Self {
+        Self {
+            data_dir,
+            token: None,
+            web_dir: None,
+            calibration_file: None,
+            fusion: FusionConfig::default(),
+            max_node_rate_hz: 400.0,
+        }
+    }
+}
+
+/// The state of a recording, as ingest and fusion see it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Recording {
+    pub session_id: i64,
+    pub start_ns: i64,
+    /// Set while a stop is draining the last samples.
+    pub stop_ns: Option<i64>,
+}
+
+impl Recording {
+    /// Whether a sample at `t_ns` belongs to this recording.
+    pub fn covers(&self, t_ns: i64) -> bool {
+        t_ns >= self.start_ns && self.stop_ns.is_none_or(|s| t_ns <= s)
+    }
+}
+
+/// Shared state of a running aggregator.
+#[derive(Clone, Debug)]
+pub struct AppState(pub Arc<Inner>);
+
+#[derive(Debug)]
+pub struct Inner {
+    pub config: Config,
+    pub storage: Storage,
+    pub writer: mpsc::Sender<storage::WriteOp>,
+    pub registry: registry::Registry,
+    /// `booth_from_camera` per node, from the calibration file (later: calibration runs).
+    pub calibration: RwLock<BTreeMap<String, Isometry3<f64>>>,
+    pub recording: watch::Sender<Option<Recording>>,
+    pub fusion: mpsc::Sender<pipeline::FusionInput>,
+    pub live: live::LiveHub,
+    pub shutdown: CancellationToken,
+    /// Serialises session starts and stops.
+    pub session_lock: tokio::sync::Mutex<()>,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// The pose used for a node: a calibration first, the node's own hint second.
+    pub fn booth_from_camera(&self, node: &str) -> Option<Isometry3<f64>> {
+        let from_calibration = self
+            .calibration
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(node)
+            .copied();
+        from_calibration.or_else(|| self.registry.hint(node))
+    }
+
+    /// Installs `booth_from_camera` poses (e.g. from a simulator that knows them).
+    pub fn set_calibration(&self, poses: BTreeMap<String, Isometry3<f64>>) {
+        *self.calibration.write().unwrap_or_else(|e| e.into_inner()) = poses;
+    }
+}
+
+fn load_calibration(
+    path: &std::path::Path,
+) -> Result<BTreeMap<String, Isometry3<f64>>, AggregatorError> {
+    let err = |why: String| AggregatorError::Calibration {
+        path: path.display().to_string(),
+        why,
+    };
+    #[derive(serde::Deserialize)]
+    struct File {
+        cameras: BTreeMap<String, RowMajor4>,
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let file: File = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
+    file.cameras
+        .into_iter()
+        .map(|(name, m)| {
+            from_row_major(&m)
+                .map(|iso| (name.clone(), iso))
+                .ok_or_else(|| err(format!("camera {name:?}: not a rigid 4×4 transform")))
+        })
+        .collect()
+}
+
+/// Running background tasks of an aggregator.
+#[derive(Debug)]
+pub struct Tasks {
+    fusion: tokio::task::JoinHandle<()>,
+    writer: tokio::task::JoinHandle<()>,
+    ticker: tokio::task::JoinHandle<()>,
+}
+
+/// Opens storage, recovers interrupted sessions and starts the background tasks.
+pub async fn start(config: Config, shutdown: CancellationToken) -> Result<(AppState, Tasks), AggregatorError> {
+    let calibration = match &config.calibration_file {
+        Some(path) => load_calibration(path)?,
+        None => BTreeMap::new(),
+    };
+    let storage = Storage::open(&config.data_dir).await?;
+    let recovered = storage.recover_interrupted().await?;
+    if recovered > 0 {
+        tracing::warn!("marked {recovered} session(s) interrupted by a crash as 'interrupted'");
+    }
+    let (writer, writer_task) = storage.spawn_writer(8192);
+    let (fusion_tx, fusion_rx) = mpsc::channel(4096);
+    let (recording, _) = watch::channel(None);
+    let state = AppState(Arc::new(Inner {
+        fusion: fusion_tx,
+        config: config.clone(),
+        storage,
+        writer,
+        registry: registry::Registry::default(),
+        calibration: RwLock::new(calibration),
+        recording,
+        live: live::LiveHub::new(),
+        shutdown: shutdown.clone(),
+        session_lock: tokio::sync::Mutex::new(()),
+    }));
+    let fusion = tokio::spawn(pipeline::fusion_task(state.clone(), fusion_rx));
+    let ticker = tokio::spawn(live::node_ticker(state.clone()));
+    Ok((
+        state,
+        Tasks {
+            fusion,
+            writer: writer_task,
+            ticker,
+        },
+    ))
+}
+
+/// The HTTP application: REST, WebSockets, dashboard.
+pub fn app(state: AppState) -> Router {
+    api::router(state)
+}
+
+/// Serves until `shutdown`, then stops a running recording cleanly and flushes storage.
+pub async fn run(
+    config: Config,
+    listener: TcpListener,
+    shutdown: CancellationToken,
+) -> Result<(), AggregatorError> {
+    let addr = listener.local_addr()?;
+    if config.token.is_none() && !addr.ip().is_loopback() {
+        return Err(AggregatorError::TokenRequired(addr));
+    }
+    let (state, tasks) = start(config, shutdown.clone()).await?;
+    tracing::info!("aggregator listening on http://{addr}");
+    let server = axum::serve(
+        listener,
+        app(state.clone()).into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown({
+        let state = state.clone();
+        async move {
+            shutdown.cancelled().await;
+            state.registry.cancel_all();
+        }
+    });
+    let served = server.await;
+    close(state, tasks).await;
+    served?;
+    Ok(())
+}
+
+/// Ends a running recording as `stopped`, then lets the writer commit everything queued.
+pub async fn close(state: AppState, tasks: Tasks) {
+    if let Some(rec) = *state.recording.borrow() {
+        tracing::info!("shutting down: stopping session {}", rec.session_id);
+    }
+    if let Err(e) = api::stop_recording(&state, None).await {
+        tracing::error!("stopping the recording at shutdown: {e}");
+    }
+    tasks.ticker.abort();
+    tasks.fusion.abort();
+    let (done, wait) = tokio::sync::oneshot::channel();
+    if state.writer.send(storage::WriteOp::Flush(done)).await.is_ok() {
+        let _ = wait.await;
+    }
+    drop(state);
+    // The writer ends when the last sender (held by the state) is gone.
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(3), tasks.writer).await;
+}

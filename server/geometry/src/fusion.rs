@@ -147,11 +147,12 @@ impl Fuser {
     /// dropped from fusion (it is still stored raw by the caller, for re-fusing).
     pub fn push(&mut self, obs: Observation) {
         self.stats.observations += 1;
-        if let Some(next) = self.next_tick_ns {
-            if obs.t_ns <= next - self.period_ns {
-                self.stats.late += 1;
-                return;
-            }
+        if self
+            .next_tick_ns
+            .is_some_and(|next| obs.t_ns <= next - self.period_ns)
+        {
+            self.stats.late += 1;
+            return;
         }
         self.pending_counter += 1;
         self.pending.insert((obs.t_ns, self.pending_counter), obs);

@@ -1,0 +1,322 @@
+//! The REST API of DESIGN.md §7 and the router that ties every route together.
+
+use std::time::Duration;
+
+use axum::extract::rejection::{JsonRejection, PathRejection};
+use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router, middleware};
+use serde::Deserialize;
+use tower_http::compression::CompressionLayer;
+use tower_http::trace::TraceLayer;
+
+use crate::pipeline::FusionInput;
+use crate::storage::{NewSession, Session, StorageError, WriteOp};
+use crate::{AppState, Recording, auth, ingest, live, now_ns, web};
+
+/// Largest REST request body, bytes.
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// An error answered as `{"error": "..."}` with a status.
+#[derive(Debug)]
+pub struct ApiError {
+    pub status: StatusCode,
+    pub message: String,
+}
+
+impl ApiError {
+    pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            message: message.into(),
+        }
+    }
+    pub fn bad_request(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
+    pub fn not_found(what: impl Into<String>) -> Self {
+        Self::new(StatusCode::NOT_FOUND, what)
+    }
+    pub fn conflict(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::CONFLICT, message)
+    }
+}
+
+impl std::fmt::Display for ApiError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({})", self.message, self.status)
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if self.status.is_server_error() {
+            tracing::error!("{}", self.message);
+        }
+        (self.status, Json(serde_json::json!({"error": self.message}))).into_response()
+    }
+}
+
+impl From<StorageError> for ApiError {
+    fn from(e: StorageError) -> Self {
+        match e {
+            StorageError::AlreadyRecording => Self::conflict("another session is recording"),
+            other => Self::new(StatusCode::INTERNAL_SERVER_ERROR, other.to_string()),
+        }
+    }
+}
+
+impl From<JsonRejection> for ApiError {
+    fn from(r: JsonRejection) -> Self {
+        let status = match r {
+            JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            JsonRejection::BytesRejection(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            _ => StatusCode::BAD_REQUEST,
+        };
+        Self::new(status, format!("invalid request body: {}", r.body_text()))
+    }
+}
+
+impl From<PathRejection> for ApiError {
+    fn from(r: PathRejection) -> Self {
+        Self::bad_request(format!("invalid path: {}", r.body_text()))
+    }
+}
+
+/// `Json` whose rejections are `{"error": ...}`.
+#[derive(Debug, FromRequest)]
+#[from_request(via(Json), rejection(ApiError))]
+pub struct ApiJson<T>(pub T);
+
+/// `Path` whose rejections are `{"error": ...}`.
+#[derive(Debug, FromRequestParts)]
+#[from_request(via(axum::extract::Path), rejection(ApiError))]
+pub struct ApiPath<T>(pub T);
+
+pub fn router(state: AppState) -> Router {
+    let protected = Router::new()
+        .route("/api/nodes", get(nodes))
+        .route("/api/nodes/{name}/preview.jpg", get(preview))
+        .route("/api/sessions", get(list_sessions).post(start_session))
+        .route("/api/sessions/{id}", get(get_session).delete(delete_session))
+        .route("/api/sessions/{id}/stop", post(stop_session))
+        .route("/api/sessions/{id}/path.csv", get(path_csv))
+        .route("/ws/ingest", get(ingest::handler))
+        .route("/ws/live", get(live::handler))
+        .route_layer(middleware::from_fn_with_state(state.clone(), auth::require_token));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/api/login", post(auth::login))
+        .merge(protected)
+        .fallback(web::static_file)
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(CompressionLayer::new())
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn healthz() -> Json<serde_json::Value> {
+    Json(serde_json::json!({"status": "ok"}))
+}
+
+async fn nodes(State(state): State<AppState>) -> Json<Vec<crate::registry::NodeView>> {
+    Json(
+        state
+            .registry
+            .views(now_ns(), |n| state.booth_from_camera(&n.name)),
+    )
+}
+
+async fn preview(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let jpeg = state
+        .registry
+        .views(now_ns(), |_| None)
+        .iter()
+        .any(|n| n.name == name)
+        .then(|| state.registry.preview(&name))
+        .flatten()
+        .ok_or_else(|| ApiError::not_found(format!("no preview of node {name:?}")))?;
+    Ok(([(header::CONTENT_TYPE, "image/jpeg")], jpeg).into_response())
+}
+
+async fn list_sessions(State(state): State<AppState>) -> Result<Json<Vec<Session>>, ApiError> {
+    Ok(Json(state.storage.sessions().await?))
+}
+
+/// Body of `POST /api/sessions`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartBody {
+    pub name: String,
+    pub operator: Option<String>,
+    pub part: Option<String>,
+    pub notes: Option<String>,
+}
+
+fn check_text(field: &str, value: &Option<String>, max: usize) -> Result<Option<String>, ApiError> {
+    match value.as_deref().map(str::trim) {
+        None | Some("") => Ok(None),
+        Some(v) if v.chars().count() > max => Err(ApiError::bad_request(format!(
+            "field `{field}` is longer than {max} characters"
+        ))),
+        Some(v) => Ok(Some(v.to_owned())),
+    }
+}
+
+async fn start_session(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<StartBody>,
+) -> Result<(StatusCode, Json<Session>), ApiError> {
+    let name = check_text("name", &Some(body.name), 200)?
+        .ok_or_else(|| ApiError::bad_request("field `name` must not be empty"))?;
+    let new = NewSession {
+        name,
+        operator: check_text("operator", &body.operator, 200)?,
+        part: check_text("part", &body.part, 200)?,
+        notes: check_text("notes", &body.notes, 4000)?,
+        calibration_json: Some(calibration_json(&state)),
+    };
+    let _guard = state.session_lock.lock().await;
+    if let Some(rec) = *state.recording.borrow() {
+        return Err(ApiError::conflict(format!(
+            "session {} is recording; stop it first",
+            rec.session_id
+        )));
+    }
+    let start_ns = now_ns();
+    let session = state.storage.create_session(&new, start_ns).await?;
+    state.recording.send_replace(Some(Recording {
+        session_id: session.id,
+        start_ns,
+        stop_ns: None,
+    }));
+    state.live.event(live::session_json(&state).await);
+    tracing::info!("recording session {} {:?}", session.id, session.name);
+    Ok((StatusCode::CREATED, Json(session)))
+}
+
+/// The poses in use for every known node, as stored with a session.
+fn calibration_json(state: &AppState) -> String {
+    let poses: serde_json::Map<String, serde_json::Value> = state
+        .registry
+        .views(now_ns(), |n| state.booth_from_camera(&n.name))
+        .into_iter()
+        .filter_map(|n| {
+            n.booth_from_camera
+                .map(|m| (n.name, serde_json::json!(m)))
+        })
+        .collect();
+    serde_json::json!({"cameras": poses}).to_string()
+}
+
+/// Stops the recording (`id` must match when given): drains fusion up to the stop time, waits for
+/// storage to commit, then marks the session stopped. Returns the stopped session, if any.
+pub async fn stop_recording(state: &AppState, id: Option<i64>) -> Result<Option<Session>, ApiError> {
+    let _guard = state.session_lock.lock().await;
+    let Some(rec) = *state.recording.borrow() else {
+        return Ok(None);
+    };
+    if id.is_some_and(|id| id != rec.session_id) {
+        return Ok(None);
+    }
+    let stop_ns = now_ns();
+    state.recording.send_modify(|r| {
+        if let Some(r) = r {
+            r.stop_ns = Some(stop_ns);
+        }
+    });
+    let (done, wait) = tokio::sync::oneshot::channel();
+    if state
+        .fusion
+        .send(FusionInput::Drain {
+            until_ns: stop_ns,
+            done,
+        })
+        .await
+        .is_ok()
+    {
+        let _ = tokio::time::timeout(Duration::from_secs(2), wait).await;
+    }
+    let (done, wait) = tokio::sync::oneshot::channel();
+    if state.writer.send(WriteOp::Flush(done)).await.is_ok() {
+        let _ = tokio::time::timeout(Duration::from_secs(10), wait).await;
+    }
+    state.storage.stop_session(rec.session_id, stop_ns).await?;
+    state.recording.send_replace(None);
+    state.live.event(live::session_json(state).await);
+    tracing::info!("stopped session {}", rec.session_id);
+    Ok(state.storage.session(rec.session_id).await?)
+}
+
+async fn stop_session(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Session>, ApiError> {
+    if let Some(session) = stop_recording(&state, Some(id)).await? {
+        return Ok(Json(session));
+    }
+    match state.storage.session(id).await? {
+        None => Err(ApiError::not_found(format!("no session {id}"))),
+        // Stopping a stopped session is idempotent.
+        Some(s) => Ok(Json(s)),
+    }
+}
+
+async fn get_session(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Session>, ApiError> {
+    state
+        .storage
+        .session(id)
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))
+}
+
+async fn delete_session(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<StatusCode, ApiError> {
+    let session = state
+        .storage
+        .session(id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    if session.status == "recording" {
+        return Err(ApiError::conflict(format!("session {id} is recording; stop it first")));
+    }
+    state.storage.delete_session(id).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+async fn path_csv(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Response, ApiError> {
+    let session = state
+        .storage
+        .session(id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    let samples = state.storage.path(id).await?;
+    let mut out = Vec::with_capacity(64 + samples.len() * 96);
+    boothcap_formats::csv::write_path_csv(&mut out, session.started_at_ns, &samples)
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"session-{id}.csv\""),
+            ),
+        ],
+        out,
+    )
+        .into_response())
+}

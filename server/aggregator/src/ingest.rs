@@ -1,0 +1,406 @@
+//! `/ws/ingest`: one WebSocket per capture node.
+//!
+//! The node says hello; the aggregator welcomes it with the node's durable sequence number, pings
+//! it for clock sync, maps every batch to aggregator time and the booth frame, hands it to fusion
+//! and (while recording) to storage, and acknowledges each batch once storage has committed it.
+//! Anything malformed closes the connection with a reason; nothing a node sends can panic this.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::response::Response;
+use boothcap_geometry::math::from_row_major;
+use boothcap_protocol::live::{live_cloud, live_preview};
+use boothcap_protocol::{
+    Control, Data, Hello, MAX_MESSAGE_BYTES, Welcome, check_name, check_version, protocol_version,
+};
+use tokio::sync::watch;
+
+use crate::clock::ClockSync;
+use crate::pipeline::{FusionInput, to_booth};
+use crate::storage::WriteOp;
+use crate::{AppState, now_ns};
+
+/// Close codes (RFC 6455 §7.4.1).
+const CLOSE_GOING_AWAY: u16 = 1001;
+const CLOSE_PROTOCOL: u16 = 1002;
+const CLOSE_INVALID: u16 = 1007;
+const CLOSE_POLICY: u16 = 1008;
+
+/// Data messages held back until the first clock-sync exchange completes.
+const MAX_UNSYNCED: usize = 4096;
+const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+
+pub async fn handler(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
+    ws.max_message_size(MAX_MESSAGE_BYTES)
+        .max_frame_size(MAX_MESSAGE_BYTES)
+        .on_upgrade(move |socket| serve(state, socket))
+}
+
+/// Why a connection ended, as told to the node in the close frame.
+struct Close {
+    code: u16,
+    reason: String,
+}
+
+impl Close {
+    fn new(code: u16, reason: impl Into<String>) -> Self {
+        Self {
+            code,
+            reason: reason.into(),
+        }
+    }
+}
+
+async fn close(socket: &mut WebSocket, close: Close) {
+    let mut reason = close.reason;
+    // A close frame's reason has room for 123 bytes.
+    while reason.len() > 123 {
+        reason.pop();
+    }
+    let _ = socket
+        .send(Message::Close(Some(CloseFrame {
+            code: close.code,
+            reason: reason.into(),
+        })))
+        .await;
+}
+
+async fn serve(state: AppState, mut socket: WebSocket) {
+    let hello = match tokio::time::timeout(HELLO_TIMEOUT, read_hello(&mut socket)).await {
+        Ok(Ok(hello)) => hello,
+        Ok(Err(c)) => {
+            tracing::warn!("ingest connection refused: {}", c.reason);
+            return close(&mut socket, c).await;
+        }
+        Err(_) => {
+            return close(&mut socket, Close::new(CLOSE_POLICY, "no hello within 10 s")).await;
+        }
+    };
+    let node: Arc<str> = hello.node.as_str().into();
+    let hint = hello.booth_from_camera.as_ref().and_then(from_row_major);
+    let (conn_id, cancel) =
+        state
+            .registry
+            .connect(&node, hello.camera.clone(), hello.markers.clone(), hint, now_ns());
+    tracing::info!("node {node} connected ({})", hello.camera.model);
+    let mut conn = Connection::new(state.clone(), node.clone(), conn_id).await;
+    let welcome = Control::Welcome(Welcome {
+        protocol: protocol_version(),
+        durable_seq: conn.durable_seq,
+    });
+    let result = if socket
+        .send(Message::Text(welcome.to_json().into()))
+        .await
+        .is_err()
+    {
+        Ok(())
+    } else {
+        conn.run(&mut socket, &cancel).await
+    };
+    state.registry.disconnect(&node, conn_id);
+    match result {
+        Ok(()) => tracing::info!("node {node} disconnected"),
+        Err(c) => {
+            tracing::warn!("node {node}: closing connection: {}", c.reason);
+            close(&mut socket, c).await;
+        }
+    }
+}
+
+async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
+    let text = match socket.recv().await {
+        Some(Ok(Message::Text(t))) => t,
+        Some(Ok(Message::Binary(_))) => {
+            return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first, got binary data"));
+        }
+        _ => return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first")),
+    };
+    let hello = match Control::from_json(&text) {
+        Ok(Control::Hello(h)) => h,
+        Ok(_) => return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first")),
+        Err(e) => return Err(Close::new(CLOSE_INVALID, e)),
+    };
+    check_version(&hello.protocol).map_err(|e| Close::new(CLOSE_PROTOCOL, e))?;
+    check_name("node name", &hello.node).map_err(|e| Close::new(CLOSE_INVALID, e))?;
+    let c = &hello.camera;
+    let finite_positive = |v: f64| v.is_finite() && v > 0.0;
+    if c.width == 0 || c.height == 0 || c.width > 8192 || c.height > 8192 {
+        return Err(Close::new(CLOSE_INVALID, "camera width and height must be 1 to 8192"));
+    }
+    if !(finite_positive(c.fx) && finite_positive(c.fy) && c.cx.is_finite() && c.cy.is_finite()) {
+        return Err(Close::new(CLOSE_INVALID, "camera intrinsics must be finite, fx and fy positive"));
+    }
+    if hello.markers.len() > 64 {
+        return Err(Close::new(CLOSE_INVALID, "at most 64 markers per node"));
+    }
+    for m in &hello.markers {
+        check_name("marker name", m).map_err(|e| Close::new(CLOSE_INVALID, e))?;
+    }
+    if let Some(m) = &hello.booth_from_camera {
+        if from_row_major(m).is_none() {
+            return Err(Close::new(CLOSE_INVALID, "booth_from_camera is not a rigid 4x4 transform"));
+        }
+    }
+    Ok(hello)
+}
+
+/// A token bucket over data messages.
+struct RateLimit {
+    rate_hz: f64,
+    tokens: f64,
+    last: tokio::time::Instant,
+}
+
+impl RateLimit {
+    fn new(rate_hz: f64) -> Self {
+        Self {
+            rate_hz,
+            tokens: rate_hz * 2.0,
+            last: tokio::time::Instant::now(),
+        }
+    }
+    fn allow(&mut self) -> bool {
+        let now = tokio::time::Instant::now();
+        let dt = now.duration_since(self.last).as_secs_f64();
+        self.last = now;
+        self.tokens = (self.tokens + dt * self.rate_hz).min(self.rate_hz * 2.0);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+struct Connection {
+    state: AppState,
+    node: Arc<str>,
+    conn_id: u64,
+    clock: ClockSync,
+    pings: Vec<(u64, i64)>,
+    next_ping: u64,
+    durable_seq: Option<u64>,
+    /// Highest sequence number accepted on this connection (duplicates are re-acknowledged only).
+    accepted_seq: Option<u64>,
+    acks: Arc<watch::Sender<u64>>,
+    unsynced: Vec<Data>,
+    rate: RateLimit,
+}
+
+impl Connection {
+    async fn new(state: AppState, node: Arc<str>, conn_id: u64) -> Self {
+        let durable_seq = match state.storage.durable_seq(&node).await {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!("reading durable seq of {node}: {e}");
+                None
+            }
+        };
+        let rate = RateLimit::new(state.config.max_node_rate_hz);
+        Self {
+            state,
+            node,
+            conn_id,
+            clock: ClockSync::default(),
+            pings: Vec::new(),
+            next_ping: 0,
+            durable_seq,
+            accepted_seq: durable_seq,
+            acks: Arc::new(watch::channel(durable_seq.unwrap_or(0)).0),
+            unsynced: Vec::new(),
+            rate,
+        }
+    }
+
+    async fn run(
+        &mut self,
+        socket: &mut WebSocket,
+        cancel: &tokio_util::sync::CancellationToken,
+    ) -> Result<(), Close> {
+        let mut acks = self.acks.subscribe();
+        let shutdown = self.state.shutdown.clone();
+        // Quick pings first for an early offset, then one a second to follow drift.
+        let mut ping_timer = tokio::time::interval(Duration::from_millis(100));
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => {
+                    return Err(Close::new(CLOSE_GOING_AWAY, "aggregator shutting down"));
+                }
+                _ = cancel.cancelled() => {
+                    return Err(Close::new(CLOSE_POLICY, "replaced by a newer connection of this node"));
+                }
+                _ = ping_timer.tick() => {
+                    if self.next_ping == 10 {
+                        ping_timer = tokio::time::interval(Duration::from_secs(1));
+                        ping_timer.tick().await;
+                    }
+                    let t_agg_ns = now_ns();
+                    let id = self.next_ping;
+                    self.next_ping += 1;
+                    self.pings.push((id, t_agg_ns));
+                    if self.pings.len() > 16 {
+                        self.pings.remove(0);
+                    }
+                    let ping = Control::Ping { id, t_agg_ns };
+                    if socket.send(Message::Text(ping.to_json().into())).await.is_err() {
+                        return Ok(());
+                    }
+                }
+                changed = acks.changed() => {
+                    if changed.is_err() {
+                        return Ok(());
+                    }
+                    let seq = *acks.borrow_and_update();
+                    let ack = Control::Ack { seq };
+                    if socket.send(Message::Text(ack.to_json().into())).await.is_err() {
+                        return Ok(());
+                    }
+                }
+                incoming = socket.recv() => match incoming {
+                    Some(Ok(Message::Text(text))) => self.control(&text).await?,
+                    Some(Ok(Message::Binary(bytes))) => {
+                        if !self.rate.allow() {
+                            return Err(Close::new(CLOSE_POLICY, format!(
+                                "rate limit of {} messages/s exceeded", self.state.config.max_node_rate_hz)));
+                        }
+                        let data = Data::decode(&bytes)
+                            .map_err(|e| Close::new(CLOSE_INVALID, format!("bad data message: {e}")))?;
+                        if self.clock.offset_ns().is_none() {
+                            if self.unsynced.len() >= MAX_UNSYNCED {
+                                return Err(Close::new(CLOSE_POLICY, "clock sync did not complete: answer pings"));
+                            }
+                            self.unsynced.push(data);
+                        } else {
+                            self.data(data).await;
+                        }
+                    }
+                    Some(Ok(Message::Close(_))) | None => return Ok(()),
+                    Some(Ok(_)) => {}
+                    Some(Err(e)) => {
+                        return Err(Close::new(CLOSE_PROTOCOL, format!("websocket error: {e}")));
+                    }
+                }
+            }
+        }
+    }
+
+    async fn control(&mut self, text: &str) -> Result<(), Close> {
+        match Control::from_json(text).map_err(|e| Close::new(CLOSE_INVALID, e))? {
+            Control::Pong {
+                id,
+                t_agg_ns,
+                t_node_ns,
+            } => {
+                let Some(pos) = self.pings.iter().position(|(i, t)| *i == id && *t == t_agg_ns)
+                else {
+                    return Err(Close::new(CLOSE_INVALID, format!("pong {id} answers no ping")));
+                };
+                self.pings.remove(pos);
+                self.clock.observe(t_agg_ns, t_node_ns, now_ns());
+                let (offset, rtt) = (self.clock.offset_ns(), self.clock.rtt_ns());
+                self.state.registry.with(&self.node, self.conn_id, |n| {
+                    n.clock_offset_ns = offset;
+                    n.rtt_ns = rtt;
+                });
+                for data in std::mem::take(&mut self.unsynced) {
+                    self.data(data).await;
+                }
+                Ok(())
+            }
+            Control::Error { reason } => {
+                tracing::warn!("node {} reports: {reason}", self.node);
+                Ok(())
+            }
+            Control::Hello(_) => Err(Close::new(CLOSE_PROTOCOL, "hello sent twice")),
+            other => Err(Close::new(
+                CLOSE_PROTOCOL,
+                format!("unexpected control message from a node: {}", other.to_json()),
+            )),
+        }
+    }
+
+    async fn data(&mut self, data: Data) {
+        let now = now_ns();
+        let state = &self.state;
+        match data {
+            Data::Markers(batch) => {
+                let seq = batch.seq;
+                if self.accepted_seq.is_some_and(|a| seq <= a) {
+                    // A resend of something already durable or queued: acknowledge it again.
+                    self.ack(seq).await;
+                    return;
+                }
+                self.accepted_seq = Some(seq);
+                let t_ns = self.clock.to_aggregator_ns(batch.t_capture_ns).unwrap_or(now);
+                let saw_marker = batch.markers.iter().any(|m| m.has_position());
+                state
+                    .registry
+                    .frame(&self.node, self.conn_id, seq, Some(t_ns), saw_marker, now);
+                let pose = state.booth_from_camera(&self.node);
+                let observations = to_booth(&self.node, t_ns, &batch.markers, pose.as_ref());
+                let recording = *state.recording.borrow();
+                if let Some(rec) = recording.filter(|r| r.covers(t_ns)) {
+                    let _ = state
+                        .writer
+                        .send(WriteOp::Frame {
+                            session_id: rec.session_id,
+                            node: self.node.clone(),
+                            seq,
+                            t_capture_ns: batch.t_capture_ns,
+                            t_ns,
+                            markers: batch.markers,
+                        })
+                        .await;
+                }
+                let _ = state
+                    .fusion
+                    .send(FusionInput::Frame {
+                        node: self.node.clone(),
+                        t_ns,
+                        observations,
+                    })
+                    .await;
+                self.ack(seq).await;
+            }
+            Data::Cloud(cloud) => {
+                let Some(pose) = state.booth_from_camera(&self.node) else {
+                    return;
+                };
+                let points: Vec<([f32; 3], [u8; 3])> = cloud
+                    .points
+                    .iter()
+                    .map(|p| {
+                        let [x, y, z] = cloud.position_m(p).map(f64::from);
+                        let b = pose * boothcap_geometry::math::Point3::new(x, y, z);
+                        ([b.x as f32, b.y as f32, b.z as f32], p.rgb)
+                    })
+                    .collect();
+                state.live.media(live_cloud(&self.node, &points));
+            }
+            Data::Preview(preview) => {
+                state.live.media(live_preview(&self.node, &preview.jpeg));
+                let jpeg = axum::body::Bytes::from(preview.jpeg);
+                state.registry.with(&self.node, self.conn_id, |n| {
+                    n.last_preview = Some(jpeg);
+                });
+            }
+        }
+    }
+
+    /// Queues an acknowledgement behind everything this connection has queued for storage.
+    async fn ack(&self, seq: u64) {
+        let _ = self
+            .state
+            .writer
+            .send(WriteOp::Ack {
+                node: self.node.clone(),
+                seq,
+                to: self.acks.clone(),
+            })
+            .await;
+    }
+}

@@ -1,0 +1,128 @@
+//! `/ws/live`: node states, fused samples, previews and clouds for dashboards and other programs.
+//!
+//! Two bounded broadcast channels: events (samples, node states, sessions) and media (previews,
+//! clouds). A slow subscriber skips what it missed; it never slows ingest, and media are the
+//! first to go because their channel is small.
+
+use std::time::Duration;
+
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::response::Response;
+use tokio::sync::broadcast;
+
+use crate::{AppState, now_ns};
+
+/// One message for live subscribers.
+#[derive(Clone, Debug)]
+pub enum LiveMsg {
+    Text(Utf8Bytes),
+    Binary(Bytes),
+}
+
+/// The broadcast channels.
+#[derive(Debug)]
+pub struct LiveHub {
+    events: broadcast::Sender<LiveMsg>,
+    media: broadcast::Sender<LiveMsg>,
+}
+
+impl Default for LiveHub {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LiveHub {
+    pub fn new() -> Self {
+        Self {
+            events: broadcast::channel(2048).0,
+            media: broadcast::channel(16).0,
+        }
+    }
+
+    /// Publishes a JSON text event (no subscriber is fine).
+    pub fn event(&self, json: String) {
+        let _ = self.events.send(LiveMsg::Text(json.into()));
+    }
+
+    /// Publishes a binary media frame (no subscriber is fine).
+    pub fn media(&self, bytes: Vec<u8>) {
+        let _ = self.media.send(LiveMsg::Binary(bytes.into()));
+    }
+
+    pub fn has_subscribers(&self) -> bool {
+        self.events.receiver_count() > 0
+    }
+}
+
+/// The `{"type":"nodes"}` event.
+pub fn nodes_json(state: &AppState) -> String {
+    let nodes = state
+        .registry
+        .views(now_ns(), |n| state.booth_from_camera(&n.name));
+    serde_json::json!({"type": "nodes", "nodes": nodes}).to_string()
+}
+
+/// The `{"type":"session"}` event for the current recording.
+pub async fn session_json(state: &AppState) -> String {
+    let session = match state.storage.recording_session().await {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("reading the recording session: {e}");
+            None
+        }
+    };
+    serde_json::json!({"type": "session", "session": session}).to_string()
+}
+
+/// Publishes node states once a second.
+pub async fn node_ticker(state: AppState) {
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tick.tick().await;
+        if state.live.has_subscribers() {
+            state.live.event(nodes_json(&state));
+        }
+    }
+}
+
+pub async fn handler(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
+    ws.max_message_size(64 * 1024)
+        .on_upgrade(move |socket| serve(state, socket))
+}
+
+async fn serve(state: AppState, mut socket: WebSocket) {
+    let mut events = state.live.events.subscribe();
+    let mut media = state.live.media.subscribe();
+    let hello = serde_json::json!({"type": "hello", "protocol": boothcap_protocol::protocol_version()});
+    let first = [hello.to_string(), nodes_json(&state), session_json(&state).await];
+    for text in first {
+        if socket.send(Message::Text(text.into())).await.is_err() {
+            return;
+        }
+    }
+    loop {
+        let msg = tokio::select! {
+            _ = state.shutdown.cancelled() => break,
+            m = events.recv() => m,
+            m = media.recv() => m,
+            incoming = socket.recv() => match incoming {
+                // Live clients only listen; anything they send is ignored, a close ends it.
+                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                Some(Ok(_)) => continue,
+            },
+        };
+        let out = match msg {
+            Ok(LiveMsg::Text(t)) => Message::Text(t),
+            Ok(LiveMsg::Binary(b)) => Message::Binary(b),
+            Err(broadcast::error::RecvError::Lagged(_)) => continue,
+            Err(broadcast::error::RecvError::Closed) => break,
+        };
+        if socket.send(out).await.is_err() {
+            break;
+        }
+    }
+    let _ = socket.send(Message::Close(None)).await;
+}

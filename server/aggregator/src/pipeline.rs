@@ -1,0 +1,152 @@
+//! The live fusion task: booth-frame observations in, fused samples out to live clients and,
+//! during a recording, to storage.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use boothcap_geometry::fusion::{FusedSample, Fuser, Observation};
+use boothcap_geometry::math::{Isometry3, Matrix3, Point3};
+use boothcap_protocol::MarkerSample;
+use tokio::sync::{mpsc, oneshot};
+
+use crate::storage::WriteOp;
+use crate::{AppState, now_ns};
+
+/// Input of the fusion task.
+#[derive(Debug)]
+pub enum FusionInput {
+    /// One camera frame, in aggregator time, with its observations in the booth frame.
+    Frame {
+        node: Arc<str>,
+        t_ns: i64,
+        observations: Vec<Observation>,
+    },
+    /// Answer once every sample up to `until_ns` has been emitted and queued for storage.
+    Drain {
+        until_ns: i64,
+        done: oneshot::Sender<()>,
+    },
+}
+
+/// Turns a node's marker samples into booth-frame observations; samples without depth are
+/// skipped, and so is everything from a camera with no pose yet.
+pub fn to_booth(
+    node: &str,
+    t_ns: i64,
+    markers: &[MarkerSample],
+    booth_from_camera: Option<&Isometry3<f64>>,
+) -> Vec<Observation> {
+    let Some(pose) = booth_from_camera else {
+        return Vec::new();
+    };
+    let r = pose.rotation.to_rotation_matrix();
+    markers
+        .iter()
+        .filter(|m| m.has_position())
+        .map(|m| {
+            let p = m.position_m.map(f64::from);
+            let s = m.sigma_m.map(f64::from);
+            let cov_camera = Matrix3::from_diagonal(&s.map(|v| v * v).into());
+            Observation {
+                camera: node.to_owned(),
+                target: m.name.clone(),
+                t_ns,
+                position_m: pose * Point3::new(p[0], p[1], p[2]),
+                cov_m2: r.matrix() * cov_camera * r.matrix().transpose(),
+            }
+        })
+        .collect()
+}
+
+/// The JSON text of a fused sample on `/ws/live`.
+pub fn sample_json(s: &FusedSample) -> String {
+    let mut v = serde_json::json!({
+        "type": "sample",
+        "t_ns": s.t_ns,
+        "target": s.target,
+        "x_m": s.position_m.x,
+        "y_m": s.position_m.y,
+        "z_m": s.position_m.z,
+        "speed_mps": s.speed_mps(),
+        "views": s.views,
+        "residual_m": s.residual_m,
+        "predicted": s.predicted,
+    });
+    if let Some(q) = s.orientation {
+        v["q"] = serde_json::json!([q.w, q.i, q.j, q.k]);
+    }
+    v.to_string()
+}
+
+/// Runs until the input channel closes.
+pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
+    let mut fuser = Fuser::new(state.config.fusion.clone());
+    let max_wait_ns = state.config.fusion.max_wait_ns;
+    let mut drains: Vec<(i64, i64, oneshot::Sender<()>)> = Vec::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(5));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tokio::select! {
+            input = rx.recv() => match input {
+                Some(FusionInput::Frame { node, t_ns, observations }) => {
+                    let now = now_ns();
+                    for o in observations {
+                        fuser.push(o);
+                    }
+                    fuser.watermark(&node, t_ns, now);
+                    let out = fuser.advance(now);
+                    route(&state, out).await;
+                }
+                Some(FusionInput::Drain { until_ns, done }) => {
+                    drains.push((until_ns, now_ns() + max_wait_ns + 20_000_000, done));
+                }
+                None => break,
+            },
+            _ = tick.tick() => {
+                let now = now_ns();
+                let out = fuser.advance(now);
+                route(&state, out).await;
+            }
+        }
+        if !drains.is_empty() {
+            let now = now_ns();
+            let mut keep = Vec::new();
+            for (until_ns, deadline, done) in drains.drain(..) {
+                let passed = fuser.next_tick_ns().is_none_or(|t| t > until_ns);
+                if passed || now >= deadline {
+                    if !passed {
+                        let out = fuser.flush(until_ns);
+                        route(&state, out).await;
+                    }
+                    let _ = done.send(());
+                } else {
+                    keep.push((until_ns, deadline, done));
+                }
+            }
+            drains = keep;
+        }
+    }
+}
+
+async fn route(state: &AppState, samples: Vec<FusedSample>) {
+    if samples.is_empty() {
+        return;
+    }
+    for s in &samples {
+        state.live.event(sample_json(s));
+    }
+    let recording = *state.recording.borrow();
+    if let Some(rec) = recording {
+        let mine: Vec<FusedSample> = samples.into_iter().filter(|s| rec.covers(s.t_ns)).collect();
+        if !mine.is_empty() {
+            // Awaiting here (not dropping) is deliberate: a recording's samples are never dropped.
+            let _ = state
+                .writer
+                .send(WriteOp::Samples {
+                    session_id: rec.session_id,
+                    samples: mine,
+                })
+                .await;
+        }
+    }
+}

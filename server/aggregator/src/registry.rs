@@ -1,0 +1,234 @@
+//! The node registry: who is connected, how fast frames arrive, clock offsets, drops, previews.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::Mutex;
+
+use axum::body::Bytes;
+use boothcap_geometry::math::{Isometry3, to_row_major};
+use boothcap_protocol::CameraInfo;
+use serde::Serialize;
+use tokio_util::sync::CancellationToken;
+
+/// Window over which `fps` is measured, ns.
+const FPS_WINDOW_NS: i64 = 2_000_000_000;
+/// A node that has not seen its marker for this long is shown as not tracking, ns.
+const TRACKING_TIMEOUT_NS: i64 = 1_000_000_000;
+
+/// What the aggregator knows of one node.
+#[derive(Debug)]
+pub struct NodeEntry {
+    pub name: String,
+    pub connected: bool,
+    pub conn_id: u64,
+    pub cancel: CancellationToken,
+    pub camera: CameraInfo,
+    pub markers: Vec<String>,
+    /// Pose announced by the node (simulator ground truth or its own calibration file).
+    pub booth_from_camera_hint: Option<Isometry3<f64>>,
+    pub clock_offset_ns: Option<i64>,
+    pub rtt_ns: Option<i64>,
+    arrivals_ns: VecDeque<i64>,
+    pub latency_ms: f64,
+    pub drops: u64,
+    pub frames: u64,
+    pub last_seq: Option<u64>,
+    pub last_marker_ns: Option<i64>,
+    pub last_seen_ns: i64,
+    pub last_preview: Option<Bytes>,
+}
+
+/// A node as `/api/nodes` shows it.
+#[derive(Clone, Debug, Serialize)]
+pub struct NodeView {
+    pub name: String,
+    pub connected: bool,
+    pub fps: f64,
+    pub latency_ms: f64,
+    pub clock_offset_ms: Option<f64>,
+    pub rtt_ms: Option<f64>,
+    pub drops: u64,
+    pub frames: u64,
+    pub tracking: bool,
+    pub camera: CameraInfo,
+    pub markers: Vec<String>,
+    pub booth_from_camera: Option<[[f64; 4]; 4]>,
+}
+
+/// All nodes, by name.
+#[derive(Debug, Default)]
+pub struct Registry {
+    nodes: Mutex<BTreeMap<String, NodeEntry>>,
+    next_conn: std::sync::atomic::AtomicU64,
+}
+
+impl Registry {
+    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, NodeEntry>> {
+        // A panic while holding this lock would be a bug elsewhere; the map itself stays valid.
+        self.nodes.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Registers a connection; a previous connection of the same name is cancelled (it is
+    /// presumed dead: a node reconnects after a cut faster than TCP notices the old socket).
+    pub fn connect(
+        &self,
+        name: &str,
+        camera: CameraInfo,
+        markers: Vec<String>,
+        hint: Option<Isometry3<f64>>,
+        now_ns: i64,
+    ) -> (u64, CancellationToken) {
+        let conn_id = self
+            .next_conn
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let cancel = CancellationToken::new();
+        let mut nodes = self.lock();
+        let previous = nodes.remove(name);
+        if let Some(prev) = &previous {
+            prev.cancel.cancel();
+        }
+        let (drops, frames, last_seq) = previous
+            .map(|p| (p.drops, p.frames, p.last_seq))
+            .unwrap_or((0, 0, None));
+        nodes.insert(
+            name.to_owned(),
+            NodeEntry {
+                name: name.to_owned(),
+                connected: true,
+                conn_id,
+                cancel: cancel.clone(),
+                camera,
+                markers,
+                booth_from_camera_hint: hint,
+                clock_offset_ns: None,
+                rtt_ns: None,
+                arrivals_ns: VecDeque::new(),
+                latency_ms: 0.0,
+                drops,
+                frames,
+                last_seq,
+                last_marker_ns: None,
+                last_seen_ns: now_ns,
+                last_preview: None,
+            },
+        );
+        (conn_id, cancel)
+    }
+
+    /// Marks a connection closed, unless a newer one of the same name has taken over.
+    pub fn disconnect(&self, name: &str, conn_id: u64) {
+        if let Some(n) = self.lock().get_mut(name) {
+            if n.conn_id == conn_id {
+                n.connected = false;
+            }
+        }
+    }
+
+    /// Runs `f` on the node's entry if `conn_id` is still its current connection.
+    pub fn with<R>(&self, name: &str, conn_id: u64, f: impl FnOnce(&mut NodeEntry) -> R) -> Option<R> {
+        let mut nodes = self.lock();
+        let n = nodes.get_mut(name)?;
+        (n.conn_id == conn_id).then(|| f(n))
+    }
+
+    /// Notes a marker batch that arrived at `now_ns`, captured at `t_capture_agg_ns`.
+    pub fn frame(
+        &self,
+        name: &str,
+        conn_id: u64,
+        seq: u64,
+        t_capture_agg_ns: Option<i64>,
+        saw_marker: bool,
+        now_ns: i64,
+    ) {
+        self.with(name, conn_id, |n| {
+            n.frames += 1;
+            n.last_seen_ns = now_ns;
+            if let Some(last) = n.last_seq {
+                if seq > last + 1 {
+                    n.drops += seq - last - 1;
+                }
+            }
+            n.last_seq = Some(n.last_seq.map_or(seq, |l| l.max(seq)));
+            n.arrivals_ns.push_back(now_ns);
+            while n
+                .arrivals_ns
+                .front()
+                .is_some_and(|t| now_ns - t > FPS_WINDOW_NS)
+            {
+                n.arrivals_ns.pop_front();
+            }
+            if let Some(t) = t_capture_agg_ns {
+                let latency_ms = (now_ns - t) as f64 * 1e-6;
+                // A short exponential average: steady to read, quick to show a change.
+                n.latency_ms += 0.1 * (latency_ms - n.latency_ms);
+            }
+            if saw_marker {
+                n.last_marker_ns = Some(now_ns);
+            }
+        });
+    }
+
+    /// Snapshot of every node for the API; `pose` gives the pose in use for a node.
+    pub fn views(&self, now_ns: i64, pose: impl Fn(&NodeEntry) -> Option<Isometry3<f64>>) -> Vec<NodeView> {
+        self.lock()
+            .values()
+            .map(|n| {
+                let in_window = n
+                    .arrivals_ns
+                    .iter()
+                    .filter(|t| now_ns - **t <= FPS_WINDOW_NS)
+                    .count();
+                let span_ns = FPS_WINDOW_NS.min(now_ns - n.arrivals_ns.front().copied().unwrap_or(now_ns));
+                let fps = if n.connected && in_window > 1 && span_ns > 0 {
+                    // Frames per second over the window, counting intervals between arrivals.
+                    (in_window - 1) as f64 / (span_ns as f64 * 1e-9)
+                } else {
+                    0.0
+                };
+                NodeView {
+                    name: n.name.clone(),
+                    connected: n.connected,
+                    fps: (fps * 10.0).round() / 10.0,
+                    latency_ms: (n.latency_ms * 100.0).round() / 100.0,
+                    clock_offset_ms: n.clock_offset_ns.map(|o| o as f64 * 1e-6),
+                    rtt_ms: n.rtt_ns.map(|o| o as f64 * 1e-6),
+                    drops: n.drops,
+                    frames: n.frames,
+                    tracking: n.connected
+                        && n.last_marker_ns.is_some_and(|t| now_ns - t <= TRACKING_TIMEOUT_NS),
+                    camera: n.camera.clone(),
+                    markers: n.markers.clone(),
+                    booth_from_camera: pose(n).map(|p| to_row_major(&p)),
+                }
+            })
+            .collect()
+    }
+
+    /// The pose hint of a node, if connected with one.
+    pub fn hint(&self, name: &str) -> Option<Isometry3<f64>> {
+        self.lock().get(name).and_then(|n| n.booth_from_camera_hint)
+    }
+
+    /// Names of the nodes connected now.
+    pub fn connected(&self) -> Vec<String> {
+        self.lock()
+            .values()
+            .filter(|n| n.connected)
+            .map(|n| n.name.clone())
+            .collect()
+    }
+
+    /// Cancels every connection (shutdown).
+    pub fn cancel_all(&self) {
+        for n in self.lock().values() {
+            n.cancel.cancel();
+        }
+    }
+}
+
+impl Registry {
+    /// The latest preview JPEG of a node.
+    pub fn preview(&self, name: &str) -> Option<Bytes> {
+        self.lock().get(name).and_then(|n| n.last_preview.clone())
+    }
+}

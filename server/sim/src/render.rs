@@ -1,0 +1,541 @@
+//! Per-camera frame rendering: ray casting against the analytic scene, with the static
+//! background (depth, colour and noise σ) cached so a frame costs a copy, the noise and the
+//! markers' screen boxes.
+
+use crate::SimError;
+use crate::motion::Motion;
+use crate::noise::{NoiseModel, mix64};
+use crate::scenario::{Scenario, SimCamera, SimMarker, marker_positions};
+use crate::scene::{Lighting, ray_sphere};
+use boothcap_geometry::math::{Isometry3, Point3, Vector3};
+use boothcap_vision::image::{ColorImage, DepthImage};
+
+/// Depth images are in millimetres.
+const METRES_PER_UNIT: f32 = 0.001;
+/// Entries in the table of unit normal samples (a power of two, indexed by random bits).
+const GAUSS_TABLE_LEN: usize = 4096;
+/// Sub-samples per pixel side when anti-aliasing a marker's colour edge.
+const SUPERSAMPLE: usize = 4;
+/// Random start offsets into the colour noise buffer; each frame picks one.
+const COLOUR_NOISE_PAD: usize = 3 * 4096;
+/// Random start offsets into the per-pixel depth noise pool; each row of a frame picks one.
+const PIXEL_NOISE_PAD: usize = 65_536;
+/// Largest image the renderer accepts, pixels.
+const MAX_PIXELS: u64 = 8192 * 8192;
+
+/// What was true at one instant: the markers' centres and the camera's pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroundTruth {
+    pub t_true_ns: i64,
+    /// Marker name and centre, booth frame, metres.
+    pub markers: Vec<(String, Point3<f64>)>,
+    pub booth_from_camera: Isometry3<f64>,
+}
+
+/// Renders one camera of a scenario.
+///
+/// Frames are deterministic: the same scenario (seed included), camera index and `t_true_ns`
+/// give bit-identical images, on any platform (the noise comes from SplitMix64 streams and
+/// tables built from them, not from a library generator whose algorithm may change).
+pub struct Renderer {
+    camera: SimCamera,
+    camera_index: usize,
+    camera_from_booth: Isometry3<f64>,
+    markers: Vec<SimMarker>,
+    motion: Motion,
+    noise: NoiseModel,
+    /// Unit direction towards the light in the camera frame.
+    towards_light_camera: Vector3<f64>,
+    lighting: Lighting,
+    /// Seed of this camera's noise streams, mixed with each frame's time.
+    camera_seed: u64,
+    width: usize,
+    height: usize,
+    /// True z of the nearest static surface per pixel, metres; infinite where a ray hits nothing.
+    bg_z_m: Vec<f32>,
+    /// The static depth per pixel, millimetres (meaningful where `bg_sigma_mm >= 0`).
+    bg_depth_mm: Vec<f32>,
+    /// Depth noise σ per pixel, millimetres; negative where the sensor gives no reading.
+    bg_sigma_mm: Vec<f32>,
+    /// The noise-free static depth image, for frames without depth noise.
+    bg_depth_clean: Vec<u16>,
+    bg_rgb: Vec<u8>,
+    /// Unit normal samples with exactly zero mean and unit variance.
+    gauss: Vec<f32>,
+    /// Rounded colour noise, `3·w·h + COLOUR_NOISE_PAD` entries; a frame uses a random window.
+    colour_noise: Vec<i8>,
+    /// Independent unit normal samples, `w·h + PIXEL_NOISE_PAD`; each frame row reads a random window.
+    pixel_noise_pool: Vec<f32>,
+    /// Per-frame combined unit depth noise per pixel (scratch).
+    unit_noise: Vec<f32>,
+    /// Per-frame coarse grid of the correlated field (scratch) and one interpolated row of it.
+    coarse: Vec<f32>,
+    coarse_row: Vec<f32>,
+    coarse_cols: usize,
+    /// Per column and per row: coarse cell index, interpolation weight, variance renormaliser.
+    col_lut: Vec<(usize, f32, f32)>,
+    row_lut: Vec<(usize, f32, f32)>,
+}
+
+impl Renderer {
+    /// Prepares camera `camera_index` of `scenario`: ray-casts the static scene once.
+    pub fn new(scenario: &Scenario, camera_index: usize) -> Result<Self, SimError> {
+        let camera = scenario
+            .cameras
+            .get(camera_index)
+            .ok_or(SimError::CameraIndex {
+                index: camera_index,
+                count: scenario.cameras.len(),
+            })?
+            .clone();
+        validate_camera(&camera)?;
+        scenario.noise.validate()?;
+        for m in &scenario.markers {
+            if !(m.radius_m > 0.0 && m.radius_m.is_finite()) {
+                return Err(SimError::Marker {
+                    marker: m.name.clone(),
+                    reason: format!("radius must be positive and finite, got {} m", m.radius_m),
+                });
+            }
+        }
+        let k = camera.intrinsics;
+        let (width, height) = (k.width as usize, k.height as usize);
+        let n = width * height;
+        let noise = scenario.noise.clone();
+        let lighting = scenario.scene.lighting.clone();
+        let camera_from_booth = camera.booth_from_camera.inverse();
+        let eye_booth = Point3::from(camera.booth_from_camera.translation.vector);
+
+        let mut bg_z_m = vec![f32::INFINITY; n];
+        let mut bg_depth_mm = vec![0.0f32; n];
+        let mut bg_sigma_mm = vec![-1.0f32; n];
+        let mut bg_depth_clean = vec![0u16; n];
+        let mut bg_rgb = vec![0u8; 3 * n];
+        for v in 0..height {
+            for u in 0..width {
+                let i = v * width + u;
+                // With z = 1 in the camera frame the ray parameter is the depth z itself.
+                let ray_camera =
+                    Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let ray_booth = camera.booth_from_camera.transform_vector(&ray_camera);
+                let rgb = match scenario.scene.intersect(&eye_booth, &ray_booth) {
+                    Some(hit) => {
+                        let z_m = hit.t;
+                        let cos_incidence = -hit.normal_booth.dot(&ray_booth) / ray_booth.norm();
+                        let incidence_rad = cos_incidence.clamp(-1.0, 1.0).acos();
+                        bg_z_m[i] = z_m as f32;
+                        if noise.is_valid(z_m, incidence_rad) {
+                            bg_depth_mm[i] = (z_m * 1e3) as f32;
+                            bg_sigma_mm[i] = (noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
+                            bg_depth_clean[i] = quantise_mm((z_m * 1e3) as f32);
+                        }
+                        let shade = lighting.shade(&hit.normal_booth);
+                        hit.albedo
+                            .map(|a| (a * shade * 255.0).round().clamp(0.0, 255.0) as u8)
+                    }
+                    None => scenario.scene.void_rgb,
+                };
+                bg_rgb[3 * i..3 * i + 3].copy_from_slice(&rgb);
+            }
+        }
+
+        let camera_seed = mix64(scenario.seed ^ mix64(camera_index as u64 ^ 0xCA3E_7A00));
+        let mut stream = SplitMix64(mix64(camera_seed ^ 0x7AB1E));
+        let gauss = unit_normal_table(&mut stream, GAUSS_TABLE_LEN);
+        let colour_noise = (0..3 * n + COLOUR_NOISE_PAD)
+            .map(|_| {
+                let g = f64::from(gauss[stream.next_index(GAUSS_TABLE_LEN)]);
+                (g * noise.colour_sigma_levels).round().clamp(-127.0, 127.0) as i8
+            })
+            .collect();
+
+        let pixel_noise_pool = unit_normal_table(&mut stream, n + PIXEL_NOISE_PAD);
+        let cell = noise.correlated_cell_px as usize;
+        let lut = |len: usize| -> Vec<(usize, f32, f32)> {
+            (0..len)
+                .map(|x| {
+                    let c0 = x / cell;
+                    let w = ((x - c0 * cell) as f32 + 0.5) / cell as f32;
+                    let norm = 1.0 / ((1.0 - w) * (1.0 - w) + w * w).sqrt();
+                    (c0, w, norm)
+                })
+                .collect()
+        };
+        let coarse_cols = width / cell + 2;
+        let coarse_rows = height / cell + 2;
+
+        Ok(Self {
+            towards_light_camera: camera_from_booth.transform_vector(&lighting.towards_light_booth),
+            camera_index,
+            camera_from_booth,
+            markers: scenario.markers.clone(),
+            motion: scenario.motion.clone(),
+            noise,
+            lighting,
+            camera_seed,
+            width,
+            height,
+            bg_z_m,
+            bg_depth_mm,
+            bg_sigma_mm,
+            bg_depth_clean,
+            bg_rgb,
+            gauss,
+            colour_noise,
+            pixel_noise_pool,
+            unit_noise: vec![0.0; n],
+            coarse: vec![0.0; coarse_cols * coarse_rows],
+            coarse_row: vec![0.0; coarse_cols],
+            coarse_cols,
+            col_lut: lut(width),
+            row_lut: lut(height),
+            camera,
+        })
+    }
+
+    /// The camera this renderer draws.
+    pub fn camera(&self) -> &SimCamera {
+        &self.camera
+    }
+
+    /// The index of this camera in its scenario.
+    pub fn camera_index(&self) -> usize {
+        self.camera_index
+    }
+
+    /// Renders the frame captured at true time `t_true_ns`: colour RGB8 and depth in millimetres
+    /// (0 = no reading).
+    pub fn render(&mut self, t_true_ns: i64) -> (ColorImage, DepthImage) {
+        let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
+        let mut colour = ColorImage {
+            width: w,
+            height: h,
+            data: Vec::new(),
+        };
+        let mut depth = DepthImage {
+            width: w,
+            height: h,
+            data: Vec::new(),
+            metres_per_unit: METRES_PER_UNIT,
+        };
+        self.render_into(t_true_ns, &mut colour, &mut depth);
+        (colour, depth)
+    }
+
+    /// [`Renderer::render`] into existing images, reusing their buffers.
+    pub fn render_into(&mut self, t_true_ns: i64, colour: &mut ColorImage, depth: &mut DepthImage) {
+        let n = self.width * self.height;
+        let mut stream = SplitMix64(mix64(self.camera_seed ^ mix64(t_true_ns as u64)));
+
+        colour.width = self.camera.intrinsics.width;
+        colour.height = self.camera.intrinsics.height;
+        colour.data.clear();
+        colour.data.extend_from_slice(&self.bg_rgb);
+        depth.width = colour.width;
+        depth.height = colour.height;
+        depth.metres_per_unit = METRES_PER_UNIT;
+        depth.data.resize(n, 0);
+
+        let depth_noise = self.noise.depth_sigma_scale > 0.0;
+        if depth_noise {
+            self.fill_unit_noise(&mut stream);
+            for (((out, &mm), &sigma), &g) in depth
+                .data
+                .iter_mut()
+                .zip(&self.bg_depth_mm)
+                .zip(&self.bg_sigma_mm)
+                .zip(&self.unit_noise)
+            {
+                *out = if sigma >= 0.0 {
+                    quantise_mm(mm + sigma * g)
+                } else {
+                    0
+                };
+            }
+        } else {
+            depth.data.copy_from_slice(&self.bg_depth_clean);
+        }
+
+        // Painter's order, far to near, so nearer balls cover farther ones.
+        let mut balls: Vec<(Point3<f64>, f64, [u8; 3])> =
+            marker_positions(&self.markers, &self.motion, t_true_ns)
+                .into_iter()
+                .zip(&self.markers)
+                .map(|((_, centre_booth), m)| {
+                    (self.camera_from_booth * centre_booth, m.radius_m, m.rgb)
+                })
+                .collect();
+        balls.sort_by(|a, b| b.0.z.total_cmp(&a.0.z));
+        for (centre_camera, radius_m, rgb) in &balls {
+            self.draw_ball(
+                centre_camera,
+                *radius_m,
+                *rgb,
+                &mut colour.data,
+                &mut depth.data,
+                depth_noise,
+            );
+        }
+
+        if self.noise.colour_sigma_levels > 0.0 {
+            let offset = stream.next_index(COLOUR_NOISE_PAD);
+            for (c, &e) in colour
+                .data
+                .iter_mut()
+                .zip(&self.colour_noise[offset..offset + 3 * n])
+            {
+                *c = c.saturating_add_signed(e);
+            }
+        }
+    }
+
+    /// What is true at `t_true_ns`.
+    pub fn ground_truth(&self, t_true_ns: i64) -> GroundTruth {
+        GroundTruth {
+            t_true_ns,
+            markers: marker_positions(&self.markers, &self.motion, t_true_ns),
+            booth_from_camera: self.camera.booth_from_camera,
+        }
+    }
+
+    /// Fills `unit_noise` with this frame's unit-variance depth noise: correlated field plus
+    /// independent per-pixel samples.
+    fn fill_unit_noise(&mut self, stream: &mut SplitMix64) {
+        let cell = self.noise.correlated_cell_px as usize;
+        for c in self.coarse.iter_mut() {
+            *c = self.gauss[stream.next_index(GAUSS_TABLE_LEN)];
+        }
+        let f = self.noise.correlated_variance_fraction as f32;
+        let (a, b) = (f.sqrt(), (1.0 - f).sqrt());
+        let cols = self.coarse_cols;
+        for (y, row) in self.unit_noise.chunks_exact_mut(self.width).enumerate() {
+            let (r0, wy, ny) = self.row_lut[y];
+            let (top, bottom) = (
+                &self.coarse[r0 * cols..(r0 + 1) * cols],
+                &self.coarse[(r0 + 1) * cols..(r0 + 2) * cols],
+            );
+            for ((c, &t), &btm) in self.coarse_row.iter_mut().zip(top).zip(bottom) {
+                *c = ((1.0 - wy) * t + wy * btm) * ny * a;
+            }
+            // A random window of the pool per row: fresh independent samples every frame
+            // without a generator call per pixel, and no frame-wide shifted copy of the pattern.
+            let start = y * self.width + stream.next_index(PIXEL_NOISE_PAD);
+            let pool = &self.pixel_noise_pool[start..start + self.width];
+            // One coarse cell at a time, so the interpolation is a straight, vectorisable loop.
+            for (cell_index, ((seg, pool_seg), lut_seg)) in row
+                .chunks_mut(cell)
+                .zip(pool.chunks(cell))
+                .zip(self.col_lut.chunks(cell))
+                .enumerate()
+            {
+                let left = self.coarse_row[cell_index];
+                let slope = self.coarse_row[cell_index + 1] - left;
+                for ((g, &p), &(_, wx, nx)) in seg.iter_mut().zip(pool_seg).zip(lut_seg) {
+                    *g = (left + slope * wx) * nx + b * p;
+                }
+            }
+        }
+    }
+
+    /// Draws one ball: supersampled colour over its screen box, front-surface depth per pixel.
+    fn draw_ball(
+        &self,
+        centre_camera: &Point3<f64>,
+        radius_m: f64,
+        rgb: [u8; 3],
+        colour: &mut [u8],
+        depth: &mut [u16],
+        depth_noise: bool,
+    ) {
+        let Some((u0, u1, v0, v1)) = self.screen_box(centre_camera, radius_m) else {
+            return;
+        };
+        let k = &self.camera.intrinsics;
+        let origin = Point3::origin();
+        let step = 1.0 / SUPERSAMPLE as f64;
+        let n_sub = (SUPERSAMPLE * SUPERSAMPLE) as f64;
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                let i = v * self.width + u;
+                let bg_z = f64::from(self.bg_z_m[i]);
+                let mut sum = [0.0f64; 3];
+                let mut covered = 0usize;
+                for sy in 0..SUPERSAMPLE {
+                    for sx in 0..SUPERSAMPLE {
+                        let us = u as f64 + (sx as f64 + 0.5) * step - 0.5;
+                        let vs = v as f64 + (sy as f64 + 0.5) * step - 0.5;
+                        let ray = Vector3::new((us - k.cx) / k.fx, (vs - k.cy) / k.fy, 1.0);
+                        if let Some(t) = ray_sphere(&origin, &ray, centre_camera, radius_m)
+                            && t < bg_z
+                        {
+                            let normal = (ray * t - centre_camera.coords) / radius_m;
+                            let shade = self.lighting.ambient
+                                + self.lighting.diffuse
+                                    * normal.dot(&self.towards_light_camera).max(0.0);
+                            for (s, &c) in sum.iter_mut().zip(&rgb) {
+                                *s += f64::from(c) * shade;
+                            }
+                            covered += 1;
+                        }
+                    }
+                }
+                if covered == 0 {
+                    continue;
+                }
+                let uncovered = (SUPERSAMPLE * SUPERSAMPLE - covered) as f64;
+                for (ch, s) in sum.iter().enumerate() {
+                    let mixed = (s + uncovered * f64::from(colour[3 * i + ch])) / n_sub;
+                    colour[3 * i + ch] = mixed.round().clamp(0.0, 255.0) as u8;
+                }
+
+                // Depth: the pixel-centre ray's front-surface hit.
+                let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let Some(z_m) = ray_sphere(&origin, &ray, centre_camera, radius_m) else {
+                    continue;
+                };
+                if z_m >= bg_z {
+                    continue;
+                }
+                let normal = (ray * z_m - centre_camera.coords) / radius_m;
+                let cos_incidence = -normal.dot(&ray) / ray.norm();
+                let incidence_rad = cos_incidence.clamp(-1.0, 1.0).acos();
+                depth[i] = if self.noise.is_valid(z_m, incidence_rad) {
+                    let mm = (z_m * 1e3) as f32;
+                    if depth_noise {
+                        let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
+                        quantise_mm(mm + sigma_mm * self.unit_noise[i])
+                    } else {
+                        quantise_mm(mm)
+                    }
+                } else {
+                    0
+                };
+            }
+        }
+    }
+
+    /// The inclusive pixel box that contains a sphere's image, clipped to the image; `None` when
+    /// the sphere is off-image or reaches behind the camera.
+    fn screen_box(
+        &self,
+        centre_camera: &Point3<f64>,
+        radius_m: f64,
+    ) -> Option<(usize, usize, usize, usize)> {
+        if centre_camera.z - radius_m <= 1e-3 {
+            return None;
+        }
+        let k = &self.camera.intrinsics;
+        // The sphere lies inside its bounding cube, so its image lies inside the hull of the
+        // cube's projected corners.
+        let (mut u_min, mut u_max, mut v_min, mut v_max) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for corner in 0..8 {
+            let sign = |bit: usize| if corner & bit == 0 { -1.0 } else { 1.0 };
+            let p = centre_camera + Vector3::new(sign(1), sign(2), sign(4)) * radius_m;
+            let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+            u_min = u_min.min(u);
+            u_max = u_max.max(u);
+            v_min = v_min.min(v);
+            v_max = v_max.max(v);
+        }
+        let (w, h) = (self.width as f64, self.height as f64);
+        // One pixel of margin for the pixel footprint around its centre.
+        let (u_min, u_max) = (
+            (u_min - 1.0).floor().max(0.0),
+            (u_max + 1.0).ceil().min(w - 1.0),
+        );
+        let (v_min, v_max) = (
+            (v_min - 1.0).floor().max(0.0),
+            (v_max + 1.0).ceil().min(h - 1.0),
+        );
+        if u_min > u_max || v_min > v_max {
+            return None;
+        }
+        Some((
+            u_min as usize,
+            u_max as usize,
+            v_min as usize,
+            v_max as usize,
+        ))
+    }
+}
+
+/// Checks that a camera can form an image.
+fn validate_camera(camera: &SimCamera) -> Result<(), SimError> {
+    let k = &camera.intrinsics;
+    let bad = |reason: String| {
+        Err(SimError::Intrinsics {
+            camera: camera.name.clone(),
+            reason,
+        })
+    };
+    if k.width == 0 || k.height == 0 || u64::from(k.width) * u64::from(k.height) > MAX_PIXELS {
+        return bad(format!(
+            "image size {}×{} is empty or too large",
+            k.width, k.height
+        ));
+    }
+    if !(k.fx > 0.0 && k.fy > 0.0 && k.fx.is_finite() && k.fy.is_finite()) {
+        return bad(format!(
+            "focal lengths must be positive, got {}, {}",
+            k.fx, k.fy
+        ));
+    }
+    if !(k.cx.is_finite() && k.cy.is_finite()) {
+        return bad("principal point must be finite".to_owned());
+    }
+    Ok(())
+}
+
+/// Millimetres to a 16-bit depth reading, never 0 (which means "no reading").
+fn quantise_mm(mm: f32) -> u16 {
+    mm.round().clamp(1.0, 65535.0) as u16
+}
+
+/// SplitMix64: a tiny, fast, portable generator, so frames do not depend on a library's choice.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// A uniform index in `0..len` (`len` small, so the modulo bias is negligible).
+    fn next_index(&mut self, len: usize) -> usize {
+        ((self.next_u64() >> 11) % len as u64) as usize
+    }
+
+    /// A uniform sample in the open interval (0, 1).
+    fn next_open01(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+}
+
+/// `len` unit normal samples (Box–Muller), shifted and scaled to exactly zero mean, unit variance.
+fn unit_normal_table(stream: &mut SplitMix64, len: usize) -> Vec<f32> {
+    let mut table: Vec<f64> = (0..len)
+        .map(|_| {
+            let (u1, u2) = (stream.next_open01(), stream.next_open01());
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        })
+        .collect();
+    let mean = table.iter().sum::<f64>() / len as f64;
+    let var = table.iter().map(|g| (g - mean) * (g - mean)).sum::<f64>() / len as f64;
+    let scale = 1.0 / var.sqrt().max(1e-12);
+    for g in &mut table {
+        *g = (*g - mean) * scale;
+    }
+    table.into_iter().map(|g| g as f32).collect()
+}
+
+#[cfg(test)]
+#[path = "render_tests.rs"]
+mod tests;

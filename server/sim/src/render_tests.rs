@@ -1,0 +1,336 @@
+//! Tests of the renderer: geometry against ground truth, marker colours, noise statistics,
+//! determinism and speed.
+
+use super::*;
+use crate::scenario::booth;
+use boothcap_geometry::math::look_at;
+use boothcap_vision::hsv::rgb_to_hsv;
+
+const T0_NS: i64 = 1_700_000_000_123_456_789;
+const FRAME_NS: i64 = 33_333_333;
+
+fn quiet_booth() -> Scenario {
+    let mut s = booth(3);
+    s.noise = NoiseModel::none();
+    s
+}
+
+/// The pixels whose depth belongs to the ball: near its image and within a radius (plus noise)
+/// of its centre depth.
+fn ball_depth_pixels(
+    depth: &DepthImage,
+    centre_camera: &Point3<f64>,
+    radius_m: f64,
+) -> Vec<(usize, usize, u16)> {
+    let z_mm = centre_camera.z * 1e3;
+    let pu = 525.0 * centre_camera.x / centre_camera.z + 319.5;
+    let pv = 525.0 * centre_camera.y / centre_camera.z + 239.5;
+    let window_px = 525.0 * radius_m / centre_camera.z * 2.0 + 2.0;
+    let mut out = Vec::new();
+    for v in 0..depth.height as usize {
+        for u in 0..depth.width as usize {
+            let d = depth.data[v * depth.width as usize + u];
+            let near = (u as f64 - pu).abs() < window_px && (v as f64 - pv).abs() < window_px;
+            if near && d != 0 && (f64::from(d) - z_mm).abs() < radius_m * 1e3 + 15.0 {
+                out.push((u, v, d));
+            }
+        }
+    }
+    out
+}
+
+fn projection(r: &Renderer, t_ns: i64) -> (Point3<f64>, (f64, f64)) {
+    let truth = r.ground_truth(t_ns);
+    let c = truth.booth_from_camera.inverse() * truth.markers[0].1;
+    let px = r.camera().intrinsics.project(&c).expect("in front");
+    (c, px)
+}
+
+#[test]
+fn ball_pixels_project_where_ground_truth_says() {
+    let scenario = quiet_booth();
+    for cam in 0..scenario.cameras.len() {
+        let mut r = Renderer::new(&scenario, cam).expect("renderer");
+        for k in 0..12 {
+            let t = T0_NS + k * 377_000_000;
+            let (_, depth) = r.render(t);
+            let (c, (pu, pv)) = projection(&r, t);
+            let pixels = ball_depth_pixels(&depth, &c, 0.02);
+            assert!(
+                pixels.len() > 40,
+                "cam {cam} t {t}: {} ball pixels",
+                pixels.len()
+            );
+            let n = pixels.len() as f64;
+            let mu = pixels.iter().map(|p| p.0 as f64).sum::<f64>() / n;
+            let mv = pixels.iter().map(|p| p.1 as f64).sum::<f64>() / n;
+            assert!(
+                (mu - pu).abs() < 0.5 && (mv - pv).abs() < 0.5,
+                "cam {cam}: centroid ({mu:.2}, {mv:.2}) vs projection ({pu:.2}, {pv:.2})"
+            );
+            // Depth at the centre pixel: the front surface along the ray through the centre.
+            let (u, v) = (pu.round() as usize, pv.round() as usize);
+            let d_mm = f64::from(depth.data[v * 640 + u]);
+            let ray = Vector3::new((u as f64 - 319.5) / 525.0, (v as f64 - 239.5) / 525.0, 1.0);
+            let expect_z_mm = ray_sphere(&Point3::origin(), &ray, &c, 0.02).expect("hit") * 1e3;
+            assert!(
+                (d_mm - expect_z_mm).abs() <= 0.5 + 1e-6,
+                "{d_mm} vs {expect_z_mm}"
+            );
+            let range_to_surface_m = c.coords.norm() - 0.02;
+            let z_on_axis_mm = range_to_surface_m * c.z / c.coords.norm() * 1e3;
+            assert!(
+                (d_mm - z_on_axis_mm).abs() < 1.5,
+                "{d_mm} vs {z_on_axis_mm}"
+            );
+        }
+    }
+}
+
+#[test]
+fn rendered_ball_is_found_by_its_spec_and_nothing_else_is() {
+    let scenario = booth(3);
+    let spec = &scenario.markers[0].spec;
+    for cam in 0..scenario.cameras.len() {
+        let mut r = Renderer::new(&scenario, cam).expect("renderer");
+        for k in 0..8 {
+            let t = T0_NS + k * 561_000_000;
+            let (colour, depth) = r.render(t);
+            let (c, (pu, pv)) = projection(&r, t);
+            let (mut n, mut su, mut sv) = (0.0, 0.0, 0.0);
+            for v in 0..480usize {
+                for u in 0..640usize {
+                    let i = 3 * (v * 640 + u);
+                    let (h, s, val) =
+                        rgb_to_hsv(colour.data[i], colour.data[i + 1], colour.data[i + 2]);
+                    if spec.contains_hsv(h, s, val) {
+                        // Every in-spec pixel is on the ball.
+                        let (du, dv) = (u as f64 - pu, v as f64 - pv);
+                        assert!(
+                            du.hypot(dv) < 525.0 * 0.02 / c.z * 1.3 + 1.5,
+                            "stray pixel {u},{v}"
+                        );
+                        n += 1.0;
+                        su += u as f64;
+                        sv += v as f64;
+                    }
+                }
+            }
+            // The ball's whole interior is in spec: at least as many pixels as have ball depth
+            // minus its rim.
+            let ball = ball_depth_pixels(&depth, &c, 0.02).len() as f64;
+            assert!(
+                n > 0.8 * ball,
+                "cam {cam}: {n} in spec vs {ball} ball pixels"
+            );
+            assert!((su / n - pu).abs() < 0.5 && (sv / n - pv).abs() < 0.5);
+        }
+    }
+}
+
+#[test]
+fn ball_interior_colours_are_inside_the_spec() {
+    let scenario = booth(3);
+    let spec = &scenario.markers[0].spec;
+    let mut r = Renderer::new(&scenario, 1).expect("renderer");
+    let t = T0_NS;
+    let (colour, _) = r.render(t);
+    let (c, (pu, pv)) = projection(&r, t);
+    let inner_px = 525.0 * 0.02 / c.z - 1.5;
+    let mut checked = 0;
+    for v in 0..480usize {
+        for u in 0..640usize {
+            if (u as f64 - pu).hypot(v as f64 - pv) < inner_px {
+                let i = 3 * (v * 640 + u);
+                let (h, s, val) =
+                    rgb_to_hsv(colour.data[i], colour.data[i + 1], colour.data[i + 2]);
+                assert!(
+                    spec.contains_hsv(h, s, val),
+                    "({h}, {s}, {val}) not in {spec:?}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 30);
+}
+
+/// A camera 1.5 m in front of a wall, looking straight at it, with the ball out of sight.
+fn wall_scenario() -> Scenario {
+    let mut s = booth(1);
+    let eye = Point3::new(0.3, -1.3, 1.5);
+    s.cameras[0].booth_from_camera = look_at(&eye, &Point3::new(0.3, -2.8, 1.5), &Vector3::z());
+    s.motion = Motion::Static {
+        position_m: Point3::new(0.0, 2.0, 1.2),
+    };
+    s
+}
+
+#[test]
+fn depth_noise_matches_the_axial_model() {
+    let scenario = wall_scenario();
+    let mut r = Renderer::new(&scenario, 0).expect("renderer");
+    let sigma_model_mm = kinect_v2_sigma_mm(1.5);
+    let probes = [(320usize, 240usize), (100, 100), (500, 400), (37, 421)];
+    let frames = 300;
+    let mut samples = vec![Vec::new(); probes.len()];
+    let mut patch_means = Vec::new();
+    for k in 0..frames {
+        let (_, depth) = r.render(T0_NS + k * FRAME_NS);
+        for (p, &(u, v)) in probes.iter().enumerate() {
+            samples[p].push(f64::from(depth.data[v * 640 + u]));
+        }
+        let mut sum = 0.0;
+        for v in 230..240 {
+            for u in 310..320 {
+                sum += f64::from(depth.data[v * 640 + u]);
+            }
+        }
+        patch_means.push(sum / 100.0);
+    }
+    let std = |xs: &[f64]| {
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        (xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (xs.len() - 1) as f64).sqrt()
+    };
+    for (p, xs) in samples.iter().enumerate() {
+        let s = std(xs);
+        // Off-centre probes see the wall a little farther and more obliquely.
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        assert!((1450.0..1700.0).contains(&m), "probe {p}: mean {m}");
+        assert!(
+            s > 0.5 * sigma_model_mm && s < 1.5 * sigma_model_mm * 1.3,
+            "probe {p}: temporal std {s:.3} mm vs model {sigma_model_mm:.3} mm"
+        );
+    }
+    let centre_std = std(&samples[0]);
+    assert!(
+        (centre_std / sigma_model_mm - 1.0).abs() < 0.5,
+        "centre pixel: {centre_std:.3} mm vs model {sigma_model_mm:.3} mm"
+    );
+    // The correlated share survives averaging over a ball-sized patch.
+    let patch_std = std(&patch_means);
+    assert!(
+        patch_std > 0.4 * sigma_model_mm,
+        "patch mean std {patch_std:.3} mm"
+    );
+    println!(
+        "wall at 1.5 m: pixel std {centre_std:.3} mm, 10x10 patch mean std {patch_std:.3} mm, model {sigma_model_mm:.3} mm"
+    );
+}
+
+fn kinect_v2_sigma_mm(z_m: f64) -> f64 {
+    crate::noise::kinect_v2_axial_sigma_m(z_m, 0.0) * 1e3
+}
+
+#[test]
+fn invalid_outside_range_and_at_grazing_angles() {
+    let scenario = quiet_booth();
+    for cam in 0..3 {
+        let mut r = Renderer::new(&scenario, cam).expect("renderer");
+        let (_, depth) = r.render(T0_NS);
+        let zeros = depth.data.iter().filter(|&&d| d == 0).count();
+        assert!(zeros > 1000, "the far walls are out of range");
+        assert!(
+            depth
+                .data
+                .iter()
+                .all(|&d| d == 0 || (480..=4520).contains(&d))
+        );
+        assert_eq!(depth.metres_per_unit, 0.001);
+    }
+    // Looking along the floor from just above it: the far floor is grazing, hence invalid.
+    let mut s = booth(1);
+    let eye = Point3::new(0.0, 0.0, 0.3);
+    s.cameras[0].booth_from_camera = look_at(&eye, &Point3::new(0.0, -2.8, 0.3), &Vector3::z());
+    let mut r = Renderer::new(&s, 0).expect("renderer");
+    let (_, depth) = r.render(T0_NS);
+    // The row that sees the floor 2.2 m ahead (before the wall at 2.8 m): 82° incidence.
+    let row = (239.5 + 525.0 * 0.3 / 2.2_f64).round() as usize;
+    assert_eq!(depth.data[row * 640 + 320], 0);
+    let near_row = 479;
+    assert_ne!(depth.data[near_row * 640 + 320], 0);
+}
+
+#[test]
+fn frames_are_deterministic() {
+    let scenario = booth(3);
+    let mut a = Renderer::new(&scenario, 2).expect("renderer");
+    let mut b = Renderer::new(&scenario, 2).expect("renderer");
+    let fa = a.render(T0_NS);
+    let _ = b.render(T0_NS + FRAME_NS);
+    let fb = b.render(T0_NS);
+    assert_eq!(fa.0.data, fb.0.data);
+    assert_eq!(fa.1.data, fb.1.data);
+    let fc = a.render(T0_NS + FRAME_NS);
+    assert_ne!(fa.1.data, fc.1.data);
+    let mut other = Renderer::new(&scenario, 1).expect("renderer");
+    let _ = other.render(T0_NS);
+    let mut reseeded = scenario.clone();
+    reseeded.seed ^= 1;
+    let mut d = Renderer::new(&reseeded, 2).expect("renderer");
+    assert_ne!(d.render(T0_NS).1.data, fa.1.data);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let scenario = booth(2);
+    assert!(matches!(
+        Renderer::new(&scenario, 2),
+        Err(SimError::CameraIndex { index: 2, count: 2 })
+    ));
+    let mut s = booth(1);
+    s.cameras[0].intrinsics.fx = 0.0;
+    assert!(matches!(
+        Renderer::new(&s, 0),
+        Err(SimError::Intrinsics { .. })
+    ));
+    let mut s = booth(1);
+    s.markers[0].radius_m = -1.0;
+    assert!(matches!(Renderer::new(&s, 0), Err(SimError::Marker { .. })));
+}
+
+#[test]
+fn ground_truth_names_markers_and_pose() {
+    let scenario = booth(3);
+    let r = Renderer::new(&scenario, 0).expect("renderer");
+    let truth = r.ground_truth(T0_NS);
+    assert_eq!(truth.t_true_ns, T0_NS);
+    assert_eq!(truth.markers.len(), 1);
+    assert_eq!(truth.markers[0].0, "blue");
+    assert_eq!(truth.markers[0].1, scenario.motion.position_at(T0_NS));
+    assert_eq!(
+        truth.booth_from_camera,
+        scenario.cameras[0].booth_from_camera
+    );
+}
+
+/// Prints the per-frame render time; meaningful in a release build
+/// (`cargo test --release -p boothcap-sim render_timing -- --nocapture`).
+#[test]
+fn render_timing() {
+    let scenario = booth(3);
+    let mut r = Renderer::new(&scenario, 0).expect("renderer");
+    let mut colour = ColorImage::new(640, 480);
+    let mut depth = DepthImage::new(640, 480, 0.001);
+    let frames = 60;
+    let start = std::time::Instant::now();
+    for k in 0..frames {
+        r.render_into(T0_NS + k * FRAME_NS, &mut colour, &mut depth);
+    }
+    let into_ms = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    let start = std::time::Instant::now();
+    for k in 0..frames {
+        std::hint::black_box(r.render(T0_NS + k * FRAME_NS));
+    }
+    let alloc_ms = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    let mut quiet = Renderer::new(&quiet_booth(), 0).expect("renderer");
+    let start = std::time::Instant::now();
+    for k in 0..frames {
+        quiet.render_into(T0_NS + k * FRAME_NS, &mut colour, &mut depth);
+    }
+    let quiet_ms = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    println!(
+        "640x480 frame: render_into {into_ms:.2} ms, render {alloc_ms:.2} ms, without noise {quiet_ms:.2} ms; spec {:?}",
+        scenario.markers[0].spec
+    );
+}
