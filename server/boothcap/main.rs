@@ -1,1 +1,63 @@
-fn main() {}
+//! The `boothcap` command: parses the CLI (every flag also from the environment), sets up
+//! logging and the shutdown signal, and hands over to the library of each subcommand.
+
+mod cmd_aggregator;
+mod cmd_demo;
+mod cmd_node;
+mod shutdown;
+
+use clap::{Parser, Subcommand};
+
+/// Open motion capture from cheap RGB-D cameras, for teaching paint robots by demonstration.
+#[derive(Debug, Parser)]
+#[command(name = "boothcap", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the aggregator and a simulated booth with camera nodes in one process.
+    Demo(cmd_demo::Args),
+    /// Run the aggregator: ingest, fusion, sessions, REST, dashboard.
+    Aggregator(cmd_aggregator::Args),
+    /// Run a capture node that streams one camera's markers to an aggregator.
+    Node(cmd_node::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("BOOTHCAP_LOG").unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("info,sqlx=warn,tower_http=warn")
+            }),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async move {
+        match cli.command {
+            Command::Demo(args) => cmd_demo::run(args).await,
+            Command::Aggregator(args) => cmd_aggregator::run(args).await,
+            Command::Node(args) => cmd_node::run(args).await,
+        }
+    });
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

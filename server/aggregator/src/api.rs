@@ -55,7 +55,11 @@ impl IntoResponse for ApiError {
         if self.status.is_server_error() {
             tracing::error!("{}", self.message);
         }
-        (self.status, Json(serde_json::json!({"error": self.message}))).into_response()
+        (
+            self.status,
+            Json(serde_json::json!({"error": self.message})),
+        )
+            .into_response()
     }
 }
 
@@ -100,12 +104,18 @@ pub fn router(state: AppState) -> Router {
         .route("/api/nodes", get(nodes))
         .route("/api/nodes/{name}/preview.jpg", get(preview))
         .route("/api/sessions", get(list_sessions).post(start_session))
-        .route("/api/sessions/{id}", get(get_session).delete(delete_session))
+        .route(
+            "/api/sessions/{id}",
+            get(get_session).delete(delete_session),
+        )
         .route("/api/sessions/{id}/stop", post(stop_session))
         .route("/api/sessions/{id}/path.csv", get(path_csv))
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
-        .route_layer(middleware::from_fn_with_state(state.clone(), auth::require_token));
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            auth::require_token,
+        ));
     Router::new()
         .route("/healthz", get(healthz))
         .route("/api/login", post(auth::login))
@@ -122,11 +132,7 @@ async fn healthz() -> Json<serde_json::Value> {
 }
 
 async fn nodes(State(state): State<AppState>) -> Json<Vec<crate::registry::NodeView>> {
-    Json(
-        state
-            .registry
-            .views(now_ns(), |n| state.booth_from_camera(&n.name)),
-    )
+    Json(state.registry.views(now_ns(), |n| state.pose_of(n)))
 }
 
 async fn preview(
@@ -204,19 +210,19 @@ async fn start_session(
 fn calibration_json(state: &AppState) -> String {
     let poses: serde_json::Map<String, serde_json::Value> = state
         .registry
-        .views(now_ns(), |n| state.booth_from_camera(&n.name))
+        .views(now_ns(), |n| state.pose_of(n))
         .into_iter()
-        .filter_map(|n| {
-            n.booth_from_camera
-                .map(|m| (n.name, serde_json::json!(m)))
-        })
+        .filter_map(|n| n.booth_from_camera.map(|m| (n.name, serde_json::json!(m))))
         .collect();
     serde_json::json!({"cameras": poses}).to_string()
 }
 
 /// Stops the recording (`id` must match when given): drains fusion up to the stop time, waits for
 /// storage to commit, then marks the session stopped. Returns the stopped session, if any.
-pub async fn stop_recording(state: &AppState, id: Option<i64>) -> Result<Option<Session>, ApiError> {
+pub async fn stop_recording(
+    state: &AppState,
+    id: Option<i64>,
+) -> Result<Option<Session>, ApiError> {
     let _guard = state.session_lock.lock().await;
     let Some(rec) = *state.recording.borrow() else {
         return Ok(None);
@@ -289,7 +295,9 @@ async fn delete_session(
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
     if session.status == "recording" {
-        return Err(ApiError::conflict(format!("session {id} is recording; stop it first")));
+        return Err(ApiError::conflict(format!(
+            "session {id} is recording; stop it first"
+        )));
     }
     state.storage.delete_session(id).await?;
     Ok(StatusCode::NO_CONTENT)

@@ -76,15 +76,22 @@ async fn serve(state: AppState, mut socket: WebSocket) {
             return close(&mut socket, c).await;
         }
         Err(_) => {
-            return close(&mut socket, Close::new(CLOSE_POLICY, "no hello within 10 s")).await;
+            return close(
+                &mut socket,
+                Close::new(CLOSE_POLICY, "no hello within 10 s"),
+            )
+            .await;
         }
     };
     let node: Arc<str> = hello.node.as_str().into();
     let hint = hello.booth_from_camera.as_ref().and_then(from_row_major);
-    let (conn_id, cancel) =
-        state
-            .registry
-            .connect(&node, hello.camera.clone(), hello.markers.clone(), hint, now_ns());
+    let (conn_id, cancel) = state.registry.connect(
+        &node,
+        hello.camera.clone(),
+        hello.markers.clone(),
+        hint,
+        now_ns(),
+    );
     tracing::info!("node {node} connected ({})", hello.camera.model);
     let mut conn = Connection::new(state.clone(), node.clone(), conn_id).await;
     let welcome = Control::Welcome(Welcome {
@@ -114,7 +121,10 @@ async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
     let text = match socket.recv().await {
         Some(Ok(Message::Text(t))) => t,
         Some(Ok(Message::Binary(_))) => {
-            return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first, got binary data"));
+            return Err(Close::new(
+                CLOSE_PROTOCOL,
+                "expected a hello message first, got binary data",
+            ));
         }
         _ => return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first")),
     };
@@ -128,10 +138,16 @@ async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
     let c = &hello.camera;
     let finite_positive = |v: f64| v.is_finite() && v > 0.0;
     if c.width == 0 || c.height == 0 || c.width > 8192 || c.height > 8192 {
-        return Err(Close::new(CLOSE_INVALID, "camera width and height must be 1 to 8192"));
+        return Err(Close::new(
+            CLOSE_INVALID,
+            "camera width and height must be 1 to 8192",
+        ));
     }
     if !(finite_positive(c.fx) && finite_positive(c.fy) && c.cx.is_finite() && c.cy.is_finite()) {
-        return Err(Close::new(CLOSE_INVALID, "camera intrinsics must be finite, fx and fy positive"));
+        return Err(Close::new(
+            CLOSE_INVALID,
+            "camera intrinsics must be finite, fx and fy positive",
+        ));
     }
     if hello.markers.len() > 64 {
         return Err(Close::new(CLOSE_INVALID, "at most 64 markers per node"));
@@ -141,7 +157,10 @@ async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
     }
     if let Some(m) = &hello.booth_from_camera {
         if from_row_major(m).is_none() {
-            return Err(Close::new(CLOSE_INVALID, "booth_from_camera is not a rigid 4x4 transform"));
+            return Err(Close::new(
+                CLOSE_INVALID,
+                "booth_from_camera is not a rigid 4x4 transform",
+            ));
         }
     }
     Ok(hello)
@@ -295,9 +314,15 @@ impl Connection {
                 t_agg_ns,
                 t_node_ns,
             } => {
-                let Some(pos) = self.pings.iter().position(|(i, t)| *i == id && *t == t_agg_ns)
+                let Some(pos) = self
+                    .pings
+                    .iter()
+                    .position(|(i, t)| *i == id && *t == t_agg_ns)
                 else {
-                    return Err(Close::new(CLOSE_INVALID, format!("pong {id} answers no ping")));
+                    return Err(Close::new(
+                        CLOSE_INVALID,
+                        format!("pong {id} answers no ping"),
+                    ));
                 };
                 self.pings.remove(pos);
                 self.clock.observe(t_agg_ns, t_node_ns, now_ns());
@@ -318,7 +343,10 @@ impl Connection {
             Control::Hello(_) => Err(Close::new(CLOSE_PROTOCOL, "hello sent twice")),
             other => Err(Close::new(
                 CLOSE_PROTOCOL,
-                format!("unexpected control message from a node: {}", other.to_json()),
+                format!(
+                    "unexpected control message from a node: {}",
+                    other.to_json()
+                ),
             )),
         }
     }
@@ -335,7 +363,10 @@ impl Connection {
                     return;
                 }
                 self.accepted_seq = Some(seq);
-                let t_ns = self.clock.to_aggregator_ns(batch.t_capture_ns).unwrap_or(now);
+                let t_ns = self
+                    .clock
+                    .to_aggregator_ns(batch.t_capture_ns)
+                    .unwrap_or(now);
                 let saw_marker = batch.markers.iter().any(|m| m.has_position());
                 state
                     .registry

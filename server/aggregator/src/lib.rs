@@ -132,6 +132,16 @@ impl AppState {
         from_calibration.or_else(|| self.registry.hint(node))
     }
 
+    /// The pose used for a registry entry (for use inside registry callbacks, which hold its lock).
+    pub fn pose_of(&self, entry: &registry::NodeEntry) -> Option<Isometry3<f64>> {
+        self.calibration
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&entry.name)
+            .copied()
+            .or(entry.booth_from_camera_hint)
+    }
+
     /// Installs `booth_from_camera` poses (e.g. from a simulator that knows them).
     pub fn set_calibration(&self, poses: BTreeMap<String, Isometry3<f64>>) {
         *self.calibration.write().unwrap_or_else(|e| e.into_inner()) = poses;
@@ -170,7 +180,10 @@ pub struct Tasks {
 }
 
 /// Opens storage, recovers interrupted sessions and starts the background tasks.
-pub async fn start(config: Config, shutdown: CancellationToken) -> Result<(AppState, Tasks), AggregatorError> {
+pub async fn start(
+    config: Config,
+    shutdown: CancellationToken,
+) -> Result<(AppState, Tasks), AggregatorError> {
     let calibration = match &config.calibration_file {
         Some(path) => load_calibration(path)?,
         None => BTreeMap::new(),
@@ -252,7 +265,12 @@ pub async fn close(state: AppState, tasks: Tasks) {
     tasks.ticker.abort();
     tasks.fusion.abort();
     let (done, wait) = tokio::sync::oneshot::channel();
-    if state.writer.send(storage::WriteOp::Flush(done)).await.is_ok() {
+    if state
+        .writer
+        .send(storage::WriteOp::Flush(done))
+        .await
+        .is_ok()
+    {
         let _ = wait.await;
     }
     drop(state);

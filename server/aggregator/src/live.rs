@@ -59,9 +59,7 @@ impl LiveHub {
 
 /// The `{"type":"nodes"}` event.
 pub fn nodes_json(state: &AppState) -> String {
-    let nodes = state
-        .registry
-        .views(now_ns(), |n| state.booth_from_camera(&n.name));
+    let nodes = state.registry.views(now_ns(), |n| state.pose_of(n));
     serde_json::json!({"type": "nodes", "nodes": nodes}).to_string()
 }
 
@@ -96,8 +94,13 @@ pub async fn handler(State(state): State<AppState>, ws: WebSocketUpgrade) -> Res
 async fn serve(state: AppState, mut socket: WebSocket) {
     let mut events = state.live.events.subscribe();
     let mut media = state.live.media.subscribe();
-    let hello = serde_json::json!({"type": "hello", "protocol": boothcap_protocol::protocol_version()});
-    let first = [hello.to_string(), nodes_json(&state), session_json(&state).await];
+    let hello =
+        serde_json::json!({"type": "hello", "protocol": boothcap_protocol::protocol_version()});
+    let first = [
+        hello.to_string(),
+        nodes_json(&state),
+        session_json(&state).await,
+    ];
     for text in first {
         if socket.send(Message::Text(text.into())).await.is_err() {
             return;

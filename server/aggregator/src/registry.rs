@@ -124,7 +124,12 @@ impl Registry {
     }
 
     /// Runs `f` on the node's entry if `conn_id` is still its current connection.
-    pub fn with<R>(&self, name: &str, conn_id: u64, f: impl FnOnce(&mut NodeEntry) -> R) -> Option<R> {
+    pub fn with<R>(
+        &self,
+        name: &str,
+        conn_id: u64,
+        f: impl FnOnce(&mut NodeEntry) -> R,
+    ) -> Option<R> {
         let mut nodes = self.lock();
         let n = nodes.get_mut(name)?;
         (n.conn_id == conn_id).then(|| f(n))
@@ -169,7 +174,11 @@ impl Registry {
     }
 
     /// Snapshot of every node for the API; `pose` gives the pose in use for a node.
-    pub fn views(&self, now_ns: i64, pose: impl Fn(&NodeEntry) -> Option<Isometry3<f64>>) -> Vec<NodeView> {
+    pub fn views(
+        &self,
+        now_ns: i64,
+        pose: impl Fn(&NodeEntry) -> Option<Isometry3<f64>>,
+    ) -> Vec<NodeView> {
         self.lock()
             .values()
             .map(|n| {
@@ -178,7 +187,8 @@ impl Registry {
                     .iter()
                     .filter(|t| now_ns - **t <= FPS_WINDOW_NS)
                     .count();
-                let span_ns = FPS_WINDOW_NS.min(now_ns - n.arrivals_ns.front().copied().unwrap_or(now_ns));
+                let span_ns =
+                    FPS_WINDOW_NS.min(now_ns - n.arrivals_ns.front().copied().unwrap_or(now_ns));
                 let fps = if n.connected && in_window > 1 && span_ns > 0 {
                     // Frames per second over the window, counting intervals between arrivals.
                     (in_window - 1) as f64 / (span_ns as f64 * 1e-9)
@@ -195,7 +205,8 @@ impl Registry {
                     drops: n.drops,
                     frames: n.frames,
                     tracking: n.connected
-                        && n.last_marker_ns.is_some_and(|t| now_ns - t <= TRACKING_TIMEOUT_NS),
+                        && n.last_marker_ns
+                            .is_some_and(|t| now_ns - t <= TRACKING_TIMEOUT_NS),
                     camera: n.camera.clone(),
                     markers: n.markers.clone(),
                     booth_from_camera: pose(n).map(|p| to_row_major(&p)),

@@ -287,11 +287,12 @@ impl Storage {
 
     /// Sequence numbers of the frames a node delivered during a session, ascending.
     pub async fn frame_seqs(&self, session_id: i64, node: &str) -> Result<Vec<u64>, StorageError> {
-        let rows = sqlx::query("SELECT seq FROM frames WHERE session_id = ? AND node = ? ORDER BY seq")
-            .bind(session_id)
-            .bind(node)
-            .fetch_all(&self.pool)
-            .await?;
+        let rows =
+            sqlx::query("SELECT seq FROM frames WHERE session_id = ? AND node = ? ORDER BY seq")
+                .bind(session_id)
+                .bind(node)
+                .fetch_all(&self.pool)
+                .await?;
         rows.iter()
             .map(|r| r.try_get::<i64, _>("seq").map(|s| s as u64))
             .collect::<Result<_, _>>()
@@ -311,7 +312,10 @@ impl Storage {
     }
 
     /// Starts the batching writer; it ends when every sender is dropped, after a last commit.
-    pub fn spawn_writer(&self, capacity: usize) -> (mpsc::Sender<WriteOp>, tokio::task::JoinHandle<()>) {
+    pub fn spawn_writer(
+        &self,
+        capacity: usize,
+    ) -> (mpsc::Sender<WriteOp>, tokio::task::JoinHandle<()>) {
         let (tx, rx) = mpsc::channel(capacity);
         let pool = self.pool.clone();
         let handle = tokio::spawn(writer(pool, rx));
@@ -350,7 +354,10 @@ async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
             Err(e) => {
                 // Nothing is acknowledged until it is committed, so the nodes keep their backlog
                 // while this retries; a full disk or a locked file shows here.
-                tracing::error!("storage commit of {} ops failed, retrying: {e}", batch.len());
+                tracing::error!(
+                    "storage commit of {} ops failed, retrying: {e}",
+                    batch.len()
+                );
                 tokio::time::sleep(delay).await;
                 delay = (delay * 2).min(Duration::from_secs(5));
             }

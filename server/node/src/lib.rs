@@ -1,1 +1,155 @@
-//! boothcap-node.
+//! The boothcap capture node: a frame source, the tracker pipeline and the uplink to the
+//! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
+
+pub mod capture;
+pub mod source;
+pub mod uplink;
+
+use std::sync::Arc;
+
+use boothcap_geometry::math::to_row_major;
+use boothcap_protocol::{CameraInfo, Hello, check_name, protocol_version};
+use boothcap_vision::MarkerSpec;
+use thiserror::Error;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+pub use capture::{Capture, CaptureConfig};
+pub use source::{FrameSource, SourceError, SourceInfo};
+pub use uplink::{UplinkConfig, UplinkStats};
+
+/// Why a node could not start.
+#[derive(Debug, Error)]
+pub enum NodeError {
+    #[error("{0}")]
+    Source(#[from] SourceError),
+    #[error("invalid node name: {0}")]
+    Name(String),
+    #[error("no markers to track: pass --marker or use a source that suggests them")]
+    NoMarkers,
+}
+
+/// Everything a node is configured with.
+#[derive(Clone, Debug)]
+pub struct NodeOptions {
+    pub name: String,
+    pub aggregator_url: String,
+    pub token: Option<String>,
+    /// `sim`, `sim:K`, later `replay:PATH`, `pipe:CMD`, `kinect`.
+    pub source: String,
+    /// Cameras of the simulated booth for `sim:K` sources.
+    pub sim_cameras: usize,
+    /// Markers to track; empty means the source's suggestion.
+    pub markers: Vec<MarkerSpec>,
+    pub capture: CaptureConfig,
+    pub max_backlog: usize,
+}
+
+impl NodeOptions {
+    pub fn new(name: &str, aggregator_url: &str, source: &str) -> Self {
+        Self {
+            name: name.to_owned(),
+            aggregator_url: aggregator_url.to_owned(),
+            token: None,
+            source: source.to_owned(),
+            sim_cameras: 3,
+            markers: Vec::new(),
+            capture: CaptureConfig::default(),
+            // Ten minutes of 30 fps frames.
+            max_backlog: 18_000,
+        }
+    }
+}
+
+/// A running node's observable state.
+#[derive(Debug, Clone)]
+pub struct NodeHandle {
+    pub stats: watch::Receiver<UplinkStats>,
+}
+
+/// Opens the source and runs capture and uplink until `shutdown` (or a finite source ends).
+pub async fn run(options: NodeOptions, shutdown: CancellationToken) -> Result<(), NodeError> {
+    let source = source::open(&options.source, options.sim_cameras)?;
+    run_with_source(options, source, shutdown, None).await
+}
+
+/// Like [`run`] with a source opened by the caller; `stats` receives the uplink's counters.
+pub async fn run_with_source(
+    options: NodeOptions,
+    mut source: Box<dyn FrameSource>,
+    shutdown: CancellationToken,
+    stats: Option<watch::Sender<UplinkStats>>,
+) -> Result<(), NodeError> {
+    check_name("node name", &options.name).map_err(NodeError::Name)?;
+    let info = source.info();
+    let markers = if options.markers.is_empty() {
+        info.markers.clone()
+    } else {
+        options.markers.clone()
+    };
+    if markers.is_empty() {
+        return Err(NodeError::NoMarkers);
+    }
+    // Sequence numbers start at the node's start time in µs, so they keep increasing across
+    // restarts of the node and the aggregator's duplicate check stays sound.
+    let first_seq = (source::system_now_ns() / 1_000).max(1) as u64;
+    let mut capture = Capture::new(markers, info.intrinsics, options.capture.clone(), first_seq);
+    let hello = Hello {
+        protocol: protocol_version(),
+        node: options.name.clone(),
+        camera: CameraInfo {
+            model: info.model.clone(),
+            width: info.intrinsics.width,
+            height: info.intrinsics.height,
+            fx: info.intrinsics.fx,
+            fy: info.intrinsics.fy,
+            cx: info.intrinsics.cx,
+            cy: info.intrinsics.cy,
+            depth_registered: info.depth_registered,
+        },
+        markers: capture.marker_names(),
+        booth_from_camera: info.booth_from_camera.as_ref().map(to_row_major),
+    };
+    let (tx, rx) = mpsc::channel(256);
+    let clock_source = source::system_now_ns;
+    let offset_ns = source.now_ns() - clock_source();
+    let clock: uplink::Clock = Arc::new(move || source::system_now_ns() + offset_ns);
+    let stop = shutdown.clone();
+    let name = options.name.clone();
+    let capture_thread = std::thread::Builder::new()
+        .name(format!("capture-{name}"))
+        .spawn(move || {
+            while !stop.is_cancelled() {
+                match source.next_frame() {
+                    Ok(Some(frame)) => {
+                        for data in capture.process(&frame) {
+                            if tx.blocking_send(data).is_err() {
+                                return;
+                            }
+                        }
+                    }
+                    Ok(None) => return,
+                    Err(e) => {
+                        tracing::error!("node {name}: source failed: {e}");
+                        return;
+                    }
+                }
+            }
+        })
+        .map_err(|e| {
+            NodeError::Source(SourceError::Spec {
+                spec: options.source.clone(),
+                why: format!("cannot start the capture thread: {e}"),
+            })
+        })?;
+    let stats = stats.unwrap_or_else(|| watch::channel(UplinkStats::default()).0);
+    let config = UplinkConfig {
+        url: options.aggregator_url.clone(),
+        token: options.token.clone(),
+        max_backlog: options.max_backlog,
+    };
+    uplink::run(config, hello, clock, rx, shutdown.clone(), stats).await;
+    shutdown.cancel();
+    let _ = tokio::task::spawn_blocking(move || capture_thread.join()).await;
+    Ok(())
+}

@@ -1,0 +1,258 @@
+//! The uplink: a WebSocket client to the aggregator that reconnects with backoff, answers clock
+//! pings, and keeps every marker batch in a bounded backlog until the aggregator acknowledges it,
+//! resending the backlog after each reconnect. Clouds and previews are best effort.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use boothcap_protocol::{Control, Data, Hello};
+use futures_util::{SinkExt, StreamExt};
+use tokio::sync::mpsc;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::http::HeaderValue;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio_util::sync::CancellationToken;
+
+/// Uplink settings.
+#[derive(Clone, Debug)]
+pub struct UplinkConfig {
+    /// `ws://HOST:PORT` (the `/ws/ingest` path is added when missing).
+    pub url: String,
+    pub token: Option<String>,
+    /// Most unacknowledged marker batches kept; past it the oldest are dropped (and counted).
+    pub max_backlog: usize,
+}
+
+/// Counters of the uplink, for tests and logs.
+#[derive(Clone, Debug, Default)]
+pub struct UplinkStats {
+    pub connects: u64,
+    pub resent: u64,
+    pub backlog_dropped: u64,
+    pub acked_seq: Option<u64>,
+}
+
+/// The node's clock, shared with the capture side.
+pub type Clock = std::sync::Arc<dyn Fn() -> i64 + Send + Sync>;
+
+fn ingest_url(url: &str) -> String {
+    let trimmed = url.trim_end_matches('/');
+    if trimmed.ends_with("/ws/ingest") {
+        trimmed.to_owned()
+    } else {
+        format!("{trimmed}/ws/ingest")
+    }
+}
+
+enum Ended {
+    Shutdown,
+    /// The connection dropped or was closed; reconnect.
+    Lost(String),
+}
+
+/// Runs until `shutdown` or until `rx` closes and the backlog is acknowledged (or 5 s pass).
+pub async fn run(
+    config: UplinkConfig,
+    hello: Hello,
+    clock: Clock,
+    mut rx: mpsc::Receiver<Data>,
+    shutdown: CancellationToken,
+    stats: tokio::sync::watch::Sender<UplinkStats>,
+) {
+    let mut backlog: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+    let mut backoff = Duration::from_millis(200);
+    let mut input_done = false;
+    loop {
+        if shutdown.is_cancelled() {
+            return;
+        }
+        match session(
+            &config,
+            &hello,
+            &clock,
+            &mut rx,
+            &mut backlog,
+            &mut input_done,
+            &shutdown,
+            &stats,
+        )
+        .await
+        {
+            Ok(Ended::Shutdown) => return,
+            Ok(Ended::Lost(why)) => {
+                tracing::warn!("node {}: connection lost: {why}", hello.node);
+                backoff = Duration::from_millis(200);
+            }
+            Err(why) => tracing::warn!(
+                "node {}: cannot connect to {}: {why}",
+                hello.node,
+                config.url
+            ),
+        }
+        if input_done && backlog.is_empty() {
+            return;
+        }
+        // While waiting, keep taking frames so capture never blocks, holding marker batches.
+        let wait = tokio::time::sleep(backoff);
+        tokio::pin!(wait);
+        loop {
+            tokio::select! {
+                _ = &mut wait => break,
+                _ = shutdown.cancelled() => return,
+                data = rx.recv(), if !input_done => match data {
+                    Some(d) => {
+                        hold(&mut backlog, d, config.max_backlog, &stats);
+                    }
+                    None => input_done = true,
+                },
+            }
+        }
+        backoff = (backoff * 2).min(Duration::from_secs(5));
+    }
+}
+
+fn hold(
+    backlog: &mut VecDeque<(u64, Vec<u8>)>,
+    data: Data,
+    max: usize,
+    stats: &tokio::sync::watch::Sender<UplinkStats>,
+) -> Vec<u8> {
+    let bytes = data.encode();
+    if let Data::Markers(b) = &data {
+        backlog.push_back((b.seq, bytes.clone()));
+        while backlog.len() > max {
+            backlog.pop_front();
+            stats.send_modify(|s| s.backlog_dropped += 1);
+        }
+    }
+    bytes
+}
+
+fn prune(backlog: &mut VecDeque<(u64, Vec<u8>)>, acked: u64) {
+    while backlog.front().is_some_and(|(s, _)| *s <= acked) {
+        backlog.pop_front();
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn session(
+    config: &UplinkConfig,
+    hello: &Hello,
+    clock: &Clock,
+    rx: &mut mpsc::Receiver<Data>,
+    backlog: &mut VecDeque<(u64, Vec<u8>)>,
+    input_done: &mut bool,
+    shutdown: &CancellationToken,
+    stats: &tokio::sync::watch::Sender<UplinkStats>,
+) -> Result<Ended, String> {
+    let mut request = ingest_url(&config.url)
+        .into_client_request()
+        .map_err(|e| format!("bad aggregator URL {:?}: {e}", config.url))?;
+    if let Some(token) = &config.token {
+        let value = HeaderValue::from_str(&format!("Bearer {token}"))
+            .map_err(|_| "the token holds characters not allowed in a header".to_owned())?;
+        request.headers_mut().insert("authorization", value);
+    }
+    let ws_config =
+        WebSocketConfig::default().max_message_size(Some(boothcap_protocol::MAX_MESSAGE_BYTES));
+    let connect = tokio_tungstenite::connect_async_with_config(request, Some(ws_config), true);
+    let (mut ws, _) = tokio::time::timeout(Duration::from_secs(5), connect)
+        .await
+        .map_err(|_| "timed out".to_owned())?
+        .map_err(|e| e.to_string())?;
+    ws.send(Message::text(Control::Hello(hello.clone()).to_json()))
+        .await
+        .map_err(|e| e.to_string())?;
+    // The welcome says what is already durable, so only the rest is resent.
+    let welcome = tokio::time::timeout(Duration::from_secs(5), ws.next())
+        .await
+        .map_err(|_| "no welcome within 5 s".to_owned())?;
+    match welcome {
+        Some(Ok(Message::Text(t))) => match Control::from_json(&t) {
+            Ok(Control::Welcome(w)) => {
+                if let Some(d) = w.durable_seq {
+                    prune(backlog, d);
+                }
+            }
+            other => return Err(format!("expected a welcome, got {other:?}")),
+        },
+        Some(Ok(Message::Close(frame))) => {
+            return Err(format!(
+                "refused: {}",
+                frame.map(|f| f.reason.to_string()).unwrap_or_default()
+            ));
+        }
+        other => return Err(format!("expected a welcome, got {other:?}")),
+    }
+    stats.send_modify(|s| s.connects += 1);
+    tracing::info!(
+        "node {}: connected, resending {} batches",
+        hello.node,
+        backlog.len()
+    );
+    let mut resent = 0u64;
+    for (_, bytes) in backlog.iter() {
+        ws.send(Message::binary(bytes.clone()))
+            .await
+            .map_err(|e| e.to_string())?;
+        resent += 1;
+    }
+    stats.send_modify(|s| s.resent += resent);
+    let mut drain_deadline: Option<tokio::time::Instant> = None;
+    loop {
+        if *input_done && backlog.is_empty() {
+            let _ = ws.close(None).await;
+            return Ok(Ended::Shutdown);
+        }
+        if *input_done && drain_deadline.is_none() {
+            drain_deadline = Some(tokio::time::Instant::now() + Duration::from_secs(5));
+        }
+        let deadline = drain_deadline
+            .unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_secs(3600));
+        tokio::select! {
+            _ = shutdown.cancelled() => {
+                let _ = ws.close(None).await;
+                return Ok(Ended::Shutdown);
+            }
+            _ = tokio::time::sleep_until(deadline) => {
+                let _ = ws.close(None).await;
+                return Ok(Ended::Shutdown);
+            }
+            data = rx.recv(), if !*input_done => match data {
+                Some(d) => {
+                    let bytes = hold(backlog, d, config.max_backlog, stats);
+                    ws.send(Message::binary(bytes)).await.map_err(|e| e.to_string())?;
+                }
+                None => *input_done = true,
+            },
+            incoming = ws.next() => match incoming {
+                Some(Ok(Message::Text(t))) => match Control::from_json(&t) {
+                    Ok(Control::Ping { id, t_agg_ns }) => {
+                        let pong = Control::Pong { id, t_agg_ns, t_node_ns: clock() };
+                        ws.send(Message::text(pong.to_json())).await.map_err(|e| e.to_string())?;
+                    }
+                    Ok(Control::Ack { seq }) => {
+                        prune(backlog, seq);
+                        stats.send_modify(|s| s.acked_seq = Some(seq));
+                    }
+                    Ok(Control::Config(_)) => {
+                        tracing::info!("node {}: config from the aggregator (applied in a later version)", hello.node);
+                    }
+                    Ok(Control::Error { reason }) => tracing::warn!("aggregator says: {reason}"),
+                    Ok(other) => tracing::debug!("ignoring {other:?}"),
+                    Err(e) => tracing::warn!("node {}: {e}", hello.node),
+                },
+                Some(Ok(Message::Close(frame))) => {
+                    return Ok(Ended::Lost(format!(
+                        "closed by the aggregator: {}",
+                        frame.map(|f| f.reason.to_string()).unwrap_or_default()
+                    )));
+                }
+                Some(Ok(_)) => {}
+                Some(Err(e)) => return Ok(Ended::Lost(e.to_string())),
+                None => return Ok(Ended::Lost("connection closed".into())),
+            }
+        }
+    }
+}

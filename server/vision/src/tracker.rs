@@ -1,0 +1,377 @@
+//! Multi-marker tracking over frames: windowed search around the prediction with full-frame
+//! fallback, robust depth from the blob, surface-to-centre correction and a noise-model sigma.
+
+use boothcap_geometry::math::{Point3, Vector3};
+
+use crate::camera::Intrinsics;
+use crate::image::{DepthView, PixelSource, RgbView};
+use crate::marker::{Blob, MarkerLut, MarkerSpec, detect_view, mask_view};
+
+/// Bits of [`Observation::flags`] saying how much to trust an observation.
+pub mod flags {
+    /// Found by the windowed search around the prediction (not the full-frame fallback).
+    pub const WINDOWED: u8 = 1;
+    /// The blob touches the image border, so the ball may be cut off.
+    pub const BORDER: u8 = 2;
+    /// The blob is not round: partly hidden behind something, smeared, or not the ball.
+    pub const PARTIAL: u8 = 4;
+    /// No valid depth on the ball: only (u, v) are known.
+    pub const NO_DEPTH: u8 = 8;
+}
+
+/// Blobs less round than this are flagged [`flags::PARTIAL`].
+pub const PARTIAL_ROUNDNESS: f32 = 0.75;
+
+/// One marker found in one frame.
+#[derive(Clone, Debug)]
+pub struct Observation {
+    /// Index into the tracker's specs.
+    pub marker: usize,
+    /// Sub-pixel centroid in colour pixels.
+    pub u: f64,
+    pub v: f64,
+    pub area_px: u32,
+    pub roundness: f32,
+    /// Robust depth (z) of the ball's visible surface, metres.
+    pub depth_m: Option<f64>,
+    /// The ball's centre in the (depth) camera frame, metres.
+    pub position_m: Option<Point3<f64>>,
+    /// Per-axis standard deviation of `position_m` in the camera frame, from the noise model;
+    /// zero when `position_m` is `None`.
+    pub sigma_m: Vector3<f64>,
+    /// Bits from [`flags`].
+    pub flags: u8,
+}
+
+/// Where a marker was last seen, to predict where to look next.
+#[derive(Clone, Copy, Debug)]
+struct TrackState {
+    u: f64,
+    v: f64,
+    du: f64,
+    dv: f64,
+    radius_px: f64,
+}
+
+/// Tracks a set of markers through a stream of frames from one camera whose depth is registered
+/// to colour (same viewpoint, same intrinsics up to resolution).
+pub struct Tracker {
+    specs: Vec<MarkerSpec>,
+    luts: Vec<MarkerLut>,
+    intrinsics: Intrinsics,
+    states: Vec<Option<TrackState>>,
+}
+
+impl Tracker {
+    pub fn new(specs: Vec<MarkerSpec>, intrinsics: Intrinsics) -> Self {
+        let luts = specs.iter().map(MarkerLut::new).collect();
+        let states = vec![None; specs.len()];
+        Self {
+            specs,
+            luts,
+            intrinsics,
+            states,
+        }
+    }
+
+    pub fn specs(&self) -> &[MarkerSpec] {
+        &self.specs
+    }
+
+    /// Replaces the specs; markers whose spec is unchanged at the same index keep their track.
+    pub fn set_specs(&mut self, specs: Vec<MarkerSpec>) {
+        let states = specs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                if self.specs.get(i) == Some(s) {
+                    self.states.get(i).copied().flatten()
+                } else {
+                    None
+                }
+            })
+            .collect();
+        self.luts = specs.iter().map(MarkerLut::new).collect();
+        self.specs = specs;
+        self.states = states;
+    }
+
+    pub fn intrinsics(&self) -> &Intrinsics {
+        &self.intrinsics
+    }
+
+    /// Forgets every track, so the next frame searches the full image.
+    pub fn reset(&mut self) {
+        self.states.iter_mut().for_each(|s| *s = None);
+    }
+
+    /// Finds every marker in an RGB frame; see [`Tracker::track_view`].
+    pub fn track(&mut self, color: RgbView, depth: Option<DepthView>) -> Vec<Observation> {
+        self.track_view(color, depth)
+    }
+
+    /// Finds every marker in a frame of any colour layout. Returns the markers found, in spec
+    /// order. A marker seen in the previous frame is searched for in a window around its
+    /// constant-velocity prediction first, and in the full frame if that fails.
+    pub fn track_view<P: PixelSource>(
+        &mut self,
+        color: P,
+        depth: Option<DepthView>,
+    ) -> Vec<Observation> {
+        let (cw, ch) = (color.width(), color.height());
+        if cw == 0 || ch == 0 || !color.is_consistent() {
+            return Vec::new();
+        }
+        let color_k = if (self.intrinsics.width, self.intrinsics.height) == (cw, ch) {
+            self.intrinsics
+        } else {
+            self.intrinsics.scaled(cw, ch)
+        };
+        let depth = depth.filter(|d| d.is_consistent() && d.width > 0 && d.height > 0);
+        let mut out = Vec::new();
+        for (i, lut) in self.luts.iter().enumerate() {
+            let state = self.states[i];
+            let prediction = state.map(|s| (s.u + s.du, s.v + s.dv));
+            let mut windowed = None;
+            if let (Some(s), Some((pu, pv))) = (state, prediction) {
+                let speed = s.du.hypot(s.dv);
+                let half = (3.0 * s.radius_px + 12.0 + 2.0 * speed).max(24.0);
+                let win = clamp_window(pu - half, pv - half, pu + half, pv + half, cw, ch);
+                if let Some(win) = win {
+                    windowed = detect_view(color, lut, Some(win), prediction)
+                        .filter(|b| !cut_by_window(b, win, cw, ch));
+                }
+            }
+            let found_in_window = windowed.is_some();
+            let blob = match windowed {
+                Some(b) => Some(b),
+                None => detect_view(color, lut, None, prediction),
+            };
+            let Some(blob) = blob else {
+                self.states[i] = None;
+                continue;
+            };
+            let radius_px = (f64::from(blob.area_px) / std::f64::consts::PI).sqrt();
+            self.states[i] = Some(TrackState {
+                u: blob.u,
+                v: blob.v,
+                du: state.map_or(0.0, |s| blob.u - s.u),
+                dv: state.map_or(0.0, |s| blob.v - s.v),
+                radius_px,
+            });
+            let mut obs = observe(i, &blob, &color_k, depth, self.specs[i].radius_m, (cw, ch));
+            if found_in_window {
+                obs.flags |= flags::WINDOWED;
+            }
+            out.push(obs);
+        }
+        out
+    }
+
+    /// The threshold mask of marker `marker` over the whole image, for previews; empty when the
+    /// index is out of range.
+    pub fn mask(&self, color: RgbView, marker: usize, out: &mut Vec<bool>) {
+        match self.luts.get(marker) {
+            Some(lut) => mask_view(color, lut, out),
+            None => out.clear(),
+        }
+    }
+}
+
+fn clamp_window(
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+    w: u32,
+    h: u32,
+) -> Option<(u32, u32, u32, u32)> {
+    let (wf, hf) = (f64::from(w - 1), f64::from(h - 1));
+    if !(x1 >= 0.0 && y1 >= 0.0 && x0 <= wf && y0 <= hf) {
+        return None;
+    }
+    Some((
+        x0.clamp(0.0, wf).floor() as u32,
+        y0.clamp(0.0, hf).floor() as u32,
+        x1.clamp(0.0, wf).ceil() as u32,
+        y1.clamp(0.0, hf).ceil() as u32,
+    ))
+}
+
+/// Whether the blob reaches an edge of the search window that is not the image's own edge: then
+/// part of it lies outside the window and the full-frame search must measure it.
+fn cut_by_window(b: &Blob, win: (u32, u32, u32, u32), w: u32, h: u32) -> bool {
+    (b.bbox.0 == win.0 && win.0 > 0)
+        || (b.bbox.1 == win.1 && win.1 > 0)
+        || (b.bbox.2 == win.2 && win.2 + 1 < w)
+        || (b.bbox.3 == win.3 && win.3 + 1 < h)
+}
+
+/// The ball's depth measured from the depth pixels behind its blob.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BallDepth {
+    /// Median z of the visible surface pixels used, metres.
+    pub surface_z_m: f64,
+    /// The ball's centre on the viewing ray through the centroid, metres, camera frame.
+    pub centre_m: Point3<f64>,
+    /// Depth pixels that contributed.
+    pub pixels: usize,
+}
+
+/// Measures a ball of radius `radius_m` whose blob is centred at (u, v) with radius
+/// `radius_px`, all in the depth image's pixels.
+///
+/// Only depth pixels within the central 75 % of the blob's radius are used, so edge and
+/// "flying" pixels that mix ball and background are left out. Each pixel's surface point `P`
+/// gives its own estimate of where the centre lies on the centroid's viewing ray `d` (the
+/// point at distance `radius_m` from `P`: `t = P·d + sqrt(r² − |P − (P·d)d|²)`), which is exact
+/// sphere geometry wherever on the ball the pixel is; the median of those estimates is the
+/// centre. This removes the front-surface bias (about 0.9·r) without assuming where on the
+/// ball the pixels sit.
+pub fn sample_ball(
+    depth: DepthView,
+    intrinsics: &Intrinsics,
+    u: f64,
+    v: f64,
+    radius_px: f64,
+    radius_m: f64,
+) -> Option<BallDepth> {
+    if !depth.is_consistent() || depth.width == 0 || depth.height == 0 {
+        return None;
+    }
+    let reach = (0.75 * radius_px).max(1.0);
+    let ray = intrinsics.ray(u, v);
+    let r = radius_m.max(0.0);
+    let perp_max2 = (0.8 * r).powi(2);
+    let win = clamp_window(
+        u - reach,
+        v - reach,
+        u + reach,
+        v + reach,
+        depth.width,
+        depth.height,
+    )?;
+    let mut z = Vec::new();
+    let mut t = Vec::new();
+    for y in win.1..=win.3 {
+        for x in win.0..=win.2 {
+            let (fx, fy) = (f64::from(x), f64::from(y));
+            if (fx - u).powi(2) + (fy - v).powi(2) > reach * reach {
+                continue;
+            }
+            let Some(z_m) = depth.depth_m(x, y) else {
+                continue;
+            };
+            let p = intrinsics.deproject(fx, fy, z_m).coords;
+            let along = p.dot(&ray);
+            let perp2 = (p.norm_squared() - along * along).max(0.0);
+            if perp2 > perp_max2 {
+                continue;
+            }
+            z.push(z_m);
+            t.push(along + (r * r - perp2).sqrt());
+        }
+    }
+    let surface_z_m = median(&mut z)?;
+    let t_m = median(&mut t)?;
+    Some(BallDepth {
+        surface_z_m,
+        centre_m: Point3::from(ray * t_m),
+        pixels: z.len(),
+    })
+}
+
+fn median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    let (_, &mut upper, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
+    if values.len() % 2 == 1 {
+        Some(upper)
+    } else {
+        let lower = values[..mid]
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        Some((lower + upper) / 2.0)
+    }
+}
+
+/// Kinect v2 axial noise of one depth pixel at `z_m` (Fankhauser et al. 2015, frontal
+/// incidence), metres.
+pub fn axial_sigma_m(z_m: f64) -> f64 {
+    (1.5 - 0.5 * z_m + 0.3 * z_m * z_m) * 1e-3
+}
+
+/// How much averaging `pixels` depth pixels reduces noise: neighbouring depth pixels are
+/// correlated (the sensor's own filtering), so gain grows as sqrt(n)/3, capped at 5.
+fn averaging_gain(pixels: usize) -> f64 {
+    ((pixels as f64).sqrt() / 3.0).clamp(1.0, 5.0)
+}
+
+fn observe(
+    marker: usize,
+    blob: &Blob,
+    color_k: &Intrinsics,
+    depth: Option<DepthView>,
+    radius_m: f64,
+    (cw, ch): (u32, u32),
+) -> Observation {
+    let mut flags = 0;
+    if blob.touches_border {
+        flags |= flags::BORDER;
+    }
+    if blob.roundness < PARTIAL_ROUNDNESS {
+        flags |= flags::PARTIAL;
+    }
+    let radius_px = (f64::from(blob.area_px) / std::f64::consts::PI).sqrt();
+    let measured = depth.and_then(|d| {
+        // Registered depth may come at another resolution than colour; map pixel centres.
+        let (sx, sy) = (
+            f64::from(d.width) / f64::from(cw),
+            f64::from(d.height) / f64::from(ch),
+        );
+        let depth_k = if (d.width, d.height) == (cw, ch) {
+            *color_k
+        } else {
+            color_k.scaled(d.width, d.height)
+        };
+        let (ud, vd) = ((blob.u + 0.5) * sx - 0.5, (blob.v + 0.5) * sy - 0.5);
+        sample_ball(d, &depth_k, ud, vd, radius_px * sx.min(sy), radius_m).map(|m| (m, depth_k))
+    });
+    let (depth_m, position_m, sigma_m) = match measured {
+        Some((m, k)) => {
+            let c = m.centre_m;
+            let sigma_axial = axial_sigma_m(m.surface_z_m) / averaging_gain(m.pixels);
+            // Centroid error of a blob shrinks with its size; 0.05 px is the floor the
+            // sub-pixel centroid reaches on clean discs.
+            let sigma_px = (0.5 / f64::from(blob.area_px).sqrt()).clamp(0.05, 0.5);
+            let lateral = |f: f64, coord: f64| {
+                let from_pixels = sigma_px * c.z / f;
+                let from_depth = coord / c.z * sigma_axial;
+                from_pixels.hypot(from_depth)
+            };
+            (
+                Some(m.surface_z_m),
+                Some(c),
+                Vector3::new(lateral(k.fx, c.x), lateral(k.fy, c.y), sigma_axial),
+            )
+        }
+        None => {
+            flags |= flags::NO_DEPTH;
+            (None, None, Vector3::zeros())
+        }
+    };
+    Observation {
+        marker,
+        u: blob.u,
+        v: blob.v,
+        area_px: blob.area_px,
+        roundness: blob.roundness,
+        depth_m,
+        position_m,
+        sigma_m,
+        flags,
+    }
+}

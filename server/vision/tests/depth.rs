@@ -1,0 +1,106 @@
+//! Depth and 3D on rendered balls: the centre (not the front surface) comes out unbiased, and
+//! the reported sigma follows the noise model.
+
+mod common;
+
+use boothcap_vision::tracker::axial_sigma_m;
+use boothcap_vision::{Intrinsics, Tracker, flags};
+use common::*;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// A small window of a Kinect v1 image around the optical axis keeps the tests fast while using
+/// the real focal length.
+fn camera() -> Intrinsics {
+    Intrinsics {
+        width: 160,
+        height: 120,
+        fx: 525.0,
+        fy: 525.0,
+        cx: 79.5,
+        cy: 59.5,
+    }
+}
+
+#[test]
+fn ball_centre_at_1_5_m_has_sub_millimetre_z_bias() {
+    let k = camera();
+    let radius_m = 0.02;
+    let mut rng = StdRng::seed_from_u64(11);
+    let (mut sum_dz, mut sum_surface_dz, mut sum_d3) = (0.0, 0.0, 0.0);
+    let trials = 40;
+    for t in 0..trials {
+        let centre = [
+            rng.random_range(-0.05..0.05),
+            rng.random_range(-0.03..0.03),
+            1.5 + rng.random_range(-0.01..0.01),
+        ];
+        let sigma = axial_sigma_m(centre[2]);
+        let (color, depth) = render_ball(&k, centre, radius_m, 2.5, sigma, 100 + t);
+        let mut tracker = Tracker::new(vec![blue_spec()], k);
+        let obs = tracker.track(color.view(), Some(depth.view()));
+        assert_eq!(obs.len(), 1, "trial {t}");
+        let o = &obs[0];
+        assert_eq!(o.flags & flags::NO_DEPTH, 0);
+        let p = o.position_m.expect("position");
+        sum_dz += p.z - centre[2];
+        sum_surface_dz += o.depth_m.expect("depth") - centre[2];
+        sum_d3 +=
+            ((p.x - centre[0]).powi(2) + (p.y - centre[1]).powi(2) + (p.z - centre[2]).powi(2))
+                .sqrt();
+        assert!(o.sigma_m.iter().all(|s| s.is_finite() && *s > 0.0));
+        assert!(
+            o.sigma_m.z < sigma,
+            "averaging must reduce the per-pixel sigma"
+        );
+    }
+    let n = f64::from(trials as u32);
+    let (mean_dz, mean_surface_dz, mean_d3) = (sum_dz / n, sum_surface_dz / n, sum_d3 / n);
+    println!(
+        "mean z error of the centre {:.3} mm, of the surface {:.2} mm, mean 3D error {:.3} mm",
+        mean_dz * 1e3,
+        mean_surface_dz * 1e3,
+        mean_d3 * 1e3
+    );
+    assert!(mean_dz.abs() < 0.001, "centre z bias {mean_dz}");
+    // The front surface is about 0.9 r in front of the centre: the seed's bias, now removed.
+    assert!(mean_surface_dz < -0.015, "surface {mean_surface_dz}");
+    assert!(mean_d3 < 0.002, "3D error {mean_d3}");
+}
+
+#[test]
+fn ball_without_valid_depth_has_no_position() {
+    let k = camera();
+    let (color, mut depth) = render_ball(&k, [0.0, 0.0, 1.5], 0.02, 2.5, 0.0, 1);
+    depth.data.iter_mut().for_each(|d| *d = 0);
+    let mut tracker = Tracker::new(vec![blue_spec()], k);
+    let obs = tracker.track(color.view(), Some(depth.view()));
+    assert_eq!(obs.len(), 1);
+    assert_ne!(obs[0].flags & flags::NO_DEPTH, 0);
+    assert!(obs[0].position_m.is_none() && obs[0].depth_m.is_none());
+    assert!(obs[0].sigma_m.iter().all(|s| *s == 0.0));
+}
+
+#[test]
+fn half_resolution_registered_depth_is_mapped() {
+    let k = camera();
+    let centre = [0.02, -0.01, 1.2];
+    let (color, depth) = render_ball(&k, centre, 0.02, 2.5, 0.0, 2);
+    // Bin the depth 2×2 (nearest), as a depth stream at half the colour resolution.
+    let mut half = boothcap_vision::DepthImage::new(k.width / 2, k.height / 2, 0.001);
+    for y in 0..half.height {
+        for x in 0..half.width {
+            // Take the pixel whose centre is nearest the binned pixel's centre.
+            half.data[(y * half.width + x) as usize] =
+                depth.data[((2 * y + 1) * k.width + 2 * x + 1) as usize];
+        }
+    }
+    let mut tracker = Tracker::new(vec![blue_spec()], k);
+    let obs = tracker.track(color.view(), Some(half.view()));
+    let p = obs[0].position_m.expect("position");
+    assert!((p.z - centre[2]).abs() < 0.003, "{p:?}");
+    assert!(
+        (p.x - centre[0]).abs() < 0.002 && (p.y - centre[1]).abs() < 0.002,
+        "{p:?}"
+    );
+}
