@@ -155,13 +155,15 @@ async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
     for m in &hello.markers {
         check_name("marker name", m).map_err(|e| Close::new(CLOSE_INVALID, e))?;
     }
-    if let Some(m) = &hello.booth_from_camera {
-        if from_row_major(m).is_none() {
-            return Err(Close::new(
-                CLOSE_INVALID,
-                "booth_from_camera is not a rigid 4x4 transform",
-            ));
-        }
+    if hello
+        .booth_from_camera
+        .as_ref()
+        .is_some_and(|m| from_row_major(m).is_none())
+    {
+        return Err(Close::new(
+            CLOSE_INVALID,
+            "booth_from_camera is not a rigid 4x4 transform",
+        ));
     }
     Ok(hello)
 }

@@ -116,10 +116,8 @@ impl Registry {
 
     /// Marks a connection closed, unless a newer one of the same name has taken over.
     pub fn disconnect(&self, name: &str, conn_id: u64) {
-        if let Some(n) = self.lock().get_mut(name) {
-            if n.conn_id == conn_id {
-                n.connected = false;
-            }
+        if let Some(n) = self.lock().get_mut(name).filter(|n| n.conn_id == conn_id) {
+            n.connected = false;
         }
     }
 
@@ -148,10 +146,8 @@ impl Registry {
         self.with(name, conn_id, |n| {
             n.frames += 1;
             n.last_seen_ns = now_ns;
-            if let Some(last) = n.last_seq {
-                if seq > last + 1 {
-                    n.drops += seq - last - 1;
-                }
+            if let Some(last) = n.last_seq.filter(|last| seq > last + 1) {
+                n.drops += seq - last - 1;
             }
             n.last_seq = Some(n.last_seq.map_or(seq, |l| l.max(seq)));
             n.arrivals_ns.push_back(now_ns);

@@ -321,7 +321,7 @@ mod tests {
             out.extend(f.advance(t));
         }
         let predicted = out.iter().filter(|s| s.predicted).count();
-        assert!(predicted >= 7 && predicted <= 10, "predicted {predicted}");
+        assert!((7..=10).contains(&predicted), "predicted {predicted}");
         let last = out.last().expect("samples");
         assert!(last.t_ns < 20 * 33_333_333, "track ended after max_predict");
     }

@@ -5,7 +5,9 @@ use serde::{Deserialize, Serialize};
 /// A control message; JSON with a `"type"` tag in snake case.
 ///
 /// Unknown fields are ignored, so a peer of a newer minor version can add fields.
+// Control messages are rare, so a large hello variant costs nothing worth boxing for.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Control {
     /// Node → aggregator, first message after the upgrade.

@@ -151,7 +151,7 @@ fn hello() -> Control {
 
 #[test]
 fn json_forms_snapshot() {
-    let all = vec![
+    let all = [
         hello(),
         Control::Welcome(Welcome {
             protocol: "1.0".into(),
