@@ -31,7 +31,7 @@ impl Default for FusionConfig {
     fn default() -> Self {
         Self {
             rate_hz: 30.0,
-            max_wait_ns: 80_000_000,
+            max_wait_ns: 200_000_000,
             camera_timeout_ns: 500_000_000,
             // χ²(3) at 99.9 % is 16.3.
             gate_chi2: 16.3,

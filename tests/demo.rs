@@ -1,0 +1,139 @@
+//! Black-box test of the binary: `boothcap demo` answers within 20 s, lists three connected
+//! nodes, records a session with at least 100 CSV rows in 5 s, serves the dashboard, and stops
+//! cleanly on SIGTERM.
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{PATH_HEADER, parse_csv};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_runs_end_to_end() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let port = free_port();
+    let base = format!("http://127.0.0.1:{port}");
+    let started = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args([
+            "demo",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn boothcap demo");
+
+    let c = reqwest::Client::new();
+    let mut healthy = false;
+    while started.elapsed() < Duration::from_secs(20) {
+        if let Ok(r) = c.get(format!("{base}/healthz")).send().await {
+            let body: serde_json::Value = r.json().await.expect("json");
+            assert_eq!(body["status"], "ok");
+            healthy = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(healthy, "healthz within 20 s");
+
+    // Three nodes connected (allow them a few seconds to come up and report a frame rate).
+    let mut nodes = serde_json::Value::Null;
+    for _ in 0..100 {
+        nodes = c
+            .get(format!("{base}/api/nodes"))
+            .send()
+            .await
+            .expect("nodes")
+            .json()
+            .await
+            .expect("json");
+        let connected = nodes
+            .as_array()
+            .expect("array")
+            .iter()
+            .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
+            .count();
+        if connected == 3 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let names: Vec<&str> = nodes
+        .as_array()
+        .expect("array")
+        .iter()
+        .filter_map(|n| n["name"].as_str())
+        .collect();
+    assert_eq!(names, ["cam1", "cam2", "cam3"], "{nodes}");
+
+    let session: serde_json::Value = c
+        .post(format!("{base}/api/sessions"))
+        .json(&serde_json::json!({"name": "demo check"}))
+        .send()
+        .await
+        .expect("start")
+        .json()
+        .await
+        .expect("json");
+    let id = session["id"].as_i64().expect("id");
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let stop = c
+        .post(format!("{base}/api/sessions/{id}/stop"))
+        .send()
+        .await
+        .expect("stop");
+    assert_eq!(stop.status().as_u16(), 200);
+    let csv = c
+        .get(format!("{base}/api/sessions/{id}/path.csv"))
+        .send()
+        .await
+        .expect("csv")
+        .text()
+        .await
+        .expect("text");
+    let (header, rows) = parse_csv(&csv);
+    assert_eq!(header.join(","), PATH_HEADER);
+    assert!(rows.len() >= 100, "{} rows", rows.len());
+
+    let page = c.get(format!("{base}/")).send().await.expect("page");
+    assert_eq!(page.status().as_u16(), 200);
+    assert!(page.text().await.expect("html").contains("boothcap"));
+
+    // SIGTERM: a clean exit within 5 s.
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(exit) = child.try_wait().expect("wait") {
+            assert!(exit.success(), "demo exited with {exit}");
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "demo did not stop within 5 s of SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().expect("stdout"), &mut out)
+        .expect("read");
+    assert!(
+        out.contains(&format!("http://127.0.0.1:{port}/")),
+        "prints the dashboard URL: {out}"
+    );
+}

@@ -1,0 +1,135 @@
+//! End to end: simulated nodes over real WebSockets into a real aggregator on 127.0.0.1:0 with a
+//! real SQLite file; a recording fetched as CSV over HTTP and checked against the simulator's
+//! ground truth; the aggregator restarted on the same data dir keeps the session.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{Aggregator, PATH_HEADER, json, parse_csv, start_node, wait_nodes};
+use tokio_util::sync::CancellationToken;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_nodes_record_a_path_that_matches_ground_truth_and_survives_restart() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data_dir = dir.path().join("fresh/data");
+    let agg = Aggregator::start(&data_dir, None).await;
+    assert!(
+        data_dir.join("boothcap.sqlite").exists(),
+        "data dir created"
+    );
+
+    let nodes_stop = CancellationToken::new();
+    let n1 = start_node("cam1", &agg.ws(), 0, 2, &nodes_stop);
+    let n2 = start_node("cam2", &agg.ws(), 1, 2, &nodes_stop);
+    let nodes = wait_nodes(&agg, 2).await;
+    assert_eq!(nodes.as_array().map(Vec::len), Some(2));
+    // Give the fused track a second to settle, as a painter gets ready before recording.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+
+    let client = reqwest::Client::new();
+    let session: serde_json::Value = client
+        .post(agg.url("/api/sessions"))
+        .json(&serde_json::json!({"name": "e2e", "operator": "test"}))
+        .send()
+        .await
+        .expect("POST")
+        .json()
+        .await
+        .expect("session");
+    let id = session["id"].as_i64().expect("id");
+    assert_eq!(session["status"], "recording");
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let stopped = client
+        .post(agg.url(&format!("/api/sessions/{id}/stop")))
+        .send()
+        .await
+        .expect("stop");
+    assert_eq!(stopped.status(), 200);
+    let stopped: serde_json::Value = stopped.json().await.expect("session");
+    assert_eq!(stopped["status"], "stopped");
+    let start_ns = stopped["started_at_ns"].as_i64().expect("start");
+    let duration_s = stopped["duration_s"].as_f64().expect("duration");
+
+    let csv = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("GET csv")
+        .text()
+        .await
+        .expect("text");
+    let (header, rows) = parse_csv(&csv);
+    assert_eq!(header.join(","), PATH_HEADER);
+    // The fuser emits one sample per target on a 30 Hz grid.
+    let expected = duration_s * 30.0;
+    assert!(
+        (rows.len() as f64 - expected).abs() <= 3.0,
+        "{} rows for {duration_s:.3} s at 30 Hz",
+        rows.len()
+    );
+    let scenario = boothcap_sim::booth(2);
+    let mut worst_m: f64 = 0.0;
+    let mut seen_by_both = 0;
+    for row in &rows {
+        assert_eq!(row.len(), 13, "{row:?}");
+        assert_eq!(row[1], "blue");
+        let t_s: f64 = row[0].parse().expect("t_s");
+        assert!(
+            (0.0..=duration_s + 1e-6).contains(&t_s),
+            "t_s {t_s} outside the session"
+        );
+        let p: Vec<f64> = row[2..5]
+            .iter()
+            .map(|c| c.parse().expect("number"))
+            .collect();
+        let t_ns = start_ns + (t_s * 1e9).round() as i64;
+        let truth = scenario.motion.position_at(t_ns);
+        let err_m =
+            ((p[0] - truth.x).powi(2) + (p[1] - truth.y).powi(2) + (p[2] - truth.z).powi(2)).sqrt();
+        if err_m > 0.005 {
+            println!(
+                "t_s {t_s:.3} err {:.1} mm views {} predicted {}",
+                err_m * 1e3,
+                row[10],
+                row[12]
+            );
+        }
+        worst_m = worst_m.max(err_m);
+        if row[10] == "cam1;cam2" {
+            seen_by_both += 1;
+        }
+    }
+    assert!(worst_m < 0.02, "worst error {worst_m} m");
+    assert!(
+        seen_by_both * 10 >= rows.len() * 8,
+        "most samples fuse both cameras"
+    );
+    println!("{} rows, worst error {:.2} mm", rows.len(), worst_m * 1e3);
+
+    // Every frame either node produced during the recording was stored once.
+    let session_after: serde_json::Value = json(&agg.url(&format!("/api/sessions/{id}"))).await;
+    assert_eq!(session_after["samples"].as_u64(), Some(rows.len() as u64));
+
+    nodes_stop.cancel();
+    let _ = n1.await;
+    let _ = n2.await;
+    agg.stop().await;
+
+    // Same data dir, new process state: the session and its rows are all there.
+    let agg = Aggregator::start(&data_dir, None).await;
+    let sessions = json(&agg.url("/api/sessions")).await;
+    let listed = sessions
+        .as_array()
+        .expect("array")
+        .iter()
+        .find(|s| s["id"].as_i64() == Some(id))
+        .expect("session listed after restart");
+    assert_eq!(listed["status"], "stopped");
+    let csv_again = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("GET csv")
+        .text()
+        .await
+        .expect("text");
+    assert_eq!(csv_again, csv, "same rows after restart");
+    agg.stop().await;
+}
