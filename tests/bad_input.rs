@@ -288,6 +288,7 @@ async fn token_guards_every_api_and_ws_route() {
         ("GET", "/api/sessions/1/path.csv"),
         ("GET", "/ws/ingest"),
         ("GET", "/ws/live"),
+        ("GET", "/api/no/such/route"),
     ];
     for (method, path) in routes {
         let m = reqwest::Method::from_bytes(method.as_bytes()).expect("method");

@@ -112,6 +112,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/sessions/{id}/path.csv", get(path_csv))
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
+        .route("/api/{*rest}", axum::routing::any(no_route))
+        .route("/ws/{*rest}", axum::routing::any(no_route))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             auth::require_token,
@@ -125,6 +127,11 @@ pub fn router(state: AppState) -> Router {
         .layer(CompressionLayer::new())
         .layer(TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// Unknown `/api` and `/ws` paths answer in JSON (after the token check, like every API route).
+async fn no_route(uri: axum::http::Uri) -> ApiError {
+    ApiError::not_found(format!("no API route {}", uri.path()))
 }
 
 async fn healthz() -> Json<serde_json::Value> {

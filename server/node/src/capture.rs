@@ -34,7 +34,8 @@ pub struct Capture {
     intrinsics: Intrinsics,
     config: CaptureConfig,
     marker_seq: u64,
-    media_seq: u64,
+    cloud_seq: u64,
+    preview_seq: u64,
     last_cloud_ns: Option<i64>,
     last_preview_ns: Option<i64>,
     mask: Vec<bool>,
@@ -53,7 +54,8 @@ impl Capture {
             intrinsics,
             config,
             marker_seq: first_seq,
-            media_seq: 0,
+            cloud_seq: 0,
+            preview_seq: 0,
             last_cloud_ns: None,
             last_preview_ns: None,
             mask: Vec::new(),
@@ -114,9 +116,9 @@ impl Capture {
                 &self.intrinsics,
             );
             let points = voxel_downsample(&points, self.config.voxel_m);
-            self.media_seq += 1;
+            self.cloud_seq += 1;
             out.push(Data::Cloud(CloudMsg::quantise(
-                self.media_seq,
+                self.cloud_seq,
                 t,
                 0.001,
                 points
@@ -162,9 +164,9 @@ impl Capture {
         let mut jpeg = Vec::new();
         let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 70);
         small.write_with_encoder(encoder).ok()?;
-        self.media_seq += 1;
+        self.preview_seq += 1;
         Some(Preview {
-            seq: self.media_seq,
+            seq: self.preview_seq,
             t_capture_ns: t,
             width: w as u16,
             height: h as u16,
