@@ -3,6 +3,7 @@
 
 mod cmd_aggregator;
 mod cmd_demo;
+mod cmd_eval;
 mod cmd_node;
 mod shutdown;
 
@@ -24,6 +25,8 @@ enum Command {
     Aggregator(cmd_aggregator::Args),
     /// Run a capture node that streams one camera's markers to an aggregator.
     Node(cmd_node::Args),
+    /// Run a simulated scenario through tracking and fusion and compare with ground truth.
+    Eval(cmd_eval::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +54,7 @@ fn main() -> std::process::ExitCode {
             Command::Demo(args) => cmd_demo::run(args).await,
             Command::Aggregator(args) => cmd_aggregator::run(args).await,
             Command::Node(args) => cmd_node::run(args).await,
+            Command::Eval(args) => cmd_eval::run(args),
         }
     });
     match result {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use boothcap_geometry::fusion::{FusedSample, Fuser, Observation};
-use boothcap_geometry::math::{Isometry3, Matrix3, Point3};
+use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_protocol::MarkerSample;
 use tokio::sync::{mpsc, oneshot};
 
@@ -39,21 +39,20 @@ pub fn to_booth(
     let Some(pose) = booth_from_camera else {
         return Vec::new();
     };
-    let r = pose.rotation.to_rotation_matrix();
     markers
         .iter()
         .filter(|m| m.has_position())
         .map(|m| {
-            let p = m.position_m.map(f64::from);
-            let s = m.sigma_m.map(f64::from);
-            let cov_camera = Matrix3::from_diagonal(&s.map(|v| v * v).into());
-            Observation {
-                camera: node.to_owned(),
-                target: m.name.clone(),
+            let [x, y, z] = m.position_m.map(f64::from);
+            let [sx, sy, sz] = m.sigma_m.map(f64::from);
+            Observation::from_camera(
+                node,
+                &m.name,
                 t_ns,
-                position_m: pose * Point3::new(p[0], p[1], p[2]),
-                cov_m2: r.matrix() * cov_camera * r.matrix().transpose(),
-            }
+                Point3::new(x, y, z),
+                Vector3::new(sx, sy, sz),
+                pose,
+            )
         })
         .collect()
 }

@@ -8,7 +8,7 @@
 use std::collections::{BTreeMap, HashMap};
 
 use crate::kalman::ConstantVelocity;
-use crate::math::{Matrix3, Point3, UnitQuaternion, Vector3};
+use crate::math::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 
 /// Tuning of the fuser.
 #[derive(Clone, Debug)]
@@ -36,7 +36,7 @@ impl Default for FusionConfig {
             // χ²(3) at 99.9 % is 16.3.
             gate_chi2: 16.3,
             max_predict_ns: 300_000_000,
-            accel_psd: 20.0,
+            accel_psd: 2.0,
         }
     }
 }
@@ -49,6 +49,29 @@ pub struct Observation {
     pub t_ns: i64,
     pub position_m: Point3<f64>,
     pub cov_m2: Matrix3<f64>,
+}
+
+impl Observation {
+    /// An observation from a measurement in the camera frame: position and per-axis standard
+    /// deviations there, carried into the booth frame (the covariance rotated with it).
+    pub fn from_camera(
+        camera: &str,
+        target: &str,
+        t_ns: i64,
+        position_camera_m: Point3<f64>,
+        sigma_camera_m: Vector3<f64>,
+        booth_from_camera: &Isometry3<f64>,
+    ) -> Self {
+        let r = booth_from_camera.rotation.to_rotation_matrix();
+        let cov_camera = Matrix3::from_diagonal(&sigma_camera_m.map(|s| s * s));
+        Self {
+            camera: camera.to_owned(),
+            target: target.to_owned(),
+            t_ns,
+            position_m: booth_from_camera * position_camera_m,
+            cov_m2: r.matrix() * cov_camera * r.matrix().transpose(),
+        }
+    }
 }
 
 /// A fused sample of one target at one grid time.

@@ -48,6 +48,16 @@ impl ConstantVelocity {
         }
     }
 
+    /// The state vector (position, velocity).
+    pub fn state(&self) -> Vector6<f64> {
+        self.state
+    }
+
+    /// The state covariance.
+    pub fn cov(&self) -> Matrix6<f64> {
+        self.cov
+    }
+
     /// Time of the state, ns.
     pub fn t_ns(&self) -> i64 {
         self.t_ns

@@ -1,0 +1,111 @@
+//! `boothcap eval`: a simulated scenario through the real pipeline, compared with ground truth.
+
+use std::io::IsTerminal;
+
+use anyhow::Context;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Built-in scenario.
+    #[arg(long, env = "BOOTHCAP_SCENARIO", default_value = "booth")]
+    pub scenario: String,
+    /// Cameras of the built-in scenario.
+    #[arg(long, env = "BOOTHCAP_CAMERAS", default_value_t = 3)]
+    pub cameras: usize,
+    /// Simulated seconds for scenarios without their own duration.
+    #[arg(long, env = "BOOTHCAP_SECONDS", default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Motion-model acceleration density of the fuser, m²/s³ (tuning).
+    #[arg(long, env = "BOOTHCAP_ACCEL_PSD")]
+    pub accel_psd: Option<f64>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=16).contains(&args.cameras),
+        "--cameras must be 1 to 16, got {}",
+        args.cameras
+    );
+    anyhow::ensure!(
+        args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0,
+        "--seconds must be in (0, 3600], got {}",
+        args.seconds
+    );
+    let mut options = boothcap_eval::EvalOptions {
+        default_duration_ns: (args.seconds * 1e9) as i64,
+        ..Default::default()
+    };
+    if let Some(q) = args.accel_psd {
+        anyhow::ensure!(
+            q.is_finite() && q > 0.0,
+            "--accel-psd must be positive, got {q}"
+        );
+        options.fusion.accel_psd = q;
+    }
+    let phases = boothcap_eval::builtin(&args.scenario, args.cameras, &options)?;
+    let show = !args.json && std::io::stderr().is_terminal();
+    let report = boothcap_eval::evaluate(&args.scenario, &phases, &options, |done, total| {
+        if show {
+            eprint!("\reval {}: phase {done}/{total}", args.scenario);
+        }
+    })?;
+    if show {
+        eprintln!();
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("serialising the report")?
+        );
+        return Ok(());
+    }
+    println!(
+        "scenario {}: {} frames, tracked {:.1} %",
+        report.scenario,
+        report.frames,
+        report.tracked_fraction * 100.0
+    );
+    println!(
+        "fused error: rmse {:.2} mm, p95 {:.2} mm, max {:.2} mm; latency p50 {:.1} ms, p99 {:.1} ms",
+        report.rmse_m * 1e3,
+        report.p95_m * 1e3,
+        report.max_m * 1e3,
+        report.latency_ms.p50,
+        report.latency_ms.p99
+    );
+    println!(
+        "smoothed (stopped session): rmse {:.2} mm, p95 {:.2} mm, max {:.2} mm",
+        report.smoothed.rmse_m * 1e3,
+        report.smoothed.p95_m * 1e3,
+        report.smoothed.max_m * 1e3
+    );
+    for r in &report.by_distance {
+        println!(
+            "  {:.1} m: sigma {:.2} mm, bias {:.2} mm, pixel sigma {:.2} mm",
+            r.distance_m,
+            r.sigma_m * 1e3,
+            r.bias_m * 1e3,
+            r.pixel_sigma_m * 1e3
+        );
+    }
+    for r in &report.by_speed {
+        println!(
+            "  {:.2} m/s: rmse {:.2} mm, sigma {:.2} mm",
+            r.speed_mps,
+            r.rmse_m * 1e3,
+            r.sigma_m * 1e3
+        );
+    }
+    for c in &report.per_camera {
+        println!(
+            "  camera {}: tracked {:.1} %, rmse {:.2} mm",
+            c.name,
+            c.tracked_fraction * 100.0,
+            c.rmse_m * 1e3
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,494 @@
+//! `boothcap eval`: runs a simulated scenario through the real pipeline — the node's tracker,
+//! the wire protocol, booth-frame transforms and the fuser — on simulated time, and compares the
+//! result with the simulator's ground truth.
+//!
+//! Deterministic: the same scenario gives the same numbers on every run. Cameras render and track
+//! in parallel (each camera's frames are independent); fusion then runs in capture-time order.
+
+use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
+use boothcap_geometry::math::{Point3, Vector3};
+use boothcap_node::capture::{Capture, CaptureConfig};
+use boothcap_node::source::Frame;
+use boothcap_protocol::Data;
+use boothcap_sim::{Renderer, Scenario};
+use serde::Serialize;
+use thiserror::Error;
+
+/// Why an evaluation could not run.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error("simulator: {0}")]
+    Sim(#[from] boothcap_sim::SimError),
+    #[error("unknown scenario {0:?}: choose one of {1}")]
+    UnknownScenario(String, String),
+    #[error("wire round trip failed: {0}")]
+    Wire(#[from] boothcap_protocol::DecodeError),
+}
+
+/// How to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    pub fusion: FusionConfig,
+    /// Time from capture to the fuser receiving a frame (rendering, tracking, network), ns.
+    pub pipeline_delay_ns: i64,
+    /// Simulated seconds to run when a scenario does not say (the demo booth).
+    pub default_duration_ns: i64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            fusion: FusionConfig::default(),
+            pipeline_delay_ns: 8_000_000,
+            default_duration_ns: 10_000_000_000,
+        }
+    }
+}
+
+/// σ, bias and raw-pixel noise at one distance (the seed's static test).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct DistanceRow {
+    pub distance_m: f64,
+    pub sigma_m: f64,
+    pub bias_m: f64,
+    pub pixel_sigma_m: f64,
+}
+
+/// Error at one commanded speed (the seed's dynamic test).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SpeedRow {
+    pub speed_mps: f64,
+    pub rmse_m: f64,
+    pub sigma_m: f64,
+}
+
+/// One camera on its own.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct CameraRow {
+    pub name: String,
+    pub tracked_fraction: f64,
+    pub rmse_m: f64,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+}
+
+/// The result of `boothcap eval --json`.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct EvalReport {
+    pub scenario: String,
+    pub frames: u64,
+    pub tracked_fraction: f64,
+    pub rmse_m: f64,
+    pub p95_m: f64,
+    pub max_m: f64,
+    pub by_distance: Vec<DistanceRow>,
+    pub by_speed: Vec<SpeedRow>,
+    pub per_camera: Vec<CameraRow>,
+    pub latency_ms: Percentiles,
+    /// The same observations fused offline with the smoother (what a stopped session holds).
+    pub smoothed: ErrorStats,
+}
+
+/// Error statistics of a fused path against ground truth.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct ErrorStats {
+    pub rmse_m: f64,
+    pub p95_m: f64,
+    pub max_m: f64,
+}
+
+impl ErrorStats {
+    fn of(errors: &[f64]) -> Self {
+        let mut sorted = errors.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        Self {
+            rmse_m: rms(sorted.iter().copied()),
+            p95_m: percentile(&sorted, 0.95),
+            max_m: sorted.last().copied().unwrap_or(0.0),
+        }
+    }
+}
+
+/// One camera's tracked frame, in capture order.
+struct CameraFrame {
+    t_true_ns: i64,
+    t_capture_ns: i64,
+    data: Data,
+    /// Raw depth at the pixel under the true marker centre, metres (for `pixel_sigma_m`).
+    centre_depth_m: Option<f64>,
+}
+
+/// Renders and tracks every frame of one camera over `[start, start + duration)` true time.
+fn camera_frames(
+    scenario: &Scenario,
+    index: usize,
+    start_ns: i64,
+    duration_ns: i64,
+) -> Result<Vec<CameraFrame>, EvalError> {
+    let mut renderer = Renderer::new(scenario, index)?;
+    let cam = renderer.camera().clone();
+    let specs = scenario.markers.iter().map(|m| m.spec.clone()).collect();
+    let config = CaptureConfig {
+        cloud_hz: 0.0,
+        preview_hz: 0.0,
+        ..CaptureConfig::default()
+    };
+    let mut capture = Capture::new(specs, cam.intrinsics, config, 1);
+    let period = cam.frame_period_ns();
+    let first_capture = cam.camera_time_ns(start_ns);
+    let first_capture = (first_capture.div_euclid(period) + 1) * period;
+    let mut out = Vec::new();
+    let mut t_capture_ns = first_capture;
+    let camera_from_booth = cam.booth_from_camera.inverse();
+    loop {
+        let t_true_ns = cam.true_time_ns(t_capture_ns);
+        if t_true_ns >= start_ns + duration_ns {
+            break;
+        }
+        let (color, depth) = renderer.render(t_true_ns);
+        let truth = renderer.ground_truth(t_true_ns);
+        let centre_depth_m = truth.markers.first().and_then(|(_, p)| {
+            let (u, v) = cam.intrinsics.project(&(camera_from_booth * p))?;
+            let (x, y) = (u.round(), v.round());
+            if x < 0.0 || y < 0.0 || x >= f64::from(depth.width) || y >= f64::from(depth.height) {
+                return None;
+            }
+            let raw = depth.data[y as usize * depth.width as usize + x as usize];
+            (raw > 0).then(|| f64::from(raw) * f64::from(depth.metres_per_unit))
+        });
+        let frame = Frame {
+            t_capture_ns,
+            color,
+            depth,
+        };
+        for data in capture.process(&frame) {
+            if matches!(data, Data::Markers(_)) {
+                // Through the wire format and back, as the aggregator would see it.
+                let data = Data::decode(&data.encode())?;
+                out.push(CameraFrame {
+                    t_true_ns,
+                    t_capture_ns,
+                    data,
+                    centre_depth_m,
+                });
+            }
+        }
+        t_capture_ns += period;
+    }
+    Ok(out)
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn rms(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
+    if n == 0 { 0.0 } else { (sum / n as f64).sqrt() }
+}
+
+/// The 3-D RMS spread of points about their mean, and the mean.
+fn spread(points: &[Vector3<f64>]) -> (f64, Vector3<f64>) {
+    if points.is_empty() {
+        return (0.0, Vector3::zeros());
+    }
+    let mean = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+    (rms(points.iter().map(|p| (p - mean).norm())), mean)
+}
+
+fn std_dev(values: &[f64]) -> f64 {
+    if values.len() < 2 {
+        return 0.0;
+    }
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt()
+}
+
+/// Everything measured on one scenario, before it is summarised.
+struct Run {
+    frames: u64,
+    ticks: u64,
+    errors: Vec<(FusedSample, Vector3<f64>)>,
+    latencies_ms: Vec<f64>,
+    per_camera: Vec<(String, u64, u64, Vec<f64>)>,
+    centre_depths_m: Vec<f64>,
+    smoothed_errors_m: Vec<f64>,
+}
+
+/// Runs one scenario through tracking and fusion.
+fn run_one(
+    scenario: &Scenario,
+    options: &EvalOptions,
+    duration_ns: i64,
+    start_ns: i64,
+) -> Result<Run, EvalError> {
+    let per_camera: Vec<Result<Vec<CameraFrame>, EvalError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..scenario.cameras.len())
+            .map(|i| scope.spawn(move || camera_frames(scenario, i, start_ns, duration_ns)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Ok(Vec::new())))
+            .collect()
+    });
+    let mut frames: Vec<(usize, CameraFrame)> = Vec::new();
+    for (i, f) in per_camera.into_iter().enumerate() {
+        frames.extend(f?.into_iter().map(|cf| (i, cf)));
+    }
+    // Arrival order at the fuser: capture time plus the pipeline's delay.
+    frames.sort_by_key(|(i, f)| (f.t_true_ns, *i));
+    let mut fuser = Fuser::new(options.fusion.clone());
+    let mut camera_stats: Vec<(String, u64, u64, Vec<f64>)> = scenario
+        .cameras
+        .iter()
+        .map(|c| (c.name.clone(), 0, 0, Vec::new()))
+        .collect();
+    let mut fused = Vec::new();
+    let mut centre_depths_m = Vec::new();
+    let mut emitted_at: Vec<(i64, i64)> = Vec::new();
+    let mut all_obs = Vec::new();
+    for (i, f) in &frames {
+        let cam = &scenario.cameras[*i];
+        let Data::Markers(batch) = &f.data else {
+            continue;
+        };
+        // Exact clock mapping: in process, the offset is known (live, NTP-style sync is within
+        // a fraction of the loopback round trip).
+        let t_ns = f.t_capture_ns - cam.clock_offset_ns;
+        let now = f.t_true_ns + options.pipeline_delay_ns;
+        camera_stats[*i].1 += 1;
+        if let Some(d) = f.centre_depth_m.filter(|_| *i == 0) {
+            centre_depths_m.push(d);
+        }
+        for m in batch.markers.iter().filter(|m| m.has_position()) {
+            let [x, y, z] = m.position_m.map(f64::from);
+            let [sx, sy, sz] = m.sigma_m.map(f64::from);
+            let obs = Observation::from_camera(
+                &cam.name,
+                &m.name,
+                t_ns,
+                Point3::new(x, y, z),
+                Vector3::new(sx, sy, sz),
+                &cam.booth_from_camera,
+            );
+            let truth = scenario
+                .marker_positions_at(f.t_true_ns)
+                .into_iter()
+                .find(|(n, _)| *n == m.name)
+                .map(|(_, p)| p);
+            if let Some(truth) = truth {
+                camera_stats[*i].2 += 1;
+                camera_stats[*i].3.push((obs.position_m - truth).norm());
+            }
+            all_obs.push(obs.clone());
+            fuser.push(obs);
+        }
+        fuser.watermark(&cam.name, t_ns, now);
+        for s in fuser.advance(now) {
+            emitted_at.push((s.t_ns, now));
+            fused.push(s);
+        }
+    }
+    for s in fuser.flush(start_ns + duration_ns) {
+        emitted_at.push((s.t_ns, start_ns + duration_ns + options.fusion.max_wait_ns));
+        fused.push(s);
+    }
+    let period = (1e9 / options.fusion.rate_hz).round() as i64;
+    let ticks = (duration_ns / period) as u64;
+    let latencies_ms = emitted_at
+        .iter()
+        .map(|(t, now)| (now - t) as f64 * 1e-6)
+        .collect();
+    let errors = fused
+        .into_iter()
+        .filter(|s| s.t_ns >= start_ns && s.t_ns < start_ns + duration_ns)
+        .filter_map(|s| {
+            let truth = scenario
+                .marker_positions_at(s.t_ns)
+                .into_iter()
+                .find(|(n, _)| *n == s.target)?
+                .1;
+            let e = s.position_m - truth;
+            Some((s, e))
+        })
+        .collect();
+    let in_range = |t: i64| t >= start_ns && t < start_ns + duration_ns;
+    let smoothed_errors_m = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion)
+        .into_iter()
+        .filter(|s| in_range(s.t_ns))
+        .filter_map(|s| {
+            let truth = scenario
+                .marker_positions_at(s.t_ns)
+                .into_iter()
+                .find(|(n, _)| *n == s.target)?
+                .1;
+            Some((s.position_m - truth).norm())
+        })
+        .collect();
+    Ok(Run {
+        smoothed_errors_m,
+        frames: frames.len() as u64,
+        ticks,
+        errors,
+        latencies_ms,
+        per_camera: camera_stats,
+        centre_depths_m,
+    })
+}
+
+/// One phase of a named evaluation: a scenario over a stretch of true time, with the condition
+/// it measures (a distance for the static test, a speed for the dynamic one).
+#[derive(Clone, Debug)]
+pub struct EvalPhase {
+    pub scenario: Scenario,
+    pub distance_m: Option<f64>,
+    pub speed_mps: Option<f64>,
+    pub start_ns: i64,
+    pub duration_ns: i64,
+}
+
+/// Evaluates a list of scenarios (the phases of one named test) and summarises them.
+pub fn evaluate(
+    name: &str,
+    phases: &[EvalPhase],
+    options: &EvalOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<EvalReport, EvalError> {
+    let mut frames = 0;
+    let mut ticks = 0;
+    let mut all_errors = Vec::new();
+    let mut latencies = Vec::new();
+    let mut by_distance = Vec::new();
+    let mut by_speed = Vec::new();
+    let mut cameras: Vec<(String, u64, u64, Vec<f64>)> = Vec::new();
+    let mut smoothed = Vec::new();
+    for (k, phase) in phases.iter().enumerate() {
+        progress(k, phases.len());
+        let run = run_one(&phase.scenario, options, phase.duration_ns, phase.start_ns)?;
+        frames += run.frames;
+        ticks += run.ticks;
+        latencies.extend(run.latencies_ms);
+        smoothed.extend(run.smoothed_errors_m);
+        let errs: Vec<Vector3<f64>> = run.errors.iter().map(|(_, e)| *e).collect();
+        if let Some(d) = phase.distance_m {
+            let positions: Vec<Vector3<f64>> = run
+                .errors
+                .iter()
+                .map(|(s, _)| s.position_m.coords)
+                .collect();
+            let (sigma_m, _) = spread(&positions);
+            let (_, mean_err) = spread(&errs);
+            by_distance.push(DistanceRow {
+                distance_m: d,
+                sigma_m,
+                bias_m: mean_err.norm(),
+                pixel_sigma_m: std_dev(&run.centre_depths_m),
+            });
+        }
+        if let Some(v) = phase.speed_mps {
+            let (sigma_m, _) = spread(&errs);
+            by_speed.push(SpeedRow {
+                speed_mps: v,
+                rmse_m: rms(errs.iter().map(|e| e.norm())),
+                sigma_m,
+            });
+        }
+        for (c, row) in run.per_camera.into_iter().enumerate() {
+            if cameras.len() <= c {
+                cameras.push((row.0.clone(), 0, 0, Vec::new()));
+            }
+            cameras[c].1 += row.1;
+            cameras[c].2 += row.2;
+            cameras[c].3.extend(row.3);
+        }
+        all_errors.extend(errs.iter().map(|e| e.norm()));
+    }
+    progress(phases.len(), phases.len());
+    let mut sorted = all_errors.clone();
+    sorted.sort_by(f64::total_cmp);
+    latencies.sort_by(f64::total_cmp);
+    Ok(EvalReport {
+        scenario: name.to_owned(),
+        frames,
+        tracked_fraction: if ticks == 0 {
+            0.0
+        } else {
+            (all_errors.len() as f64 / ticks as f64).min(1.0)
+        },
+        rmse_m: rms(all_errors.iter().copied()),
+        p95_m: percentile(&sorted, 0.95),
+        max_m: sorted.last().copied().unwrap_or(0.0),
+        by_distance,
+        by_speed,
+        per_camera: cameras
+            .into_iter()
+            .map(|(name, frames, seen, errs)| CameraRow {
+                name,
+                tracked_fraction: if frames == 0 {
+                    0.0
+                } else {
+                    seen as f64 / frames as f64
+                },
+                rmse_m: rms(errs.into_iter()),
+            })
+            .collect(),
+        latency_ms: Percentiles {
+            p50: percentile(&latencies, 0.5),
+            p99: percentile(&latencies, 0.99),
+        },
+        smoothed: ErrorStats::of(&smoothed),
+    })
+}
+
+/// Names of the built-in scenarios.
+pub const SCENARIOS: &[&str] = &["booth"];
+
+/// The phases of a built-in scenario with `cameras` cameras.
+pub fn builtin(
+    name: &str,
+    cameras: usize,
+    options: &EvalOptions,
+) -> Result<Vec<EvalPhase>, EvalError> {
+    match name {
+        "booth" => Ok(vec![EvalPhase {
+            scenario: boothcap_sim::booth(cameras),
+            distance_m: None,
+            speed_mps: None,
+            start_ns: 0,
+            duration_ns: options.default_duration_ns,
+        }]),
+        other => Err(EvalError::UnknownScenario(
+            other.to_owned(),
+            SCENARIOS.join(", "),
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn booth_is_accurate_and_deterministic() {
+        let options = EvalOptions {
+            default_duration_ns: 2_000_000_000,
+            ..EvalOptions::default()
+        };
+        let phases = builtin("booth", 2, &options).expect("builtin");
+        let a = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
+        let b = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
+        assert_eq!(a, b, "deterministic");
+        assert!(a.frames >= 110, "{} frames", a.frames);
+        assert!(a.tracked_fraction > 0.95, "{a:?}");
+        assert!(a.rmse_m < 0.005, "{a:?}");
+        assert!(builtin("nope", 1, &options).is_err());
+    }
+}

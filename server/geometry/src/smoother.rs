@@ -1,0 +1,250 @@
+//! Offline fusion with a Rauch–Tung–Striebel smoother: the same motion model as the live
+//! filter, run forward over a whole recording and then backward, so every fused sample uses the
+//! observations after it as well as before. This is what a stopped session is re-fused with.
+
+use std::collections::BTreeMap;
+
+use crate::fusion::{FusedSample, FusionConfig, Observation};
+use crate::kalman::ConstantVelocity;
+use crate::math::{Matrix6, Point3, Vector3, Vector6};
+
+/// One step of the forward pass.
+struct Step {
+    t_ns: i64,
+    /// Predicted state and covariance at this step (before its observations).
+    x_pred: Vector6<f64>,
+    p_pred: Matrix6<f64>,
+    /// Filtered state and covariance (after them).
+    x_filt: Vector6<f64>,
+    p_filt: Matrix6<f64>,
+    /// Transition from the previous step to this one.
+    f: Matrix6<f64>,
+    is_tick: bool,
+    /// The track started over here after a long gap: nothing is smoothed across it.
+    restart: bool,
+    views: Vec<String>,
+    residual_sum_m2: f64,
+    residual_n: usize,
+    last_update_ns: i64,
+}
+
+fn transition(dt_s: f64) -> Matrix6<f64> {
+    let mut f = Matrix6::identity();
+    for i in 0..3 {
+        f[(i, i + 3)] = dt_s;
+    }
+    f
+}
+
+/// Fuses every observation (any order) into smoothed samples on the grid of `config.rate_hz`
+/// between the first and last observation of each target.
+pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedSample> {
+    let period_ns = (1e9 / config.rate_hz.max(1.0)).round() as i64;
+    let mut by_target: BTreeMap<&str, Vec<&Observation>> = BTreeMap::new();
+    for o in observations {
+        by_target.entry(o.target.as_str()).or_default().push(o);
+    }
+    let mut out = Vec::new();
+    for (target, mut obs) in by_target {
+        obs.sort_by_key(|o| o.t_ns);
+        let (Some(first), Some(last)) = (obs.first(), obs.last()) else {
+            continue;
+        };
+        let mut filter =
+            ConstantVelocity::new(first.position_m, first.cov_m2, first.t_ns, config.accel_psd);
+        let mut steps: Vec<Step> = Vec::new();
+        let mut tick = first.t_ns.div_euclid(period_ns) * period_ns + period_ns;
+        let mut last_update_ns = first.t_ns;
+        let mut pending = obs.iter().skip(1).peekable();
+        let mut views: Vec<String> = vec![first.camera.clone()];
+        let (mut rsum, mut rn) = (0.0, 0usize);
+        while tick <= last.t_ns {
+            // Observations up to this tick, in time order.
+            while let Some(o) = pending.next_if(|o| o.t_ns <= tick) {
+                let t0 = filter.t_ns();
+                filter.predict(o.t_ns);
+                let (x_pred, p_pred) = (filter.state(), filter.cov());
+                let gate = filter.gate(&o.position_m, &o.cov_m2);
+                if gate.mahalanobis2 > config.gate_chi2
+                    && o.t_ns - last_update_ns < config.max_predict_ns
+                {
+                    // An outlier: the step stays a pure prediction.
+                    steps.push(Step {
+                        t_ns: o.t_ns,
+                        x_pred,
+                        p_pred,
+                        x_filt: x_pred,
+                        p_filt: p_pred,
+                        f: transition((o.t_ns - t0) as f64 * 1e-9),
+                        is_tick: false,
+                        restart: false,
+                        views: Vec::new(),
+                        residual_sum_m2: 0.0,
+                        residual_n: 0,
+                        last_update_ns,
+                    });
+                    continue;
+                }
+                let restart = o.t_ns - last_update_ns >= config.max_predict_ns;
+                if restart {
+                    // After a long gap the track starts over at this observation.
+                    filter =
+                        ConstantVelocity::new(o.position_m, o.cov_m2, o.t_ns, config.accel_psd);
+                } else {
+                    filter.update(&o.position_m, &o.cov_m2);
+                }
+                let r = (o.position_m - filter.position()).norm();
+                rsum += r * r;
+                rn += 1;
+                last_update_ns = o.t_ns;
+                views.push(o.camera.clone());
+                steps.push(Step {
+                    t_ns: o.t_ns,
+                    x_pred,
+                    p_pred,
+                    x_filt: filter.state(),
+                    p_filt: filter.cov(),
+                    f: transition((o.t_ns - t0) as f64 * 1e-9),
+                    is_tick: false,
+                    restart,
+                    views: Vec::new(),
+                    residual_sum_m2: 0.0,
+                    residual_n: 0,
+                    last_update_ns,
+                });
+            }
+            let t0 = filter.t_ns();
+            filter.predict(tick);
+            views.sort();
+            views.dedup();
+            steps.push(Step {
+                t_ns: tick,
+                x_pred: filter.state(),
+                p_pred: filter.cov(),
+                x_filt: filter.state(),
+                p_filt: filter.cov(),
+                f: transition((tick - t0) as f64 * 1e-9),
+                is_tick: true,
+                restart: false,
+                views: std::mem::take(&mut views),
+                residual_sum_m2: std::mem::take(&mut rsum),
+                residual_n: std::mem::take(&mut rn),
+                last_update_ns,
+            });
+            tick += period_ns;
+        }
+        // Backward pass.
+        let n = steps.len();
+        if n == 0 {
+            continue;
+        }
+        let mut x_s = steps[n - 1].x_filt;
+        let mut p_s = steps[n - 1].p_filt;
+        let mut smoothed = vec![(x_s, p_s); n];
+        for k in (0..n - 1).rev() {
+            let next = &steps[k + 1];
+            let cur = &steps[k];
+            if next.restart {
+                x_s = cur.x_filt;
+                p_s = cur.p_filt;
+            } else if let Some(p_pred_inv) = next.p_pred.try_inverse() {
+                let c = cur.p_filt * next.f.transpose() * p_pred_inv;
+                x_s = cur.x_filt + c * (x_s - next.x_pred);
+                p_s = cur.p_filt + c * (p_s - next.p_pred) * c.transpose();
+            } else {
+                x_s = cur.x_filt;
+                p_s = cur.p_filt;
+            }
+            smoothed[k] = (x_s, p_s);
+        }
+        for (step, (x, _)) in steps.iter().zip(&smoothed) {
+            if !step.is_tick || step.t_ns - step.last_update_ns > config.max_predict_ns {
+                continue;
+            }
+            out.push(FusedSample {
+                t_ns: step.t_ns,
+                target: target.to_owned(),
+                position_m: Point3::new(x[0], x[1], x[2]),
+                velocity_mps: Vector3::new(x[3], x[4], x[5]),
+                orientation: None,
+                predicted: step.views.is_empty(),
+                residual_m: if step.residual_n > 0 {
+                    (step.residual_sum_m2 / step.residual_n as f64).sqrt()
+                } else {
+                    0.0
+                },
+                views: step.views.clone(),
+            });
+        }
+    }
+    out.sort_by(|a, b| a.t_ns.cmp(&b.t_ns).then_with(|| a.target.cmp(&b.target)));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fusion::Fuser;
+    use crate::math::Matrix3;
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// A circle at 1 m/s seen by two unsynchronised noisy cameras.
+    fn scene() -> (Vec<Observation>, impl Fn(i64) -> Point3<f64>) {
+        let truth = |t_ns: i64| {
+            let w = 1.0 / 0.3;
+            let t = t_ns as f64 * 1e-9;
+            Point3::new(0.3 * (w * t).cos(), 0.3 * (w * t).sin(), 1.0)
+        };
+        let mut rng = StdRng::seed_from_u64(3);
+        let noise = Normal::new(0.0, 0.0015).expect("valid");
+        let mut obs = Vec::new();
+        for cam in 0..2i64 {
+            for k in 0..150i64 {
+                let t_ns = k * 33_333_333 + cam * 16_000_000 + rng.random_range(0..1_000_000);
+                let p = truth(t_ns) + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+                obs.push(Observation {
+                    camera: format!("c{cam}"),
+                    target: "m".into(),
+                    t_ns,
+                    position_m: p,
+                    cov_m2: Matrix3::identity() * 0.0015f64.powi(2),
+                });
+            }
+        }
+        (obs, truth)
+    }
+
+    fn rmse(samples: &[FusedSample], truth: &impl Fn(i64) -> Point3<f64>) -> f64 {
+        let inner: Vec<f64> = samples
+            .iter()
+            .filter(|s| s.t_ns > 500_000_000 && s.t_ns < 4_500_000_000)
+            .map(|s| (s.position_m - truth(s.t_ns)).norm_squared())
+            .collect();
+        (inner.iter().sum::<f64>() / inner.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn smoother_beats_the_live_filter() {
+        let (obs, truth) = scene();
+        let config = FusionConfig::default();
+        let smoothed = smooth(&obs, &config);
+        let mut live = Fuser::new(config.clone());
+        let mut sorted = obs.clone();
+        sorted.sort_by_key(|o| o.t_ns);
+        let mut live_out = Vec::new();
+        for o in sorted {
+            let (cam, t) = (o.camera.clone(), o.t_ns);
+            live.push(o);
+            live.watermark(&cam, t, t);
+            live_out.extend(live.advance(t));
+        }
+        let (a, b) = (rmse(&smoothed, &truth), rmse(&live_out, &truth));
+        println!("smoothed {:.2} mm, live {:.2} mm", a * 1e3, b * 1e3);
+        assert!(a < b * 0.8, "smoothed {a} live {b}");
+        // A single observation's 3-D error is 1.5 mm·√3 = 2.6 mm.
+        assert!(a < 0.0024, "smoothed rmse {a}");
+        // Grid times match the live fuser's.
+        assert!(smoothed.iter().all(|s| s.t_ns % 33_333_333 == 0));
+    }
+}
