@@ -261,6 +261,14 @@ pub async fn stop_recording(
     }
     state.storage.stop_session(rec.session_id, stop_ns).await?;
     state.recording.send_replace(None);
+    // The stored path is the smoothed one: every sample uses the observations after it too.
+    match crate::pipeline::refuse(state, rec.session_id).await {
+        Ok(n) => tracing::info!("session {}: {n} smoothed samples", rec.session_id),
+        Err(e) => tracing::error!(
+            "session {}: smoothing failed, keeping live samples: {e}",
+            rec.session_id
+        ),
+    }
     state.live.event(live::session_json(state).await);
     tracing::info!("stopped session {}", rec.session_id);
     Ok(state.storage.session(rec.session_id).await?)

@@ -149,3 +149,58 @@ async fn route(state: &AppState, samples: Vec<FusedSample>) {
         }
     }
 }
+
+/// Re-fuses a session from its raw observations with the offline smoother and the poses it was
+/// recorded with, replacing its fused samples; returns how many samples it now has.
+pub async fn refuse(state: &AppState, session_id: i64) -> Result<usize, crate::StorageError> {
+    let Some(session) = state.storage.session(session_id).await? else {
+        return Ok(0);
+    };
+    let poses: std::collections::BTreeMap<String, Isometry3<f64>> = state
+        .storage
+        .session_calibration(session_id)
+        .await?
+        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
+        .and_then(|v| v.get("cameras").cloned())
+        .and_then(|c| {
+            serde_json::from_value::<std::collections::BTreeMap<String, [[f64; 4]; 4]>>(c).ok()
+        })
+        .unwrap_or_default()
+        .into_iter()
+        .filter_map(|(name, m)| boothcap_geometry::math::from_row_major(&m).map(|p| (name, p)))
+        .collect();
+    let raw = state.storage.raw_observations(session_id).await?;
+    let config = state.config.fusion.clone();
+    let start_ns = session.started_at_ns;
+    let stop_ns = session.stopped_at_ns.unwrap_or(i64::MAX);
+    let smoothed = tokio::task::spawn_blocking(move || {
+        let observations: Vec<Observation> = raw
+            .iter()
+            .filter_map(|r| {
+                let pose = poses.get(&r.node)?;
+                let [x, y, z] = r.position_m;
+                let [sx, sy, sz] = r.sigma_m;
+                Some(Observation::from_camera(
+                    &r.node,
+                    &r.marker,
+                    r.t_ns,
+                    Point3::new(x, y, z),
+                    Vector3::new(sx, sy, sz),
+                    pose,
+                ))
+            })
+            .collect();
+        boothcap_geometry::smoother::smooth(&observations, &config)
+            .into_iter()
+            .filter(|s| s.t_ns >= start_ns && s.t_ns <= stop_ns)
+            .collect::<Vec<_>>()
+    })
+    .await
+    .unwrap_or_default();
+    if smoothed.is_empty() {
+        // Nothing to re-fuse from (no raw data or no poses): keep the live samples.
+        return Ok(0);
+    }
+    state.storage.replace_samples(session_id, &smoothed).await?;
+    Ok(smoothed.len())
+}

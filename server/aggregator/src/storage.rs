@@ -64,6 +64,16 @@ pub struct NewSession {
     pub calibration_json: Option<String>,
 }
 
+/// A stored raw observation (camera frame, aggregator time).
+#[derive(Clone, Debug)]
+pub struct RawObservation {
+    pub node: String,
+    pub t_ns: i64,
+    pub marker: String,
+    pub position_m: [f64; 3],
+    pub sigma_m: [f64; 3],
+}
+
 /// A batch of live data for the writer.
 #[derive(Debug)]
 pub enum WriteOp {
@@ -299,6 +309,62 @@ impl Storage {
             .map_err(StorageError::from)
     }
 
+    /// Raw observations of a session with depth, in aggregator time order, for re-fusing.
+    pub async fn raw_observations(
+        &self,
+        session_id: i64,
+    ) -> Result<Vec<RawObservation>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT o.node, f.t_ns, o.marker, o.x_m, o.y_m, o.z_m, o.sx_m, o.sy_m, o.sz_m \
+             FROM observations o JOIN frames f \
+               ON f.session_id = o.session_id AND f.node = o.node AND f.seq = o.seq \
+             WHERE o.session_id = ? AND o.x_m IS NOT NULL ORDER BY f.t_ns",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(RawObservation {
+                    node: r.try_get("node")?,
+                    t_ns: r.try_get("t_ns")?,
+                    marker: r.try_get("marker")?,
+                    position_m: [r.try_get("x_m")?, r.try_get("y_m")?, r.try_get("z_m")?],
+                    sigma_m: [r.try_get("sx_m")?, r.try_get("sy_m")?, r.try_get("sz_m")?],
+                })
+            })
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// The `booth_from_camera` poses a session was recorded with (JSON), if stored.
+    pub async fn session_calibration(
+        &self,
+        session_id: i64,
+    ) -> Result<Option<String>, StorageError> {
+        let row = sqlx::query("SELECT calibration FROM sessions WHERE id = ?")
+            .bind(session_id)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| r.try_get("calibration")).transpose()?.flatten())
+    }
+
+    /// Replaces a session's fused samples in one transaction.
+    pub async fn replace_samples(
+        &self,
+        session_id: i64,
+        samples: &[FusedSample],
+    ) -> Result<(), StorageError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM samples WHERE session_id = ?")
+            .bind(session_id)
+            .execute(&mut *tx)
+            .await?;
+        insert_samples(&mut tx, session_id, samples).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
     /// The highest durable marker-batch sequence number of a node.
     pub async fn durable_seq(&self, node: &str) -> Result<Option<u64>, StorageError> {
         let row = sqlx::query("SELECT durable_seq FROM node_seqs WHERE node = ?")
@@ -383,6 +449,38 @@ async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
     }
 }
 
+async fn insert_samples(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    session_id: i64,
+    samples: &[FusedSample],
+) -> Result<(), sqlx::Error> {
+    for s in samples {
+        let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
+        sqlx::query(
+            "INSERT OR REPLACE INTO samples (session_id, target, t_ns, x_m, y_m, z_m, \
+             qw, qx, qy, qz, speed_mps, views, residual_m, predicted) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(session_id)
+        .bind(&s.target)
+        .bind(s.t_ns)
+        .bind(s.position_m.x)
+        .bind(s.position_m.y)
+        .bind(s.position_m.z)
+        .bind(q.map(|q| q[0]))
+        .bind(q.map(|q| q[1]))
+        .bind(q.map(|q| q[2]))
+        .bind(q.map(|q| q[3]))
+        .bind(s.speed_mps())
+        .bind(s.views.join(";"))
+        .bind(s.residual_m)
+        .bind(i64::from(s.predicted))
+        .execute(&mut **tx)
+        .await?;
+    }
+    Ok(())
+}
+
 async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error> {
     let mut tx = pool.begin().await?;
     for op in batch {
@@ -442,32 +540,7 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
             WriteOp::Samples {
                 session_id,
                 samples,
-            } => {
-                for s in samples {
-                    let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
-                    sqlx::query(
-                        "INSERT OR REPLACE INTO samples (session_id, target, t_ns, x_m, y_m, z_m, \
-                         qw, qx, qy, qz, speed_mps, views, residual_m, predicted) \
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(session_id)
-                    .bind(&s.target)
-                    .bind(s.t_ns)
-                    .bind(s.position_m.x)
-                    .bind(s.position_m.y)
-                    .bind(s.position_m.z)
-                    .bind(q.map(|q| q[0]))
-                    .bind(q.map(|q| q[1]))
-                    .bind(q.map(|q| q[2]))
-                    .bind(q.map(|q| q[3]))
-                    .bind(s.speed_mps())
-                    .bind(s.views.join(";"))
-                    .bind(s.residual_m)
-                    .bind(i64::from(s.predicted))
-                    .execute(&mut *tx)
-                    .await?;
-                }
-            }
+            } => insert_samples(&mut tx, *session_id, samples).await?,
             WriteOp::Ack { node, seq, .. } => {
                 sqlx::query(
                     "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \
