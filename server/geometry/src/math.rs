@@ -56,13 +56,30 @@ pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up: &Vector3<f64>) -> Is
     let x = z.cross(up).normalize();
     let y = z.cross(&x);
     let r = Matrix3::from_columns(&[x, y, z]);
-    let rotation = UnitQuaternion::from_matrix(&r);
+    // Exact conversion: `UnitQuaternion::from_matrix` iterates from the identity and can settle
+    // on a wrong rotation when the answer is near a half turn (a camera looking along −y).
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
     Isometry3::from_parts(Translation3::from(eye.coords), rotation)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn look_at_looks_at_the_target_from_every_side() {
+        let target = Point3::new(0.0, 0.0, 1.2);
+        for k in 0..72 {
+            let a = f64::from(k) * 5f64.to_radians();
+            let eye = Point3::new(2.2 * a.cos(), 2.2 * a.sin(), 1.6);
+            let pose = look_at(&eye, &target, &Vector3::z());
+            let c = pose.inverse() * target;
+            assert!(c.x.abs() < 1e-9 && c.y.abs() < 1e-9, "{k}: {c:?}");
+            assert!((c.z - (target - eye).norm()).abs() < 1e-9, "{k}: {c:?}");
+            // Image up (−y in the camera frame) points up in the world.
+            assert!(pose.transform_vector(&-Vector3::y()).z > 0.0);
+        }
+    }
 
     #[test]
     fn row_major_round_trip() {
