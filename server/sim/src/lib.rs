@@ -3,19 +3,25 @@
 //!
 //! The pieces: [`scene`] holds the static primitives and lighting, [`motion`] the marker paths,
 //! [`noise`] the sensor model (DESIGN.md §4), [`scenario`] ties cameras, markers, motion and noise
-//! together (with the built-in [`booth`] demo scene), and [`render`] ray-casts frames.
+//! together (with the [`booth`] demo scene), [`builtin`] holds the named scenarios (`static`,
+//! `dynamic`, `occlusion`, `booth`), [`recorded`] turns real motion files into paths, and
+//! [`render`] ray-casts frames.
 
+pub mod builtin;
 pub mod motion;
 pub mod noise;
+pub mod recorded;
 pub mod render;
 pub mod scenario;
 pub mod scene;
 
+pub use builtin::{BUILTIN, builtin};
 pub use motion::Motion;
 pub use noise::NoiseModel;
+pub use recorded::{looped_samples, parse_trc_marker, parse_tum_positions};
 pub use render::{GroundTruth, Renderer};
-pub use scenario::{Scenario, SimCamera, SimMarker, booth};
-pub use scene::{Lighting, Material, Scene, SceneBox, ScenePlane};
+pub use scenario::{Anchor, Phase, Scenario, SimCamera, SimCapsule, SimMarker, booth};
+pub use scene::{Capsule, Lighting, Material, Scene, SceneBox, ScenePlane};
 
 /// Everything that can go wrong when setting up a simulation; each variant names the bad input.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -32,4 +38,17 @@ pub enum SimError {
     /// A marker that cannot be rendered.
     #[error("marker `{marker}`: {reason}")]
     Marker { marker: String, reason: String },
+    /// A built-in scenario name that does not exist.
+    #[error("no built-in scenario {name:?}; the built-in scenarios are: {known}")]
+    UnknownScenario { name: String, known: String },
+    /// A camera count a scenario cannot use.
+    #[error("cameras: {reason}")]
+    Cameras { reason: String },
+    /// A motion file that cannot be read.
+    #[error("{what}, line {line}: {reason}")]
+    Parse {
+        what: String,
+        line: usize,
+        reason: String,
+    },
 }

@@ -1,5 +1,6 @@
 //! Marker paths through the booth: a smooth Lissajous orbit (the demo's default), the seed's robot
-//! test path of straight segments at a set speed, and a ball held still.
+//! test path of straight segments at a set speed, raster paint strokes with turnarounds, recorded
+//! samples of real motion (looped, linearly interpolated), and a ball held still.
 
 use boothcap_geometry::math::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -28,6 +29,28 @@ pub enum Motion {
     /// corners, like the seed's robot test path.
     Polyline {
         waypoints_m: Vec<Point3<f64>>,
+        speed_mps: f64,
+    },
+    /// Recorded positions at times `t_ns` (relative, strictly increasing, the first at 0),
+    /// looped with period `period_ns` (greater than the last time) and linearly interpolated;
+    /// between the last sample and the period's end the path runs back to the first sample.
+    Samples {
+        t_ns: Vec<i64>,
+        positions_m: Vec<Point3<f64>>,
+        period_ns: i64,
+    },
+    /// Raster paint strokes: `rows` horizontal passes of `stroke_m` along `across_booth`, each
+    /// `row_step_m` further along `down_booth`, joined by semicircular turnarounds beyond the
+    /// stroke ends; the path goes down the rows and back up (2·(rows − 1) strokes per loop), at
+    /// a constant `speed_mps`. `origin_m` is the start of the first stroke. The gun sprays during
+    /// strokes and not in turnarounds ([`Motion::spraying_at`]).
+    Raster {
+        origin_m: Point3<f64>,
+        across_booth: Vector3<f64>,
+        down_booth: Vector3<f64>,
+        stroke_m: f64,
+        row_step_m: f64,
+        rows: u32,
         speed_mps: f64,
     },
 }
@@ -86,7 +109,37 @@ impl Motion {
                     .contains(&period_ns)
                     .then_some(period_ns as i64)
             }
+            Motion::Samples {
+                t_ns,
+                positions_m,
+                period_ns,
+            } => (!positions_m.is_empty()
+                && t_ns.len() == positions_m.len()
+                && t_ns.last().is_some_and(|last| *period_ns > *last))
+            .then_some(*period_ns),
+            Motion::Raster { speed_mps, .. } => {
+                let length_m = self.raster_geometry()?.loop_length_m();
+                if !(*speed_mps > 0.0 && speed_mps.is_finite()) {
+                    return None;
+                }
+                let period_ns = (length_m / speed_mps * 1e9).round();
+                (1.0..9.0e18)
+                    .contains(&period_ns)
+                    .then_some(period_ns as i64)
+            }
         }
+    }
+
+    /// Whether the painter sprays at `t_ns`: `Some(true)` during a raster stroke, `Some(false)`
+    /// in its turnarounds, `None` for paths without a trigger schedule.
+    pub fn spraying_at(&self, t_ns: i64) -> Option<bool> {
+        let Motion::Raster { .. } = self else {
+            return None;
+        };
+        let Some((_, _, stroke)) = self.raster_state(t_ns) else {
+            return Some(false);
+        };
+        Some(stroke)
     }
 
     /// The marker centre at `t_ns`, booth frame, metres.
@@ -117,6 +170,14 @@ impl Motion {
                     a + (b - a) * along
                 }
                 None => waypoints_m.first().copied().unwrap_or_else(Point3::origin),
+            },
+            Motion::Samples { positions_m, .. } => match self.sample_segment(t_ns) {
+                Some((i, j, w, _)) => positions_m[i] + (positions_m[j] - positions_m[i]) * w,
+                None => positions_m.first().copied().unwrap_or_else(Point3::origin),
+            },
+            Motion::Raster { origin_m, .. } => match self.raster_state(t_ns) {
+                Some((p, _, _)) => p,
+                None => *origin_m,
             },
         }
     }
@@ -158,6 +219,16 @@ impl Motion {
                 }
                 None => Vector3::zeros(),
             },
+            Motion::Samples { positions_m, .. } => match self.sample_segment(t_ns) {
+                Some((i, j, _, dt_ns)) if dt_ns > 0 => {
+                    (positions_m[j] - positions_m[i]) / (dt_ns as f64 * 1e-9)
+                }
+                _ => Vector3::zeros(),
+            },
+            Motion::Raster { .. } => match self.raster_state(t_ns) {
+                Some((_, v, _)) => v,
+                None => Vector3::zeros(),
+            },
         }
     }
 
@@ -196,6 +267,134 @@ impl Motion {
         }
         // Rounding can leave `s_m` a hair past the end: that is the end of the last segment.
         last_nonzero.map(|i| (i, 1.0))
+    }
+}
+
+impl Motion {
+    /// For `Samples`: the indices of the samples around `t_ns` (the second wraps to the first
+    /// after the last), the fraction between them, and the time between them.
+    fn sample_segment(&self, t_ns: i64) -> Option<(usize, usize, f64, i64)> {
+        let Motion::Samples { t_ns: times, .. } = self else {
+            return None;
+        };
+        let period_ns = self.period_ns()?;
+        let into_ns = t_ns.rem_euclid(period_ns);
+        // The last sample at or before `into_ns` (the first sample is at 0 or later).
+        let i = times.partition_point(|&t| t <= into_ns).saturating_sub(1);
+        let (t_i, t_j, j) = if i + 1 < times.len() {
+            (times[i], times[i + 1], i + 1)
+        } else {
+            (times[i], period_ns + times[0], 0)
+        };
+        let dt_ns = t_j - t_i;
+        let w = if dt_ns > 0 {
+            ((into_ns - t_i) as f64 / dt_ns as f64).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        Some((i, j, w, dt_ns))
+    }
+
+    fn raster_geometry(&self) -> Option<RasterGeometry> {
+        let Motion::Raster {
+            origin_m,
+            across_booth,
+            down_booth,
+            stroke_m,
+            row_step_m,
+            rows,
+            ..
+        } = self
+        else {
+            return None;
+        };
+        let across = across_booth.try_normalize(1e-12)?;
+        let down = down_booth.try_normalize(1e-12)?;
+        (*rows >= 2 && *stroke_m > 0.0 && *row_step_m > 0.0 && stroke_m.is_finite()).then_some(
+            RasterGeometry {
+                origin_m: *origin_m,
+                across,
+                down,
+                stroke_m: *stroke_m,
+                row_step_m: *row_step_m,
+                rows: *rows,
+            },
+        )
+    }
+
+    /// For `Raster`: position, velocity and whether the gun is in a stroke (spraying) at `t_ns`.
+    fn raster_state(&self, t_ns: i64) -> Option<(Point3<f64>, Vector3<f64>, bool)> {
+        let Motion::Raster { speed_mps, .. } = self else {
+            return None;
+        };
+        let g = self.raster_geometry()?;
+        let period_ns = self.period_ns()?;
+        let s_m = t_ns.rem_euclid(period_ns) as f64 / period_ns as f64 * g.loop_length_m();
+        Some(g.at(s_m, *speed_mps))
+    }
+}
+
+/// The validated shape of a raster path.
+struct RasterGeometry {
+    origin_m: Point3<f64>,
+    across: Vector3<f64>,
+    down: Vector3<f64>,
+    stroke_m: f64,
+    row_step_m: f64,
+    rows: u32,
+}
+
+impl RasterGeometry {
+    fn strokes(&self) -> u32 {
+        2 * (self.rows - 1)
+    }
+
+    fn turn_radius_m(&self) -> f64 {
+        self.row_step_m / 2.0
+    }
+
+    fn pair_length_m(&self) -> f64 {
+        self.stroke_m + std::f64::consts::PI * self.turn_radius_m()
+    }
+
+    fn loop_length_m(&self) -> f64 {
+        f64::from(self.strokes()) * self.pair_length_m()
+    }
+
+    /// The row stroke `k` of the loop runs on: down the rows, then back up.
+    fn row_of(&self, k: u32) -> u32 {
+        if k < self.rows { k } else { self.strokes() - k }
+    }
+
+    /// The start of row `row` on the left (`left`) or right end.
+    fn row_end(&self, row: u32, left: bool) -> Point3<f64> {
+        let along = if left { 0.0 } else { self.stroke_m };
+        self.origin_m + self.across * along + self.down * (f64::from(row) * self.row_step_m)
+    }
+
+    /// Position, velocity and stroke flag at arc length `s_m` into the loop.
+    fn at(&self, s_m: f64, speed_mps: f64) -> (Point3<f64>, Vector3<f64>, bool) {
+        let pair = self.pair_length_m();
+        let k = ((s_m / pair).floor().max(0.0) as u32).min(self.strokes() - 1);
+        let into_m = (s_m - f64::from(k) * pair).clamp(0.0, pair);
+        // Even strokes run along `across`, odd ones back.
+        let forward = k.is_multiple_of(2);
+        let dir = if forward { self.across } else { -self.across };
+        let start = self.row_end(self.row_of(k), forward);
+        if into_m < self.stroke_m {
+            return (start + dir * into_m, dir * speed_mps, true);
+        }
+        // Turnaround: a semicircle from this stroke's end to the next stroke's start, bulging
+        // out beyond the stroke end.
+        let p = start + dir * self.stroke_m;
+        let q = self.row_end(self.row_of((k + 1) % self.strokes()), !forward);
+        let centre = p + (q - p) / 2.0;
+        let r = self.turn_radius_m();
+        let phi = ((into_m - self.stroke_m) / r).min(std::f64::consts::PI);
+        let radial = (p - centre) / r;
+        let pos = centre + radial * (r * phi.cos()) + dir * (r * phi.sin());
+        let vel = (-radial * phi.sin() + dir * phi.cos()) * speed_mps;
+        (pos, vel, false)
     }
 }
 
@@ -270,8 +469,82 @@ mod tests {
         assert_eq!(axes_seen, [true; 3]);
     }
 
+    fn raster() -> Motion {
+        Motion::Raster {
+            origin_m: Point3::new(-0.5, 0.0, 1.4),
+            across_booth: Vector3::x(),
+            down_booth: -Vector3::z(),
+            stroke_m: 1.0,
+            row_step_m: 0.1,
+            rows: 3,
+            speed_mps: 0.5,
+        }
+    }
+
+    #[test]
+    fn raster_strokes_rows_and_turnarounds() {
+        let m = raster();
+        // Four strokes of 1 m and four semicircles of radius 5 cm at 0.5 m/s.
+        let length_m = 4.0 * (1.0 + std::f64::consts::PI * 0.05);
+        assert_eq!(m.period_ns(), Some((length_m / 0.5 * 1e9).round() as i64));
+        let t0 = T_UNIX_NS - T_UNIX_NS.rem_euclid(m.period_ns().expect("periodic"));
+        let at = |s: f64| t0 + (s * 1e9) as i64;
+        assert!((m.position_at(t0) - Point3::new(-0.5, 0.0, 1.4)).norm() < 1e-9);
+        assert_eq!(m.spraying_at(at(1.0)), Some(true));
+        assert!((m.velocity_at(at(1.0)) - Vector3::new(0.5, 0.0, 0.0)).norm() < 1e-9);
+        // Mid-turnaround: beyond the stroke end, half a row down, not spraying.
+        let mid_turn = at((1.0 + std::f64::consts::PI * 0.025) / 0.5);
+        let p = m.position_at(mid_turn);
+        assert!((p - Point3::new(0.55, 0.0, 1.35)).norm() < 1e-6, "{p:?}");
+        assert_eq!(m.spraying_at(mid_turn), Some(false));
+        // The path is continuous and keeps its speed everywhere.
+        let period = m.period_ns().expect("periodic");
+        let dt = period / 4000;
+        let mut prev = m.position_at(t0);
+        let mut lowest = f64::INFINITY;
+        for k in 1..=4000 {
+            let t = t0 + k * dt;
+            let p = m.position_at(t);
+            assert!((p - prev).norm() < 0.5 * dt as f64 * 1e-9 * 1.01 + 1e-9);
+            assert!((m.speed_mps_at(t) - 0.5).abs() < 1e-9);
+            lowest = lowest.min(p.z);
+            prev = p;
+        }
+        assert!((lowest - 1.2).abs() < 1e-3, "{lowest}");
+        assert_eq!(Motion::orbit(Point3::origin()).spraying_at(0), None);
+    }
+
     #[test]
     fn degenerate_paths_do_not_panic() {
+        let empty = Motion::Samples {
+            t_ns: vec![],
+            positions_m: vec![],
+            period_ns: 10,
+        };
+        assert_eq!(empty.position_at(5), Point3::origin());
+        let Motion::Raster {
+            origin_m,
+            across_booth,
+            down_booth,
+            stroke_m,
+            row_step_m,
+            speed_mps,
+            ..
+        } = raster()
+        else {
+            unreachable!("raster() is a raster")
+        };
+        let flat = Motion::Raster {
+            origin_m,
+            across_booth,
+            down_booth,
+            stroke_m,
+            row_step_m,
+            rows: 1,
+            speed_mps,
+        };
+        assert_eq!(flat.position_at(5), Point3::new(-0.5, 0.0, 1.4));
+        assert_eq!(flat.spraying_at(5), Some(false));
         let still = Motion::Polyline {
             waypoints_m: vec![],
             speed_mps: 1.0,

@@ -5,8 +5,8 @@
 use crate::SimError;
 use crate::motion::Motion;
 use crate::noise::{NoiseModel, mix64};
-use crate::scenario::{Scenario, SimCamera, SimMarker, marker_positions};
-use crate::scene::{Lighting, ray_sphere};
+use crate::scenario::{Scenario, SimCamera, SimCapsule, SimMarker, body_at, marker_positions};
+use crate::scene::{Capsule, Lighting, Scene, ray_sphere};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_vision::image::{ColorImage, DepthImage};
 
@@ -23,12 +23,20 @@ const PIXEL_NOISE_PAD: usize = 65_536;
 /// Largest image the renderer accepts, pixels.
 const MAX_PIXELS: u64 = 8192 * 8192;
 
-/// What was true at one instant: the markers' centres and the camera's pose.
+/// What was true at one instant: the markers' centres, what this camera saw of them, the
+/// trigger and the camera's pose.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GroundTruth {
     pub t_true_ns: i64,
-    /// Marker name and centre, booth frame, metres.
+    /// Marker name and centre, booth frame, metres (every marker of the scenario, in order,
+    /// including an unlit trigger LED).
     pub markers: Vec<(String, Point3<f64>)>,
+    /// Per marker: whether this camera sees the marker's centre: in front of the camera, inside
+    /// the image, not hidden by the scene, the painter's body or another marker (a ray cast
+    /// from the camera to the centre), and for a trigger LED, lit.
+    pub visible: Vec<bool>,
+    /// Whether the painter sprays (the trigger LED is lit).
+    pub trigger_on: bool,
     pub booth_from_camera: Isometry3<f64>,
 }
 
@@ -43,6 +51,9 @@ pub struct Renderer {
     camera_from_booth: Isometry3<f64>,
     markers: Vec<SimMarker>,
     motion: Motion,
+    body: Vec<SimCapsule>,
+    /// The static scene, for visibility ray casts.
+    scene: Scene,
     noise: NoiseModel,
     /// Unit direction towards the light in the camera frame.
     towards_light_camera: Vector3<f64>,
@@ -68,6 +79,8 @@ pub struct Renderer {
     pixel_noise_pool: Vec<f32>,
     /// Per-frame combined unit depth noise per pixel (scratch).
     unit_noise: Vec<f32>,
+    /// Per-frame z-buffer (scratch): the static scene's z with the body drawn over it.
+    z_buffer: Vec<f32>,
     /// Per-frame coarse grid of the correlated field (scratch) and one interpolated row of it.
     coarse: Vec<f32>,
     coarse_row: Vec<f32>,
@@ -95,6 +108,17 @@ impl Renderer {
                 return Err(SimError::Marker {
                     marker: m.name.clone(),
                     reason: format!("radius must be positive and finite, got {} m", m.radius_m),
+                });
+            }
+        }
+        for c in &scenario.body {
+            if !(c.radius_m > 0.0 && c.radius_m.is_finite()) {
+                return Err(SimError::Marker {
+                    marker: c.name.clone(),
+                    reason: format!(
+                        "body capsule radius must be positive and finite, got {} m",
+                        c.radius_m
+                    ),
                 });
             }
         }
@@ -170,6 +194,8 @@ impl Renderer {
             camera_from_booth,
             markers: scenario.markers.clone(),
             motion: scenario.motion.clone(),
+            body: scenario.body.clone(),
+            scene: scenario.scene.clone(),
             noise,
             lighting,
             camera_seed,
@@ -184,6 +210,7 @@ impl Renderer {
             colour_noise,
             pixel_noise_pool,
             unit_noise: vec![0.0; n],
+            z_buffer: Vec::new(),
             coarse: vec![0.0; coarse_cols * coarse_rows],
             coarse_row: vec![0.0; coarse_cols],
             coarse_cols,
@@ -256,11 +283,37 @@ impl Renderer {
             depth.data.copy_from_slice(&self.bg_depth_clean);
         }
 
-        // Painter's order, far to near, so nearer balls cover farther ones.
+        // The body first, into a z-buffer over the static scene, so it hides what is behind it.
+        let mut z_buffer = std::mem::take(&mut self.z_buffer);
+        let body = body_at(&self.body, &self.motion, t_true_ns);
+        if !body.is_empty() {
+            z_buffer.clear();
+            z_buffer.extend_from_slice(&self.bg_z_m);
+            for (capsule, sim) in body.iter().zip(&self.body) {
+                self.draw_capsule(
+                    capsule,
+                    sim.rgb,
+                    &mut z_buffer,
+                    &mut colour.data,
+                    &mut depth.data,
+                    depth_noise,
+                );
+            }
+        }
+        let z_limit: &[f32] = if body.is_empty() {
+            &self.bg_z_m
+        } else {
+            &z_buffer
+        };
+
+        // Painter's order, far to near, so nearer balls cover farther ones; an unlit trigger
+        // LED is not drawn.
+        let trigger_on = self.motion.spraying_at(t_true_ns).unwrap_or(false);
         let mut balls: Vec<(Point3<f64>, f64, [u8; 3])> =
             marker_positions(&self.markers, &self.motion, t_true_ns)
                 .into_iter()
                 .zip(&self.markers)
+                .filter(|(_, m)| trigger_on || !m.trigger_led)
                 .map(|((_, centre_booth), m)| {
                     (self.camera_from_booth * centre_booth, m.radius_m, m.rgb)
                 })
@@ -271,11 +324,13 @@ impl Renderer {
                 centre_camera,
                 *radius_m,
                 *rgb,
+                z_limit,
                 &mut colour.data,
                 &mut depth.data,
                 depth_noise,
             );
         }
+        self.z_buffer = z_buffer;
 
         if self.noise.colour_sigma_levels > 0.0 {
             let offset = stream.next_index(COLOUR_NOISE_PAD);
@@ -291,11 +346,71 @@ impl Renderer {
 
     /// What is true at `t_true_ns`.
     pub fn ground_truth(&self, t_true_ns: i64) -> GroundTruth {
+        let markers = marker_positions(&self.markers, &self.motion, t_true_ns);
+        let trigger_on = self.motion.spraying_at(t_true_ns).unwrap_or(false);
+        let body = body_at(&self.body, &self.motion, t_true_ns);
+        let visible = markers
+            .iter()
+            .zip(&self.markers)
+            .enumerate()
+            .map(|(i, ((_, centre), m))| {
+                (trigger_on || !m.trigger_led)
+                    && self.sees_centre(i, centre, &markers, &body, trigger_on)
+            })
+            .collect();
         GroundTruth {
             t_true_ns,
-            markers: marker_positions(&self.markers, &self.motion, t_true_ns),
+            markers,
+            visible,
+            trigger_on,
             booth_from_camera: self.camera.booth_from_camera,
         }
+    }
+
+    /// Whether the centre of marker `index` (at `centre_booth`) is in view and nothing (the
+    /// scene, the body, another lit marker) stands between it and the camera.
+    fn sees_centre(
+        &self,
+        index: usize,
+        centre_booth: &Point3<f64>,
+        markers: &[(String, Point3<f64>)],
+        body: &[Capsule],
+        trigger_on: bool,
+    ) -> bool {
+        let c = self.camera_from_booth * centre_booth;
+        let Some((u, v)) = self.camera.intrinsics.project(&c) else {
+            return false;
+        };
+        let (w, h) = (self.width as f64, self.height as f64);
+        if c.z <= 0.0 || !(u >= -0.5 && u < w - 0.5 && v >= -0.5 && v < h - 0.5) {
+            return false;
+        }
+        let eye = Point3::from(self.camera.booth_from_camera.translation.vector);
+        let to_centre = centre_booth - eye;
+        let distance_m = to_centre.norm();
+        let dir = to_centre / distance_m;
+        // The ball's own front surface is where the line of sight may end.
+        let clear_m = distance_m - self.markers[index].radius_m;
+        if let Some(hit) = self.scene.intersect(&eye, &dir)
+            && hit.t < clear_m
+        {
+            return false;
+        }
+        if body.iter().any(|cap| {
+            cap.intersect_unit_ray(&eye, &dir)
+                .is_some_and(|(t, _)| t < clear_m)
+        }) {
+            return false;
+        }
+        !markers
+            .iter()
+            .zip(&self.markers)
+            .enumerate()
+            .any(|(j, ((_, other), m))| {
+                j != index
+                    && (trigger_on || !m.trigger_led)
+                    && ray_sphere(&eye, &dir, other, m.radius_m).is_some_and(|t| t < clear_m)
+            })
     }
 
     /// Fills `unit_noise` with this frame's unit-variance depth noise: correlated field plus
@@ -337,12 +452,15 @@ impl Renderer {
         }
     }
 
-    /// Draws one ball: supersampled colour over its screen box, front-surface depth per pixel.
+    /// Draws one ball: supersampled colour over its screen box, front-surface depth per pixel,
+    /// where it is nearer than `z_limit` (the static scene with the body drawn over it).
+    #[allow(clippy::too_many_arguments)] // The frame's buffers, passed apart to split borrows.
     fn draw_ball(
         &self,
         centre_camera: &Point3<f64>,
         radius_m: f64,
         rgb: [u8; 3],
+        z_limit: &[f32],
         colour: &mut [u8],
         depth: &mut [u16],
         depth_noise: bool,
@@ -357,7 +475,7 @@ impl Renderer {
         for v in v0..=v1 {
             for u in u0..=u1 {
                 let i = v * self.width + u;
-                let bg_z = f64::from(self.bg_z_m[i]);
+                let bg_z = f64::from(z_limit[i]);
                 let mut sum = [0.0f64; 3];
                 let mut covered = 0usize;
                 for sy in 0..SUPERSAMPLE {
@@ -412,6 +530,113 @@ impl Renderer {
                 };
             }
         }
+    }
+
+    /// Draws one body capsule where it is nearer than `z_buffer`: Lambert-shaded colour and
+    /// front-surface depth at each pixel centre (no supersampling: the body's outline needs no
+    /// sub-pixel accuracy).
+    fn draw_capsule(
+        &self,
+        capsule_booth: &Capsule,
+        rgb: [u8; 3],
+        z_buffer: &mut [f32],
+        colour: &mut [u8],
+        depth: &mut [u16],
+        depth_noise: bool,
+    ) {
+        let cap = Capsule {
+            a_m: self.camera_from_booth * capsule_booth.a_m,
+            b_m: self.camera_from_booth * capsule_booth.b_m,
+            radius_m: capsule_booth.radius_m,
+        };
+        let Some((u0, u1, v0, v1)) = self.capsule_box(&cap) else {
+            return;
+        };
+        let k = &self.camera.intrinsics;
+        let origin = Point3::origin();
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                let i = v * self.width + u;
+                let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let ray_norm = ray.norm();
+                let dir = ray / ray_norm;
+                let Some((t, normal)) = cap.intersect_unit_ray(&origin, &dir) else {
+                    continue;
+                };
+                // With z = 1 on `ray`, the depth z is the distance over the ray's length.
+                let z_m = t / ray_norm;
+                if z_m >= f64::from(z_buffer[i]) {
+                    continue;
+                }
+                z_buffer[i] = z_m as f32;
+                let shade = self.lighting.ambient
+                    + self.lighting.diffuse * normal.dot(&self.towards_light_camera).max(0.0);
+                for (ch, &c) in rgb.iter().enumerate() {
+                    colour[3 * i + ch] = (f64::from(c) * shade).round().clamp(0.0, 255.0) as u8;
+                }
+                let incidence_rad = (-normal.dot(&dir)).clamp(-1.0, 1.0).acos();
+                depth[i] = if self.noise.is_valid(z_m, incidence_rad) {
+                    let mm = (z_m * 1e3) as f32;
+                    if depth_noise {
+                        let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
+                        quantise_mm(mm + sigma_mm * self.unit_noise[i])
+                    } else {
+                        quantise_mm(mm)
+                    }
+                } else {
+                    0
+                };
+            }
+        }
+    }
+
+    /// The inclusive pixel box that contains a capsule's image (camera frame), clipped to the
+    /// image; the whole image when it reaches behind the camera, `None` when wholly behind.
+    fn capsule_box(&self, cap: &Capsule) -> Option<(usize, usize, usize, usize)> {
+        let r = cap.radius_m;
+        if cap.a_m.z + r <= 1e-3 && cap.b_m.z + r <= 1e-3 {
+            return None;
+        }
+        if cap.a_m.z - r <= 1e-3 || cap.b_m.z - r <= 1e-3 {
+            return Some((0, self.width - 1, 0, self.height - 1));
+        }
+        let k = &self.camera.intrinsics;
+        let (mut u_min, mut u_max, mut v_min, mut v_max) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        // The capsule lies inside the hull of the cubes around its end spheres.
+        for end in [cap.a_m, cap.b_m] {
+            for corner in 0..8 {
+                let sign = |bit: usize| if corner & bit == 0 { -1.0 } else { 1.0 };
+                let p = end + Vector3::new(sign(1), sign(2), sign(4)) * r;
+                let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+                u_min = u_min.min(u);
+                u_max = u_max.max(u);
+                v_min = v_min.min(v);
+                v_max = v_max.max(v);
+            }
+        }
+        let (w, h) = (self.width as f64, self.height as f64);
+        let (u_min, u_max) = (
+            (u_min - 1.0).floor().max(0.0),
+            (u_max + 1.0).ceil().min(w - 1.0),
+        );
+        let (v_min, v_max) = (
+            (v_min - 1.0).floor().max(0.0),
+            (v_max + 1.0).ceil().min(h - 1.0),
+        );
+        if u_min > u_max || v_min > v_max {
+            return None;
+        }
+        Some((
+            u_min as usize,
+            u_max as usize,
+            v_min as usize,
+            v_max as usize,
+        ))
     }
 
     /// The inclusive pixel box that contains a sphere's image, clipped to the image; `None` when

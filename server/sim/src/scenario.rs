@@ -1,13 +1,15 @@
-//! A simulation scenario: cameras, marker balls, their motion, the static scene, the noise model
-//! and the seed; plus the built-in `booth` demo scenario.
+//! A simulation scenario: cameras, marker balls on the tool, the tool's motion, the painter's
+//! body as moving capsules, the static scene, the noise model, the seed and the time span; plus
+//! the `booth` demo scenario (the named built-in scenarios are in [`crate::builtin`]).
 
 use crate::motion::Motion;
 use crate::noise::NoiseModel;
-use crate::scene::{Lighting, Scene};
+use crate::scene::{Capsule, Lighting, Scene};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
 use boothcap_vision::camera::Intrinsics;
 use boothcap_vision::hsv::rgb_to_hsv;
 use boothcap_vision::marker::MarkerSpec;
+use serde::{Deserialize, Serialize};
 use std::f64::consts::TAU;
 
 /// One simulated registered RGB-D camera (colour and depth share the intrinsics and pose).
@@ -43,7 +45,7 @@ impl SimCamera {
     }
 }
 
-/// A coloured marker ball.
+/// A coloured marker ball on the tool.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimMarker {
     pub name: String,
@@ -52,6 +54,11 @@ pub struct SimMarker {
     pub radius_m: f64,
     /// An HSV spec that the rendered ball satisfies under the scene's lighting.
     pub spec: MarkerSpec,
+    /// The ball's centre relative to the tool point (`Scenario::motion`), booth frame; the
+    /// simulated tool does not rotate.
+    pub offset_m: Vector3<f64>,
+    /// A trigger LED: rendered (lit) only while the painter sprays ([`Scenario::trigger_on_at`]).
+    pub trigger_led: bool,
 }
 
 impl SimMarker {
@@ -85,7 +92,22 @@ impl SimMarker {
             rgb,
             radius_m,
             spec,
+            offset_m: Vector3::zeros(),
+            trigger_led: false,
         }
+    }
+
+    /// The same marker at `offset_m` from the tool point.
+    pub fn at_offset(mut self, offset_m: Vector3<f64>) -> Self {
+        self.offset_m = offset_m;
+        self
+    }
+
+    /// The gun's green trigger LED, 8 mm radius, lit only while spraying.
+    pub fn trigger_led(lighting: &Lighting, offset_m: Vector3<f64>) -> Self {
+        let mut m = Self::new("trigger", [40, 210, 70], 0.008, lighting).at_offset(offset_m);
+        m.trigger_led = true;
+        m
     }
 
     /// The demo's blue ball, 2 cm radius like the seed's 4 cm balls.
@@ -99,19 +121,107 @@ fn wrap_hue(h: i32) -> u8 {
     h.rem_euclid(180) as u8
 }
 
+/// A point of the painter's body: `tool_weight · tool + (1 − tool_weight) · path(t) + offset_m`,
+/// so a hand follows the tool (weight 1), a shoulder has its own path (weight 0), and an elbow
+/// sits between them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Anchor {
+    pub path: Motion,
+    pub tool_weight: f64,
+    pub offset_m: Vector3<f64>,
+}
+
+impl Anchor {
+    /// A point on its own path.
+    pub fn path(path: Motion) -> Self {
+        Self {
+            path,
+            tool_weight: 0.0,
+            offset_m: Vector3::zeros(),
+        }
+    }
+
+    /// A point that does not move.
+    pub fn fixed(position_m: Point3<f64>) -> Self {
+        Self::path(Motion::Static { position_m })
+    }
+
+    /// A point at a fixed offset from the tool.
+    pub fn tool(offset_m: Vector3<f64>) -> Self {
+        Self {
+            path: Motion::Static {
+                position_m: Point3::origin(),
+            },
+            tool_weight: 1.0,
+            offset_m,
+        }
+    }
+
+    /// Where the point is when the tool is at `tool_m`.
+    pub fn position_at(&self, tool_m: &Point3<f64>, t_true_ns: i64) -> Point3<f64> {
+        let own = self.path.position_at(t_true_ns);
+        Point3::from(
+            tool_m.coords * self.tool_weight
+                + own.coords * (1.0 - self.tool_weight)
+                + self.offset_m,
+        )
+    }
+}
+
+/// One capsule of the painter's body (a torso, an upper arm, a forearm, the head).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimCapsule {
+    pub name: String,
+    /// Albedo (skin or clothing): outside every marker's HSV range under the scene's lighting.
+    pub rgb: [u8; 3],
+    pub radius_m: f64,
+    pub a: Anchor,
+    pub b: Anchor,
+}
+
+/// Which part of a built-in scenario set a scenario is, and the value it measures at.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Phase {
+    /// A short label, e.g. `1.5 m` or `0.50 m/s`.
+    pub label: String,
+    /// The distance from the ball to every camera (`static`).
+    pub distance_m: Option<f64>,
+    /// The commanded speed of the path (`dynamic`).
+    pub speed_mps: Option<f64>,
+}
+
+impl Phase {
+    /// A phase that measures nothing in particular.
+    pub fn named(label: impl Into<String>) -> Self {
+        Self {
+            label: label.into(),
+            distance_m: None,
+            speed_mps: None,
+        }
+    }
+}
+
 /// Everything a simulation needs; every frame is reproducible from it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
     pub name: String,
+    pub phase: Phase,
     pub cameras: Vec<SimCamera>,
-    /// Marker balls. For now every marker rides `motion` (the demo has one ball); a tool with
-    /// several markers at fixed offsets comes with the painter's gun.
+    /// Marker balls on the tool, each at its offset from the tool point `motion`.
     pub markers: Vec<SimMarker>,
+    /// The path of the tool point.
     pub motion: Motion,
+    /// The painter's body: capsules that occlude the markers and the scene.
+    pub body: Vec<SimCapsule>,
     pub noise: NoiseModel,
     pub seed: u64,
     /// The static booth: floor (z = 0, booth frame z up), walls, the part on its stand, light.
     pub scene: Scene,
+    /// True time of the first frame, ns: frame `k` of camera `c` is captured at true time
+    /// `start_ns + k · cameras[c].frame_period_ns()` (stamped with the camera's clock offset).
+    pub start_ns: i64,
+    /// How long the scenario runs, ns.
+    pub duration_ns: i64,
 }
 
 impl Scenario {
@@ -120,22 +230,73 @@ impl Scenario {
         marker_positions(&self.markers, &self.motion, t_true_ns)
     }
 
+    /// Whether the painter sprays at `t_true_ns` (the trigger LED is lit): during raster
+    /// strokes; never for paths without a trigger schedule.
+    pub fn trigger_on_at(&self, t_true_ns: i64) -> bool {
+        self.motion.spraying_at(t_true_ns).unwrap_or(false)
+    }
+
+    /// The painter's capsules at `t_true_ns`, booth frame.
+    pub fn body_at(&self, t_true_ns: i64) -> Vec<Capsule> {
+        body_at(&self.body, &self.motion, t_true_ns)
+    }
+
+    /// How many frames camera `camera` captures in `duration_ns` (0 for a bad index).
+    pub fn frame_count(&self, camera: usize) -> usize {
+        let period_ns = self
+            .cameras
+            .get(camera)
+            .map_or(0, SimCamera::frame_period_ns);
+        if period_ns <= 0 || self.duration_ns <= 0 {
+            return 0;
+        }
+        (self.duration_ns / period_ns) as usize
+    }
+
+    /// True capture time of frame `k` of camera `camera`.
+    pub fn frame_time_true_ns(&self, camera: usize, k: usize) -> i64 {
+        let period_ns = self
+            .cameras
+            .get(camera)
+            .map_or(0, SimCamera::frame_period_ns);
+        self.start_ns + k as i64 * period_ns
+    }
+
     /// The centre of the work volume, where the booth's cameras look.
     pub const WORK_CENTRE_M: [f64; 3] = [0.0, 0.0, 1.2];
 }
 
-/// Every marker's centre at `t_true_ns`, booth frame: for now all ride `motion`.
+/// Every marker's centre at `t_true_ns`, booth frame: the tool point plus the marker's offset.
 pub(crate) fn marker_positions(
     markers: &[SimMarker],
     motion: &Motion,
     t_true_ns: i64,
 ) -> Vec<(String, Point3<f64>)> {
     let p = motion.position_at(t_true_ns);
-    markers.iter().map(|m| (m.name.clone(), p)).collect()
+    markers
+        .iter()
+        .map(|m| (m.name.clone(), p + m.offset_m))
+        .collect()
 }
 
+/// The body's capsules at `t_true_ns`, booth frame.
+pub(crate) fn body_at(body: &[SimCapsule], motion: &Motion, t_true_ns: i64) -> Vec<Capsule> {
+    let tool = motion.position_at(t_true_ns);
+    body.iter()
+        .map(|c| Capsule {
+            a_m: c.a.position_at(&tool, t_true_ns),
+            b_m: c.b.position_at(&tool, t_true_ns),
+            radius_m: c.radius_m,
+        })
+        .collect()
+}
+
+/// True time of the first frame of the built-in scenarios: a Unix time (2023-11-14), so
+/// timestamps look like a real capture's.
+pub const DEFAULT_START_NS: i64 = 1_700_000_000_000_000_000;
+
 /// Clock offsets for the booth's cameras: tens to hundreds of milliseconds, some negative.
-const CLOCK_OFFSETS_MS: [i64; 6] = [37, -121, 254, -68, 183, -9];
+pub(crate) const CLOCK_OFFSETS_MS: [i64; 6] = [37, -121, 254, -68, 183, -9];
 
 /// The demo booth: `n_cameras` registered 640×480 Kinect v1-style cameras at 30 fps on a ring
 /// 2.2–2.4 m around the work volume centre (0, 0, 1.2) m, 1.75–1.85 m high, looking at it; each
@@ -168,12 +329,16 @@ pub fn booth(n_cameras: usize) -> Scenario {
     let markers = vec![SimMarker::blue(&scene.lighting)];
     Scenario {
         name: "booth".to_owned(),
+        phase: Phase::named("demo"),
         cameras,
         markers,
         motion: Motion::orbit(centre),
+        body: Vec::new(),
         noise: NoiseModel::kinect_v2(),
         seed: 0x0B00_7CA9,
         scene,
+        start_ns: DEFAULT_START_NS,
+        duration_ns: 60_000_000_000,
     }
 }
 

@@ -301,6 +301,68 @@ pub fn ray_sphere(
     (t > 1e-9).then_some(t)
 }
 
+/// A capsule: the points within `radius_m` of the segment `a_m`–`b_m` (a limb or torso of the
+/// painter's body).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Capsule {
+    pub a_m: Point3<f64>,
+    pub b_m: Point3<f64>,
+    pub radius_m: f64,
+}
+
+impl Capsule {
+    /// The front surface along `o + t·d` (`d` a unit vector): `t > 0` and the outward unit normal
+    /// there. A ray starting inside the capsule gets `None`.
+    pub fn intersect_unit_ray(
+        &self,
+        o: &Point3<f64>,
+        d: &Vector3<f64>,
+    ) -> Option<(f64, Vector3<f64>)> {
+        let r = self.radius_m;
+        let ba = self.b_m - self.a_m;
+        let oa = o - self.a_m;
+        let baba = ba.norm_squared();
+        let bard = ba.dot(d);
+        let baoa = ba.dot(&oa);
+        let rdoa = d.dot(&oa);
+        let oaoa = oa.norm_squared();
+        if oa.norm_squared() <= r * r || (o - self.b_m).norm_squared() <= r * r {
+            return None;
+        }
+        // The infinite cylinder first (after Íñigo Quílez's capsule intersection), then the caps.
+        let qa = baba - bard * bard;
+        if qa > 1e-12 * baba.max(1e-30) {
+            let qb = baba * rdoa - baoa * bard;
+            let qc = baba * oaoa - baoa * baoa - r * r * baba;
+            let h = qb * qb - qa * qc;
+            if h < 0.0 {
+                return None;
+            }
+            let t = (-qb - h.sqrt()) / qa;
+            let y = baoa + t * bard;
+            if y > 0.0 && y < baba {
+                if t <= 1e-9 {
+                    return None;
+                }
+                let p = o + d * t;
+                let axis_point = self.a_m + ba * (y / baba);
+                return Some((t, (p - axis_point) / r));
+            }
+        }
+        // A cap: the sphere at the end the ray meets first.
+        let ta = ray_sphere(o, d, &self.a_m, r);
+        let tb = ray_sphere(o, d, &self.b_m, r);
+        let (t, centre) = match (ta, tb) {
+            (Some(ta), Some(tb)) if tb < ta => (tb, self.b_m),
+            (Some(ta), _) => (ta, self.a_m),
+            (None, Some(tb)) => (tb, self.b_m),
+            (None, None) => return None,
+        };
+        let p = o + d * t;
+        Some((t, (p - centre) / r))
+    }
+}
+
 /// A deterministic hash of integer coordinates to `[-1, 1)`.
 fn unit_hash(i: i64, j: i64, salt: u64) -> f64 {
     let h = crate::noise::mix64(
@@ -331,6 +393,37 @@ mod tests {
             .expect("panel top");
         assert!((part.t - 1.25).abs() < 1e-12);
         assert!((part.normal_booth - Vector3::z()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn capsule_front_surface_body_and_caps() {
+        let cap = Capsule {
+            a_m: Point3::new(0.0, -0.5, 2.0),
+            b_m: Point3::new(0.0, 0.5, 2.0),
+            radius_m: 0.1,
+        };
+        let o = Point3::origin();
+        let (t, n) = cap.intersect_unit_ray(&o, &Vector3::z()).expect("body");
+        assert!((t - 1.9).abs() < 1e-12);
+        assert!((n + Vector3::z()).norm() < 1e-12);
+        // Past the segment's end, within the radius: the cap.
+        let d = Vector3::new(0.0, 0.55, 2.0).normalize();
+        let (t, n) = cap.intersect_unit_ray(&o, &d).expect("cap");
+        let p = o + d * t;
+        assert!(((p - cap.b_m).norm() - 0.1).abs() < 1e-9);
+        assert!((n.norm() - 1.0).abs() < 1e-9);
+        // Beside it and behind the camera: no hit.
+        let side = Vector3::new(0.2, 0.0, 2.0).normalize();
+        assert!(cap.intersect_unit_ray(&o, &side).is_none());
+        assert!(cap.intersect_unit_ray(&o, &-Vector3::z()).is_none());
+        // A ray along the axis hits the near cap.
+        let along = Capsule {
+            a_m: Point3::new(0.0, 0.0, 2.0),
+            b_m: Point3::new(0.0, 0.0, 3.0),
+            radius_m: 0.1,
+        };
+        let (t, _) = along.intersect_unit_ray(&o, &Vector3::z()).expect("cap");
+        assert!((t - 1.9).abs() < 1e-12);
     }
 
     #[test]

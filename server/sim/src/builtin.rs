@@ -1,0 +1,383 @@
+//! The named built-in scenarios: `static` (a ball held still at the seed's eight distances),
+//! `dynamic` (the seed's robot test path at four speeds), `occlusion` (the painter's body passes
+//! between the gun and camera 0) and `booth` (a painter's raster strokes over a panel, with the
+//! trigger LED lit while spraying).
+//!
+//! Each returns one [`Scenario`] per phase; the phases follow one another in true time, as in one
+//! recording session.
+
+use crate::SimError;
+use crate::motion::Motion;
+use crate::noise::NoiseModel;
+use crate::scenario::{
+    Anchor, CLOCK_OFFSETS_MS, DEFAULT_START_NS, Phase, Scenario, SimCamera, SimCapsule, SimMarker,
+};
+use crate::scene::Scene;
+use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
+use boothcap_vision::camera::Intrinsics;
+use std::f64::consts::TAU;
+
+/// The names [`builtin`] accepts.
+pub const BUILTIN: &[&str] = &["static", "dynamic", "occlusion", "booth"];
+
+/// The seed's static test distances, metres.
+pub const STATIC_DISTANCES_M: [f64; 8] = [0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0];
+/// The seed's dynamic test speeds, metres per second.
+pub const DYNAMIC_SPEEDS_MPS: [f64; 4] = [0.25, 0.5, 0.75, 1.0];
+
+/// Frames per static phase (3 s at 30 fps).
+const STATIC_FRAMES: i64 = 90;
+/// Cycles of the robot path per dynamic phase.
+const DYNAMIC_CYCLES: i64 = 10;
+/// Half extents of the dynamic test's box path: 4·(0.125 + 0.1 + 0.075) = 1.2 m per cycle, so
+/// the four speeds take 100 s of simulated time in all.
+const DYNAMIC_HALF_EXTENT_M: [f64; 3] = [0.125, 0.1, 0.075];
+/// Length of the `occlusion` and `booth` scenarios.
+const LONG_DURATION_NS: i64 = 20_000_000_000;
+/// Clothing (a painter's white coverall) and skin: low saturation or orange hue, outside the
+/// blue ball's and green LED's HSV ranges under any shading.
+pub const COVERALL_RGB: [u8; 3] = [206, 204, 198];
+pub const SKIN_RGB: [u8; 3] = [196, 150, 122];
+
+const SEED: u64 = 0x5EED_B007;
+
+/// The built-in scenario set `name` with `cameras` cameras (at least one).
+pub fn builtin(name: &str, cameras: usize) -> Result<Vec<Scenario>, SimError> {
+    if cameras == 0 {
+        return Err(SimError::Cameras {
+            reason: "a scenario needs at least one camera".to_owned(),
+        });
+    }
+    match name {
+        "static" => Ok(static_scenarios(cameras)),
+        "dynamic" => Ok(dynamic_scenarios(cameras)),
+        "occlusion" => Ok(vec![occlusion_scenario(cameras)]),
+        "booth" => Ok(vec![booth_scenario(cameras)]),
+        _ => Err(SimError::UnknownScenario {
+            name: name.to_owned(),
+            known: BUILTIN.join(", "),
+        }),
+    }
+}
+
+/// A camera named `cam{i}` at `eye` looking at `target`, 30 fps, with the booth's clock offsets.
+fn camera(i: usize, eye: Point3<f64>, target: Point3<f64>, intrinsics: Intrinsics) -> SimCamera {
+    let clock_offset_ms =
+        CLOCK_OFFSETS_MS[i % CLOCK_OFFSETS_MS.len()] + 13 * (i / CLOCK_OFFSETS_MS.len()) as i64;
+    SimCamera {
+        name: format!("cam{i}"),
+        intrinsics,
+        booth_from_camera: look_at(&eye, &target, &Vector3::z()),
+        clock_offset_ns: clock_offset_ms * 1_000_000,
+        fps: 30.0,
+    }
+}
+
+/// The point `distance_m` from `target` at azimuth `azimuth_rad` and elevation `elevation_rad`.
+fn on_sphere(
+    target: &Point3<f64>,
+    distance_m: f64,
+    azimuth_rad: f64,
+    elevation_rad: f64,
+) -> Point3<f64> {
+    target
+        + Vector3::new(
+            azimuth_rad.cos() * elevation_rad.cos(),
+            azimuth_rad.sin() * elevation_rad.cos(),
+            elevation_rad.sin(),
+        ) * distance_m
+}
+
+/// Ring azimuths: evenly spaced, starting 30° off the x axis like the demo booth.
+fn ring_azimuth_rad(i: usize, n: usize) -> f64 {
+    TAU * i as f64 / n as f64 + 30f64.to_radians()
+}
+
+fn work_centre() -> Point3<f64> {
+    Point3::from(Vector3::from(Scenario::WORK_CENTRE_M))
+}
+
+/// `static`: the ball still at the work centre, every camera on a ring at `distance_m` from it,
+/// 10° above it, looking at it; Kinect v2 depth intrinsics (colour registered to depth).
+fn static_scenarios(n: usize) -> Vec<Scenario> {
+    let ball = work_centre();
+    let mut start_ns = DEFAULT_START_NS;
+    STATIC_DISTANCES_M
+        .iter()
+        .enumerate()
+        .map(|(phase_index, &distance_m)| {
+            // The room grows so the farthest ring stays inside its walls.
+            let scene = Scene::booth((distance_m + 1.0).max(2.8), 0.75);
+            let cameras = (0..n)
+                .map(|i| {
+                    let eye = on_sphere(
+                        &ball,
+                        distance_m,
+                        ring_azimuth_rad(i, n),
+                        10f64.to_radians(),
+                    );
+                    camera(i, eye, ball, Intrinsics::kinect_v2_depth())
+                })
+                .collect();
+            let duration_ns = STATIC_FRAMES * 1_000_000_000 / 30;
+            let s = Scenario {
+                name: "static".to_owned(),
+                phase: Phase {
+                    label: format!("{distance_m:.1} m"),
+                    distance_m: Some(distance_m),
+                    speed_mps: None,
+                },
+                cameras,
+                markers: vec![SimMarker::blue(&scene.lighting)],
+                motion: Motion::Static { position_m: ball },
+                body: Vec::new(),
+                noise: NoiseModel::kinect_v2(),
+                seed: SEED ^ (0x100 + phase_index as u64),
+                scene,
+                start_ns,
+                duration_ns,
+            };
+            start_ns += duration_ns;
+            s
+        })
+        .collect()
+}
+
+/// `dynamic`: the robot test path (a 0.25 × 0.2 × 0.15 m box's edges, corners in all three
+/// axes) around the work centre, ten cycles at each speed; cameras on a ring 2 m out and 0.6 m
+/// up (2.09 m from the centre), Kinect v2 depth intrinsics.
+fn dynamic_scenarios(n: usize) -> Vec<Scenario> {
+    let centre = work_centre();
+    let scene = Scene::booth(2.8, 0.75);
+    let cameras: Vec<SimCamera> = (0..n)
+        .map(|i| {
+            let a = ring_azimuth_rad(i, n);
+            let eye = Point3::new(2.0 * a.cos(), 2.0 * a.sin(), centre.z + 0.6);
+            camera(i, eye, centre, Intrinsics::kinect_v2_depth())
+        })
+        .collect();
+    let mut start_ns = DEFAULT_START_NS;
+    DYNAMIC_SPEEDS_MPS
+        .iter()
+        .enumerate()
+        .map(|(phase_index, &speed_mps)| {
+            let motion =
+                Motion::robot_test_path(centre, Vector3::from(DYNAMIC_HALF_EXTENT_M), speed_mps);
+            let period_ns = motion.period_ns().unwrap_or(1_000_000_000);
+            // Start each phase at a corner of the path, so its ten cycles are whole.
+            let phase_start_ns = start_ns - start_ns.rem_euclid(period_ns) + period_ns;
+            let duration_ns = DYNAMIC_CYCLES * period_ns;
+            let s = Scenario {
+                name: "dynamic".to_owned(),
+                phase: Phase {
+                    label: format!("{speed_mps:.2} m/s"),
+                    distance_m: None,
+                    speed_mps: Some(speed_mps),
+                },
+                cameras: cameras.clone(),
+                markers: vec![SimMarker::blue(&scene.lighting)],
+                motion,
+                body: Vec::new(),
+                noise: NoiseModel::kinect_v2(),
+                seed: SEED ^ (0x200 + phase_index as u64),
+                scene: scene.clone(),
+                start_ns: phase_start_ns,
+                duration_ns,
+            };
+            start_ns = phase_start_ns + duration_ns;
+            s
+        })
+        .collect()
+}
+
+/// A body point that sways along `direction_booth` (amplitude included) about `centre_m` with
+/// period `period_ns`.
+fn swaying(centre_m: Point3<f64>, direction_booth: Vector3<f64>, period_ns: i64) -> Anchor {
+    Anchor::path(Motion::Lissajous {
+        centre_m,
+        amplitude_m: direction_booth,
+        harmonics: [1, 1, 1],
+        phase_rad: [0.0; 3],
+        period_ns,
+    })
+}
+
+/// `occlusion`: the ball drifts slowly about the work centre while the painter's torso and head
+/// walk to and fro across camera 0's line of sight, 0.7 m in front of the ball; the other
+/// cameras, at least 60° round the ring, keep seeing it. Registered 640×480 cameras on a ring
+/// 2.2 m out, 1.6 m high.
+fn occlusion_scenario(n: usize) -> Scenario {
+    let centre = work_centre();
+    let scene = Scene::booth(2.8, 0.75);
+    let cameras: Vec<SimCamera> = (0..n)
+        .map(|i| {
+            let a = ring_azimuth_rad(i, n);
+            let eye = Point3::new(2.2 * a.cos(), 2.2 * a.sin(), 1.6);
+            camera(i, eye, centre, Intrinsics::kinect_v1())
+        })
+        .collect();
+    let a0 = ring_azimuth_rad(0, n);
+    let towards_cam0 = Vector3::new(a0.cos(), a0.sin(), 0.0);
+    let lateral = Vector3::new(-a0.sin(), a0.cos(), 0.0);
+    let walk_period_ns = 5_000_000_000;
+    let body_at = |z_m: f64| {
+        let mut p = centre + towards_cam0 * 0.7;
+        p.z = z_m;
+        swaying(p, lateral * 0.4, walk_period_ns)
+    };
+    let body = vec![
+        SimCapsule {
+            name: "torso".to_owned(),
+            rgb: COVERALL_RGB,
+            radius_m: 0.18,
+            a: body_at(0.85),
+            b: body_at(1.42),
+        },
+        SimCapsule {
+            name: "head".to_owned(),
+            rgb: SKIN_RGB,
+            radius_m: 0.1,
+            a: body_at(1.68),
+            b: body_at(1.72),
+        },
+    ];
+    Scenario {
+        name: "occlusion".to_owned(),
+        phase: Phase::named("occlusion"),
+        cameras,
+        markers: vec![SimMarker::blue(&scene.lighting)],
+        motion: Motion::Lissajous {
+            centre_m: centre,
+            amplitude_m: Vector3::new(0.1, 0.1, 0.05),
+            harmonics: [1, 1, 2],
+            phase_rad: [0.0, std::f64::consts::FRAC_PI_2, 0.0],
+            period_ns: 7_000_000_000,
+        },
+        body,
+        noise: NoiseModel::kinect_v2(),
+        seed: SEED ^ 0x300,
+        scene,
+        start_ns: DEFAULT_START_NS,
+        duration_ns: LONG_DURATION_NS,
+    }
+}
+
+/// `booth`: a painter sprays a 0.9 × 0.5 m panel (centre 1.2 m high, turned 20°) in five
+/// horizontal passes with semicircular turnarounds, 0.25 m from its face at 0.5 m/s, down the
+/// panel and back up (20 s a loop). The gun's blue ball rides the path; a green trigger LED on
+/// the gun's back is lit during strokes only. The painter's torso, head and right arm (capsules)
+/// move with the hand and hide the gun from some cameras at times. Registered 640×480 cameras
+/// high on the painter's side of the panel, 2.3 m out and 2.4 m up.
+fn booth_scenario(n: usize) -> Scenario {
+    let panel_centre = Point3::new(0.0, 0.0, 1.2);
+    let scene = Scene::booth(2.8, 1.45);
+    let yaw = 20f64.to_radians();
+    let panel_from_local = Isometry3::new(panel_centre.coords, Vector3::z() * yaw);
+    // Panel axes: `across` along its width, `facing` the painter's view direction (the face's
+    // normal points at -facing), the painter's right is `across`.
+    let across = panel_from_local.transform_vector(&Vector3::x());
+    let facing = panel_from_local.transform_vector(&Vector3::y());
+    let standoff_m = 0.015 + 0.25;
+    let origin = panel_centre - across * 0.55 - facing * standoff_m + Vector3::z() * 0.2;
+    let motion = Motion::Raster {
+        origin_m: origin,
+        across_booth: across,
+        down_booth: -Vector3::z(),
+        stroke_m: 1.1,
+        row_step_m: 0.1,
+        rows: 5,
+        speed_mps: 0.5,
+    };
+    // The mean tool position: the middle of the raster.
+    let tool_mean = panel_centre - facing * standoff_m;
+    // A body point that follows `weight` of the hand's excursion about `rest_m`.
+    let follows = |rest_m: Point3<f64>, weight: f64| Anchor {
+        path: Motion::Static {
+            position_m: Point3::from((rest_m.coords - tool_mean.coords * weight) / (1.0 - weight)),
+        },
+        tool_weight: weight,
+        offset_m: Vector3::zeros(),
+    };
+    let body_base = panel_centre - facing * 0.85;
+    let at_height = |p: Point3<f64>, z_m: f64| Point3::new(p.x, p.y, z_m);
+    let shoulder = at_height(body_base + across * 0.19, 1.42);
+    let elbow = Anchor {
+        offset_m: Vector3::new(0.0, 0.0, -0.18),
+        ..follows(
+            Point3::from((shoulder.coords + tool_mean.coords) / 2.0),
+            0.5,
+        )
+    };
+    let body = vec![
+        SimCapsule {
+            name: "torso".to_owned(),
+            rgb: COVERALL_RGB,
+            radius_m: 0.17,
+            a: follows(at_height(body_base, 0.95), 0.15),
+            b: follows(at_height(body_base, 1.38), 0.3),
+        },
+        SimCapsule {
+            name: "head".to_owned(),
+            rgb: SKIN_RGB,
+            radius_m: 0.1,
+            a: follows(at_height(body_base, 1.64), 0.3),
+            b: follows(at_height(body_base, 1.68), 0.3),
+        },
+        SimCapsule {
+            name: "upper_arm".to_owned(),
+            rgb: COVERALL_RGB,
+            radius_m: 0.05,
+            a: follows(shoulder, 0.3),
+            b: elbow.clone(),
+        },
+        SimCapsule {
+            name: "forearm".to_owned(),
+            rgb: COVERALL_RGB,
+            radius_m: 0.04,
+            a: elbow,
+            // The hand grips the gun behind and below the ball.
+            b: Anchor::tool(-facing * 0.1 - Vector3::z() * 0.06),
+        },
+    ];
+    // Cameras on the painter's side: azimuths spread over 150° about the direction the painter
+    // comes from, bunched on the left (away from the spraying arm) so none looks straight over
+    // the painter's head or along the arm.
+    let behind = (-facing.y).atan2(-facing.x);
+    let cameras: Vec<SimCamera> = (0..n)
+        .map(|i| {
+            let spread = if n == 1 {
+                0.8
+            } else {
+                -0.85 + 1.65 * (i as f64 / (n - 1) as f64).powf(1.6)
+            };
+            let a = behind + spread * std::f64::consts::PI * 0.5;
+            let eye = Point3::new(
+                panel_centre.x + 2.3 * a.cos(),
+                panel_centre.y + 2.3 * a.sin(),
+                2.4,
+            );
+            camera(i, eye, tool_mean, Intrinsics::kinect_v1())
+        })
+        .collect();
+    let markers = vec![
+        SimMarker::blue(&scene.lighting),
+        SimMarker::trigger_led(&scene.lighting, -facing * 0.05 + Vector3::z() * 0.025),
+    ];
+    Scenario {
+        name: "booth".to_owned(),
+        phase: Phase::named("booth"),
+        cameras,
+        markers,
+        motion,
+        body,
+        noise: NoiseModel::kinect_v2(),
+        seed: SEED ^ 0x400,
+        scene,
+        start_ns: DEFAULT_START_NS,
+        duration_ns: LONG_DURATION_NS,
+    }
+}
+
+#[cfg(test)]
+#[path = "builtin_tests.rs"]
+mod tests;
