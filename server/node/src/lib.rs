@@ -2,6 +2,7 @@
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
 pub mod capture;
+pub mod replay;
 pub mod source;
 pub mod uplink;
 
@@ -15,6 +16,7 @@ use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 
 pub use capture::{Capture, CaptureConfig};
+pub use replay::ReplaySource;
 pub use source::{FrameSource, SourceError, SourceInfo};
 pub use uplink::{UplinkConfig, UplinkStats};
 

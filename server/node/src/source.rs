@@ -1,6 +1,8 @@
-//! Frame sources: where a node's RGB-D frames come from (the simulator for now; replay, pipe and
-//! Kinect hardware grow here behind the same trait).
+//! Frame sources: where a node's RGB-D frames come from: the simulator (`sim`, `sim:K`,
+//! `sim:SCENARIO[:K]`) and recorded frames (`replay:PATH`, in [`crate::replay`]); pipe and Kinect
+//! hardware grow here behind the same trait.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use boothcap_geometry::math::Isometry3;
@@ -15,6 +17,13 @@ pub enum SourceError {
     Spec { spec: String, why: String },
     #[error("simulator: {0}")]
     Sim(#[from] boothcap_sim::SimError),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("replay {}: {why}", path.display())]
+    Replay { path: PathBuf, why: String },
 }
 
 /// One registered RGB-D frame.
@@ -128,7 +137,12 @@ impl FrameSource for SimSource {
     }
 }
 
-/// Parses `sim` or `sim:K` (camera K of the built-in booth with `cameras` cameras).
+/// Opens a source from its spec:
+/// - `sim` or `sim:K`: camera K (default 0) of the demo booth with `cameras` cameras;
+/// - `sim:SCENARIO` or `sim:SCENARIO:K`: camera K of a built-in scenario (`static`, `dynamic`,
+///   `occlusion`, `booth`) with `cameras` cameras, its first phase (`SCENARIO@LABEL` picks
+///   another, e.g. `sim:static@2.0 m:1`), played in real time;
+/// - `replay:PATH`: a TUM RGB-D folder or a PCL TIFF sequence, in real time, looping.
 pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceError> {
     let bad = |why: &str| SourceError::Spec {
         spec: spec.to_owned(),
@@ -137,19 +151,126 @@ pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceEr
     let (kind, arg) = spec.split_once(':').unwrap_or((spec, ""));
     match kind {
         "sim" => {
-            let index: usize = if arg.is_empty() {
-                0
-            } else {
-                arg.parse()
-                    .map_err(|_| bad("sim:K needs a camera index K, e.g. sim:1"))?
-            };
+            let (scenario, index) = parse_sim_arg(arg).map_err(|why| bad(&why))?;
             let cameras = cameras.max(index + 1);
-            Ok(Box::new(SimSource::new(
-                boothcap_sim::booth(cameras),
-                index,
+            let scenario = match scenario {
+                None => boothcap_sim::booth(cameras),
+                Some((name, phase)) => {
+                    let set = boothcap_sim::builtin(name, cameras)?;
+                    let labels: Vec<String> = set.iter().map(|s| s.phase.label.clone()).collect();
+                    match phase {
+                        None => set.into_iter().next(),
+                        Some(label) => set.into_iter().find(|s| s.phase.label == label),
+                    }
+                    .ok_or_else(|| {
+                        bad(&format!(
+                            "no phase {phase:?}; phases: {}",
+                            labels.join(", ")
+                        ))
+                    })?
+                }
+            };
+            Ok(Box::new(SimSource::new(scenario, index)?))
+        }
+        "replay" => {
+            if arg.is_empty() {
+                return Err(bad("replay:PATH needs a folder"));
+            }
+            Ok(Box::new(crate::replay::ReplaySource::open(
+                std::path::Path::new(arg),
             )?))
         }
-        "replay" | "kinect" | "pipe" => Err(bad("this source is not built yet; use sim or sim:K")),
-        _ => Err(bad("expected sim, sim:K, replay:PATH, pipe:CMD or kinect")),
+        "kinect" | "pipe" => Err(bad(
+            "this source is not built yet; use sim, sim:K, sim:SCENARIO:K or replay:PATH",
+        )),
+        _ => Err(bad(
+            "expected sim, sim:K, sim:SCENARIO[:K], replay:PATH, pipe:CMD or kinect",
+        )),
+    }
+}
+
+/// A built-in scenario name with an optional phase label.
+type ScenarioChoice<'a> = Option<(&'a str, Option<&'a str>)>;
+
+/// Splits what follows `sim:`: ``, `K`, `SCENARIO`, `SCENARIO:K`, with `SCENARIO` possibly
+/// `NAME@PHASE`.
+fn parse_sim_arg(arg: &str) -> Result<(ScenarioChoice<'_>, usize), String> {
+    const USAGE: &str = "expected sim, sim:K, sim:SCENARIO or sim:SCENARIO:K (K a camera index)";
+    if arg.is_empty() {
+        return Ok((None, 0));
+    }
+    if let Ok(index) = arg.parse::<usize>() {
+        return Ok((None, index));
+    }
+    let (scenario, index) = match arg.rsplit_once(':') {
+        Some((scenario, k)) => (
+            scenario,
+            k.parse::<usize>()
+                .map_err(|_| format!("{USAGE}; bad K {k:?}"))?,
+        ),
+        None => (arg, 0),
+    };
+    let (name, phase) = match scenario.split_once('@') {
+        Some((name, phase)) => (name, Some(phase)),
+        None => (scenario, None),
+    };
+    if name.is_empty() {
+        return Err(USAGE.to_owned());
+    }
+    Ok((Some((name, phase)), index))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim_specs() {
+        assert_eq!(parse_sim_arg(""), Ok((None, 0)));
+        assert_eq!(parse_sim_arg("2"), Ok((None, 2)));
+        assert_eq!(parse_sim_arg("booth"), Ok((Some(("booth", None)), 0)));
+        assert_eq!(parse_sim_arg("static:1"), Ok((Some(("static", None)), 1)));
+        assert_eq!(
+            parse_sim_arg("static@2.0 m:1"),
+            Ok((Some(("static", Some("2.0 m"))), 1))
+        );
+        assert!(parse_sim_arg("static:x").is_err());
+        assert!(parse_sim_arg(":1").is_err());
+    }
+
+    #[test]
+    fn open_sim_scenarios_and_bad_specs() {
+        let s = open("sim:occlusion:2", 3).expect("occlusion");
+        assert_eq!(s.info().intrinsics, Intrinsics::kinect_v1());
+        let s = open("sim:static@4.0 m:1", 1).expect("static phase");
+        let info = s.info();
+        assert_eq!(info.intrinsics, Intrinsics::kinect_v2_depth());
+        let eye = info.booth_from_camera.expect("pose").translation.vector;
+        assert!(((eye - nalgebra_centre()).norm() - 4.0).abs() < 1e-9);
+        assert!(open("sim", 3).is_ok());
+        assert!(open("sim:1", 3).is_ok());
+        let err = open("sim:nope:0", 3).err().expect("unknown");
+        assert!(
+            err.to_string()
+                .contains("static, dynamic, occlusion, booth"),
+            "{err}"
+        );
+        let err = open("sim:static@9 m", 3).err().expect("no such phase");
+        assert!(err.to_string().contains("0.6 m, 1.0 m"), "{err}");
+        assert!(open("replay:", 3).is_err());
+        assert!(open("replay:/nonexistent", 3).is_err());
+        assert!(open("pipe:cat", 3).is_err());
+    }
+
+    fn nalgebra_centre() -> boothcap_geometry::math::Vector3<f64> {
+        boothcap_geometry::math::Vector3::from(Scenario::WORK_CENTRE_M)
+    }
+
+    #[test]
+    fn sim_source_delivers_a_builtin_frame() {
+        let mut s = open("sim:booth:1", 3).expect("booth");
+        let frame = s.next_frame().expect("frame").expect("frame");
+        assert_eq!((frame.depth.width, frame.depth.height), (640, 480));
+        assert_eq!(s.info().markers.len(), 2);
     }
 }
