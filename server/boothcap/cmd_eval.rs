@@ -6,15 +6,15 @@ use anyhow::Context;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Built-in scenario.
+    /// Built-in scenario: static, dynamic, occlusion or booth.
     #[arg(long, env = "BOOTHCAP_SCENARIO", default_value = "booth")]
     pub scenario: String,
     /// Cameras of the built-in scenario.
     #[arg(long, env = "BOOTHCAP_CAMERAS", default_value_t = 3)]
     pub cameras: usize,
-    /// Simulated seconds for scenarios without their own duration.
-    #[arg(long, env = "BOOTHCAP_SECONDS", default_value_t = 10.0)]
-    pub seconds: f64,
+    /// Simulated seconds per phase, instead of the scenario's own duration (quick looks).
+    #[arg(long, env = "BOOTHCAP_SECONDS")]
+    pub seconds: Option<f64>,
     /// Motion-model acceleration density of the fuser, m²/s³ (tuning).
     #[arg(long, env = "BOOTHCAP_ACCEL_PSD")]
     pub accel_psd: Option<f64>,
@@ -29,15 +29,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--cameras must be 1 to 16, got {}",
         args.cameras
     );
-    anyhow::ensure!(
-        args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0,
-        "--seconds must be in (0, 3600], got {}",
-        args.seconds
-    );
-    let mut options = boothcap_eval::EvalOptions {
-        default_duration_ns: (args.seconds * 1e9) as i64,
-        ..Default::default()
-    };
+    let mut options = boothcap_eval::EvalOptions::default();
     if let Some(q) = args.accel_psd {
         anyhow::ensure!(
             q.is_finite() && q > 0.0,
@@ -45,7 +37,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         options.fusion.accel_psd = q;
     }
-    let phases = boothcap_eval::builtin(&args.scenario, args.cameras, &options)?;
+    let mut phases = boothcap_eval::builtin(&args.scenario, args.cameras)?;
+    if let Some(seconds) = args.seconds {
+        anyhow::ensure!(
+            seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0,
+            "--seconds must be in (0, 3600], got {seconds}"
+        );
+        for p in &mut phases {
+            p.duration_ns = (seconds * 1e9) as i64;
+        }
+    }
     let show = !args.json && std::io::stderr().is_terminal();
     let report = boothcap_eval::evaluate(&args.scenario, &phases, &options, |done, total| {
         if show {

@@ -31,8 +31,6 @@ pub struct EvalOptions {
     pub fusion: FusionConfig,
     /// Time from capture to the fuser receiving a frame (rendering, tracking, network), ns.
     pub pipeline_delay_ns: i64,
-    /// Simulated seconds to run when a scenario does not say (the demo booth).
-    pub default_duration_ns: i64,
 }
 
 impl Default for EvalOptions {
@@ -40,7 +38,6 @@ impl Default for EvalOptions {
         Self {
             fusion: FusionConfig::default(),
             pipeline_delay_ns: 8_000_000,
-            default_duration_ns: 10_000_000_000,
         }
     }
 }
@@ -268,6 +265,11 @@ fn run_one(
         if let Some(d) = f.centre_depth_m.filter(|_| *i == 0) {
             centre_depths_m.push(d);
         }
+        let tool = scenario
+            .markers
+            .first()
+            .map(|m| m.name.as_str())
+            .unwrap_or_default();
         for m in batch.markers.iter().filter(|m| m.has_position()) {
             let [x, y, z] = m.position_m.map(f64::from);
             let [sx, sy, sz] = m.sigma_m.map(f64::from);
@@ -284,7 +286,7 @@ fn run_one(
                 .into_iter()
                 .find(|(n, _)| *n == m.name)
                 .map(|(_, p)| p);
-            if let Some(truth) = truth {
+            if let Some(truth) = truth.filter(|_| m.name == tool) {
                 camera_stats[*i].2 += 1;
                 camera_stats[*i].3.push((obs.position_m - truth).norm());
             }
@@ -307,8 +309,14 @@ fn run_one(
         .iter()
         .map(|(t, now)| (now - t) as f64 * 1e-6)
         .collect();
+    let tool = scenario
+        .markers
+        .first()
+        .map(|m| m.name.clone())
+        .unwrap_or_default();
     let errors = fused
         .into_iter()
+        .filter(|s| s.target == tool)
         .filter(|s| s.t_ns >= start_ns && s.t_ns < start_ns + duration_ns)
         .filter_map(|s| {
             let truth = scenario
@@ -323,7 +331,7 @@ fn run_one(
     let in_range = |t: i64| t >= start_ns && t < start_ns + duration_ns;
     let smoothed_errors_m = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion)
         .into_iter()
-        .filter(|s| in_range(s.t_ns))
+        .filter(|s| s.target == tool && in_range(s.t_ns))
         .filter_map(|s| {
             let truth = scenario
                 .marker_positions_at(s.t_ns)
@@ -449,27 +457,26 @@ pub fn evaluate(
 }
 
 /// Names of the built-in scenarios.
-pub const SCENARIOS: &[&str] = &["booth"];
+pub const SCENARIOS: &[&str] = boothcap_sim::BUILTIN;
 
 /// The phases of a built-in scenario with `cameras` cameras.
-pub fn builtin(
-    name: &str,
-    cameras: usize,
-    options: &EvalOptions,
-) -> Result<Vec<EvalPhase>, EvalError> {
-    match name {
-        "booth" => Ok(vec![EvalPhase {
-            scenario: boothcap_sim::booth(cameras),
-            distance_m: None,
-            speed_mps: None,
-            start_ns: 0,
-            duration_ns: options.default_duration_ns,
-        }]),
-        other => Err(EvalError::UnknownScenario(
-            other.to_owned(),
-            SCENARIOS.join(", "),
-        )),
-    }
+pub fn builtin(name: &str, cameras: usize) -> Result<Vec<EvalPhase>, EvalError> {
+    let scenarios = boothcap_sim::builtin(name, cameras).map_err(|e| match e {
+        boothcap_sim::SimError::UnknownScenario { .. } => {
+            EvalError::UnknownScenario(name.to_owned(), SCENARIOS.join(", "))
+        }
+        other => EvalError::Sim(other),
+    })?;
+    Ok(scenarios
+        .into_iter()
+        .map(|scenario| EvalPhase {
+            distance_m: scenario.phase.distance_m,
+            speed_mps: scenario.phase.speed_mps,
+            start_ns: scenario.start_ns,
+            duration_ns: scenario.duration_ns,
+            scenario,
+        })
+        .collect())
 }
 
 #[cfg(test)]
@@ -478,17 +485,16 @@ mod tests {
 
     #[test]
     fn booth_is_accurate_and_deterministic() {
-        let options = EvalOptions {
-            default_duration_ns: 2_000_000_000,
-            ..EvalOptions::default()
-        };
-        let phases = builtin("booth", 2, &options).expect("builtin");
+        let options = EvalOptions::default();
+        let mut phases = builtin("booth", 2).expect("builtin");
+        phases[0].duration_ns = 2_000_000_000;
         let a = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
         let b = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
         assert_eq!(a, b, "deterministic");
         assert!(a.frames >= 110, "{} frames", a.frames);
         assert!(a.tracked_fraction > 0.95, "{a:?}");
         assert!(a.rmse_m < 0.005, "{a:?}");
-        assert!(builtin("nope", 1, &options).is_err());
+        let err = builtin("nope", 1).expect_err("unknown").to_string();
+        assert!(err.contains("static, dynamic, occlusion, booth"), "{err}");
     }
 }

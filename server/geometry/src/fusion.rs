@@ -36,7 +36,7 @@ impl Default for FusionConfig {
             // χ²(3) at 99.9 % is 16.3.
             gate_chi2: 16.3,
             max_predict_ns: 300_000_000,
-            accel_psd: 2.0,
+            accel_psd: 10.0,
         }
     }
 }
@@ -103,7 +103,14 @@ struct Track {
     views: Vec<String>,
     residual_sum_m2: f64,
     residual_n: usize,
+    /// Observations rejected in a row since the last accepted one.
+    rejected_streak: usize,
 }
+
+/// After this many rejections in a row the target has moved in a way the motion model did not
+/// expect (a sharp corner, a jerk): the track restarts at the newest observation instead of
+/// coasting away from every camera.
+pub const REJECT_STREAK: usize = 3;
 
 /// Counters of what the fuser did with its input.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -111,6 +118,8 @@ pub struct FusionStats {
     pub observations: u64,
     pub rejected_outliers: u64,
     pub late: u64,
+    /// Tracks restarted after [`REJECT_STREAK`] rejections in a row.
+    pub restarts: u64,
 }
 
 /// The fuser: push observations and camera watermarks, then [`Fuser::advance`].
@@ -264,9 +273,23 @@ impl Fuser {
                 let gate = track.filter.gate(&obs.position_m, &obs.cov_m2);
                 if gate.mahalanobis2 > config.gate_chi2 {
                     self.stats.rejected_outliers += 1;
-                    return;
+                    track.rejected_streak += 1;
+                    if track.rejected_streak < REJECT_STREAK {
+                        return;
+                    }
+                    self.stats.restarts += 1;
+                    let velocity = track.filter.velocity();
+                    track.filter = ConstantVelocity::new(
+                        obs.position_m,
+                        obs.cov_m2,
+                        obs.t_ns,
+                        config.accel_psd,
+                    )
+                    .with_velocity(velocity);
+                } else {
+                    track.filter.update(&obs.position_m, &obs.cov_m2);
                 }
-                track.filter.update(&obs.position_m, &obs.cov_m2);
+                track.rejected_streak = 0;
                 let r = (obs.position_m - track.filter.position()).norm();
                 track.residual_sum_m2 += r * r;
                 track.residual_n += 1;
@@ -284,6 +307,7 @@ impl Fuser {
                         views: vec![obs.camera],
                         residual_sum_m2: 0.0,
                         residual_n: 1,
+                        rejected_streak: 0,
                     },
                 );
             }

@@ -48,6 +48,12 @@ impl ConstantVelocity {
         }
     }
 
+    /// Sets the velocity estimate (keeping its wide prior covariance), e.g. on a track restart.
+    pub fn with_velocity(mut self, velocity: Vector3<f64>) -> Self {
+        self.state.fixed_rows_mut::<3>(3).copy_from(&velocity);
+        self
+    }
+
     /// The state vector (position, velocity).
     pub fn state(&self) -> Vector6<f64> {
         self.state

@@ -58,6 +58,7 @@ pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedS
         let mut pending = obs.iter().skip(1).peekable();
         let mut views: Vec<String> = vec![first.camera.clone()];
         let (mut rsum, mut rn) = (0.0, 0usize);
+        let mut rejected_streak = 0usize;
         while tick <= last.t_ns {
             // Observations up to this tick, in time order.
             while let Some(o) = pending.next_if(|o| o.t_ns <= tick) {
@@ -65,7 +66,12 @@ pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedS
                 filter.predict(o.t_ns);
                 let (x_pred, p_pred) = (filter.state(), filter.cov());
                 let gate = filter.gate(&o.position_m, &o.cov_m2);
-                if gate.mahalanobis2 > config.gate_chi2
+                let outlier = gate.mahalanobis2 > config.gate_chi2;
+                if outlier {
+                    rejected_streak += 1;
+                }
+                if outlier
+                    && rejected_streak < crate::fusion::REJECT_STREAK
                     && o.t_ns - last_update_ns < config.max_predict_ns
                 {
                     // An outlier: the step stays a pure prediction.
@@ -85,11 +91,15 @@ pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedS
                     });
                     continue;
                 }
-                let restart = o.t_ns - last_update_ns >= config.max_predict_ns;
+                let restart = o.t_ns - last_update_ns >= config.max_predict_ns || outlier;
+                rejected_streak = 0;
                 if restart {
-                    // After a long gap the track starts over at this observation.
+                    // After a long gap, or a motion the model did not expect, the track starts
+                    // over at this observation.
+                    let velocity = filter.velocity();
                     filter =
-                        ConstantVelocity::new(o.position_m, o.cov_m2, o.t_ns, config.accel_psd);
+                        ConstantVelocity::new(o.position_m, o.cov_m2, o.t_ns, config.accel_psd)
+                            .with_velocity(velocity);
                 } else {
                     filter.update(&o.position_m, &o.cov_m2);
                 }
