@@ -11,6 +11,12 @@ const TRAIL_SECONDS = 10;
 const FRUSTUM_DEPTH_M = 0.35;
 const FOVY = (50 * Math.PI) / 180;
 const BG = [0.059, 0.063, 0.071];
+// Points drawn per camera cloud. Every frame redraws every cloud (each fused sample moves the
+// trail), and with software WebGL (SwiftShader, no GPU) the demo's ~40k points per camera cost
+// ~100 ms of GPU time a frame, so a click took several hundred ms to paint; thinned evenly, the
+// booth still reads clearly at dashboard size.
+const CLOUD_POINTS_SHOWN = 8000;
+const STATS_RECENT = 240; // frame times kept for percentiles in window.boothcap.stats
 
 const VS = `#version 300 es
 layout(location = 0) in vec3 a_pos;
@@ -149,7 +155,7 @@ export class View3D {
     this.pointers = new Map();
     this.pending = false;
     this.sizeDirty = true;
-    this.stats = { frames: 0, lastMs: 0, avgMs: 0, maxMs: 0 };
+    this.stats = { frames: 0, lastMs: 0, avgMs: 0, maxMs: 0, totalMs: 0, recentMs: [] };
     this.latestTime = -Infinity;
     this.frameFn = () => this.frame();
     this.initGl();
@@ -298,10 +304,12 @@ export class View3D {
       cloud = { gl: this.gl ? this.makeBuffer(null) : null };
       this.clouds.set(node, cloud);
     }
-    cloud.points = points;
-    cloud.count = count;
+    const shown = thinCloud(count, points, CLOUD_POINTS_SHOWN);
+    cloud.points = shown.points;
+    cloud.count = shown.count;
+    cloud.received = count;
     cloud.updatedAt = performance.now();
-    if (this.gl && cloud.gl) this.upload(cloud.gl, points, this.gl.STREAM_DRAW);
+    if (this.gl && cloud.gl) this.upload(cloud.gl, cloud.points, this.gl.STREAM_DRAW);
     if (this.showClouds) this.requestRender();
   }
 
@@ -481,6 +489,14 @@ export class View3D {
     s.lastMs = ms;
     s.avgMs = s.frames === 1 ? ms : s.avgMs * 0.95 + ms * 0.05;
     s.maxMs = Math.max(s.maxMs, ms);
+    s.totalMs += ms;
+    s.recentMs.push(ms);
+    if (s.recentMs.length > STATS_RECENT) s.recentMs.shift();
+  }
+
+  /** Starts the render-time figures afresh (a test measures a window of its own). */
+  resetStats() {
+    Object.assign(this.stats, { frames: 0, lastMs: 0, avgMs: 0, maxMs: 0, totalMs: 0, recentMs: [] });
   }
 
   /** Renders now and counts pixels that differ from the background: lets a browser test see the view is not blank. */
@@ -589,6 +605,21 @@ export class View3D {
       this.requestRender();
     }, { passive: false });
   }
+}
+
+/**
+ * Every k-th point of a cloud so that at most max remain, evenly over the whole cloud (the wire
+ * order is the image's row order, so a prefix would show only the top of the picture).
+ */
+function thinCloud(count, points, max) {
+  if (count <= max) return { count, points };
+  const out = new Uint8Array(max * STRIDE);
+  const step = count / max;
+  for (let i = 0; i < max; i++) {
+    const from = Math.floor(i * step) * STRIDE;
+    out.set(points.subarray(from, from + STRIDE), i * STRIDE);
+  }
+  return { count: max, points: out };
 }
 
 function isBad(node) {
