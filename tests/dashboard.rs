@@ -1,0 +1,791 @@
+//! The dashboard in a real headless Chromium, driven through ChromeDriver against a running
+//! `boothcap demo`: the three cameras show, the 3D view is not blank, a recording made with the
+//! page's own buttons lands in the sessions list with a CSV of rows, the page logs no errors,
+//! input is answered within 100 ms while three clouds stream, and screenshots of each state are
+//! saved under `target/artifacts/` (or `$BOOTHCAP_ARTIFACTS`).
+//!
+//! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them); without them the test
+//! fails, unless `BOOTHCAP_SKIP_BROWSER=1`. `BOOTHCAP_CHROMIUM` and `BOOTHCAP_CHROMEDRIVER` point
+//! at other binaries. One browser session and one demo serve the whole file, in one test, so the
+//! steps run in order on a slow machine.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{PATH_HEADER, parse_csv};
+use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+use fantoccini::{Client, ClientBuilder, Locator};
+use serde_json::{Value, json};
+
+/// The issue's bar: the page answers input within this.
+const INPUT_BUDGET_MS: f64 = 100.0;
+/// How long the page gets to show something that depends on the demo (slow 2-core machines).
+const PATIENCE: Duration = Duration::from_secs(60);
+/// The render-time measurement window.
+const MEASURE: Duration = Duration::from_secs(5);
+
+const CHROME_FLAGS: &[&str] = &[
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--window-size=1280,800",
+];
+
+/// Installed before any of the page's scripts (CDP `Page.addScriptToEvaluateOnNewDocument`):
+/// collects `console.error`, uncaught errors, failed resource loads and unhandled rejections.
+const ERROR_HOOK: &str = r#"
+(() => {
+  const errors = [];
+  window.__bcErrors = errors;
+  const original = console.error.bind(console);
+  console.error = (...args) => {
+    errors.push('console.error: ' + args.map((a) => (a && a.stack) || String(a)).join(' '));
+    original(...args);
+  };
+  window.addEventListener('error', (ev) => {
+    if (ev.target && ev.target !== window) {
+      errors.push('resource failed: ' + (ev.target.src || ev.target.href || ev.target.tagName));
+    } else {
+      errors.push('uncaught: ' + ev.message + ' at ' + ev.filename + ':' + ev.lineno);
+    }
+  }, true);
+  window.addEventListener('unhandledrejection', (ev) => {
+    errors.push('unhandled rejection: ' + ((ev.reason && ev.reason.stack) || String(ev.reason)));
+  });
+})();
+"#;
+
+/// Arms an input-latency probe on one element: the first trusted pointerdown/keydown starts
+/// the clock (its `timeStamp`, when the browser received the input); the probe records the
+/// first DOM change of the element (`reacted`), the paint after it (`painted`: a rAF then a
+/// task), and when `attr` first reads `want` (`settled`). All in ms after the input.
+const ARM_PROBE: &str = r#"
+const [selector, attr, want] = arguments;
+const node = document.querySelector(selector);
+if (!node) throw new Error('no element ' + selector);
+const p = { start: null, reacted: null, painted: null, settled: null, now: () => performance.now() };
+const onInput = (ev) => { if (p.start === null && ev.isTrusted) p.start = ev.timeStamp; };
+document.addEventListener('pointerdown', onInput, true);
+document.addEventListener('keydown', onInput, true);
+const obs = new MutationObserver(() => {
+  const t = performance.now();
+  if (p.start === null) return;
+  if (p.reacted === null) {
+    p.reacted = t;
+    requestAnimationFrame(() => setTimeout(() => { p.painted = performance.now(); }, 0));
+  }
+  if (p.settled === null && node.getAttribute(attr) === want) p.settled = t;
+});
+obs.observe(node, { attributes: true, childList: true, subtree: true, characterData: true });
+p.done = () => {
+  obs.disconnect();
+  document.removeEventListener('pointerdown', onInput, true);
+  document.removeEventListener('keydown', onInput, true);
+};
+window.__bcProbe = p;
+"#;
+
+/// Reads the armed probe: null until it has settled and painted, then the delays in ms.
+const READ_PROBE: &str = r#"
+const p = window.__bcProbe;
+if (!p || p.start === null || p.painted === null || p.settled === null) return null;
+p.done();
+return { reacted_ms: p.reacted - p.start, painted_ms: p.painted - p.start, settled_ms: p.settled - p.start };
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_in_headless_chromium() {
+    let Some(tools) = browser_tools() else {
+        return;
+    };
+    let artifacts = artifacts_dir();
+    std::fs::create_dir_all(&artifacts).expect("create the artefacts folder");
+    let data = tempfile::tempdir().expect("tempdir");
+    let profile = tempfile::tempdir().expect("tempdir");
+
+    let demo = Demo::start(data.path()).await;
+    let driver = Driver::start(&tools.chromedriver).await;
+
+    let mut args: Vec<String> = CHROME_FLAGS.iter().map(|s| s.to_string()).collect();
+    args.push(format!("--user-data-dir={}", profile.path().display()));
+    let caps = json!({
+        "browserName": "chrome",
+        "goog:chromeOptions": { "binary": tools.chromium, "args": args },
+        "goog:loggingPrefs": { "browser": "ALL" },
+    })
+    .as_object()
+    .cloned()
+    .expect("capabilities object");
+    let client = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+        .capabilities(caps)
+        .connect(&driver.url)
+        .await
+        .expect("a Chromium session through ChromeDriver");
+    let session = client
+        .session_id()
+        .await
+        .expect("session id")
+        .expect("a session id");
+    let browser = Browser {
+        client: client.clone(),
+        cdp_url: format!("{}/session/{session}/goog/cdp/execute", driver.url),
+        log_url: format!("{}/session/{session}/se/log", driver.url),
+        http: reqwest::Client::new(),
+        artifacts,
+    };
+
+    // The steps run in a task so that the browser is closed whatever happens in them.
+    let outcome = tokio::spawn(steps(browser, demo.base.clone())).await;
+    let _ = client.close().await;
+    drop(driver);
+    drop(demo);
+    if let Err(e) = outcome {
+        std::panic::resume_unwind(e.into_panic());
+    }
+}
+
+async fn steps(b: Browser, base: String) {
+    b.cdp(
+        "Page.addScriptToEvaluateOnNewDocument",
+        json!({ "source": ERROR_HOOK }),
+    )
+    .await;
+    b.set_viewport(1280, 800).await;
+    b.client
+        .goto(&format!("{base}/"))
+        .await
+        .expect("open the dashboard");
+    b.wait_js(
+        "return document.getElementById('conn-pill').dataset.state === 'open'",
+        "the live socket to open",
+    )
+    .await;
+
+    // (1) The three cameras, by name as text, connected.
+    let cards = b
+        .wait_js(
+            "const cards = [...document.querySelectorAll('#camera-cards .cam-card')];
+             const named = cards.map((c) => [c.querySelector('.cam-name').textContent,
+                                             c.querySelector('.cam-state').textContent]);
+             return named.length === 3 && named.every(([, s]) => s !== '…' && s !== 'DISCONNECTED')
+               ? named : null;",
+            "three camera cards",
+        )
+        .await;
+    let names: Vec<&str> = cards
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|c| c[0].as_str().expect("name"))
+        .collect();
+    assert_eq!(names, ["cam1", "cam2", "cam3"], "camera cards: {cards}");
+    for name in ["cam1", "cam2", "cam3"] {
+        let card = b
+            .client
+            .find(Locator::Css(&format!("[data-node=\"{name}\"]")))
+            .await
+            .expect("card by data-node");
+        assert!(card.text().await.expect("text").contains(name));
+    }
+
+    // (2) The 3D view draws: all three clouds arrive and light pixels beyond the grid alone.
+    b.wait_js(
+        "const v = window.boothcap.view;
+         return v.clouds.size === 3 && [...v.clouds.values()].every((c) => c.count > 0)
+           && v.trails.size > 0;",
+        "three clouds and a marker trail in the 3D view",
+    )
+    .await;
+    let lit = b
+        .js("const v = window.boothcap.view;
+             v.setCloudsVisible(false);
+             const bare = v.countLitPixels();
+             v.setCloudsVisible(true);
+             const full = v.countLitPixels();
+             const c = v.canvas;
+             return { bare, full, total: c.width * c.height };")
+        .await;
+    let (bare, full, total) = (
+        lit["bare"].as_u64().expect("bare"),
+        lit["full"].as_u64().expect("full"),
+        lit["total"].as_u64().expect("total"),
+    );
+    println!("3D view: {full} of {total} pixels lit ({bare} without the clouds)");
+    assert!(
+        bare > total / 200,
+        "grid, frustums and trail light too few pixels: {lit}"
+    );
+    assert!(
+        full > bare + total / 200,
+        "the clouds add too few pixels: {lit}"
+    );
+    b.assert_fits("live at 1280×800").await;
+    b.screenshot("live-1280x800").await;
+
+    // (5a) Render time per frame and the page's frame rate while the three clouds stream.
+    let render = b.measure_rendering().await;
+
+    // (5b) Input latency on a control that only changes the page: the Clouds toggle.
+    let mut toggle = Vec::new();
+    for i in 0..6 {
+        let want = if i % 2 == 0 { "false" } else { "true" };
+        let l = b
+            .probe(
+                "#view-clouds",
+                "aria-pressed",
+                want,
+                Input::Click("#view-clouds"),
+            )
+            .await;
+        toggle.push(l);
+    }
+    assert_eq!(
+        b.js("return document.getElementById('view-clouds').getAttribute('aria-pressed')")
+            .await,
+        "true",
+        "six toggles leave the clouds on"
+    );
+
+    // (3) Record with the page's controls: a name, the R shortcut to start, ~3 s, a click to stop.
+    let take = "browser test take 1";
+    let name_box = b
+        .client
+        .find(Locator::Id("rec-name"))
+        .await
+        .expect("name box");
+    name_box.clear().await.expect("clear");
+    name_box.send_keys(take).await.expect("type the name");
+    // Leave the text box (a click on plain text) so that R is the shortcut, not a letter typed.
+    b.client
+        .find(Locator::Id("record-title"))
+        .await
+        .expect("title")
+        .click()
+        .await
+        .expect("click the title");
+    let start = b
+        .probe("#rec-button", "data-state", "recording", Input::Key('r'))
+        .await;
+    let started = Instant::now();
+    b.wait_js(
+        "const pill = document.getElementById('rec-pill');
+         return pill.dataset.state === 'recording'
+           && /[1-9]/.test(document.getElementById('rec-samples').textContent);",
+        "the recording pill counting samples",
+    )
+    .await;
+    b.screenshot("recording-1280x800").await;
+    tokio::time::sleep(Duration::from_secs(3).saturating_sub(started.elapsed())).await;
+    let stop = b
+        .probe(
+            "#rec-button",
+            "data-state",
+            "idle",
+            Input::Click("#rec-button"),
+        )
+        .await;
+    let recorded_s = started.elapsed().as_secs_f64();
+
+    let row = b
+        .wait_js(
+            &format!(
+                "const rows = [...document.querySelectorAll('#sessions-body tr')];
+                 const row = rows.find((r) => r.querySelector('.sess-name').textContent === {take:?});
+                 if (!row || row.dataset.status !== 'stopped') return null;
+                 const csv = [...row.querySelectorAll('a')].find((a) => a.textContent === 'CSV');
+                 return csv ? {{ id: row.dataset.id, csv: csv.href,
+                                 samples: row.querySelector('td.num').textContent }} : null;"
+            ),
+            "the stopped session in the list with a CSV link",
+        )
+        .await;
+    let csv_url = row["csv"].as_str().expect("csv href");
+    assert!(
+        csv_url.starts_with(&base),
+        "the CSV link stays on the aggregator: {csv_url}"
+    );
+    let response = b.http.get(csv_url).send().await.expect("GET the CSV");
+    assert_eq!(response.status().as_u16(), 200, "{csv_url}");
+    let csv = response.text().await.expect("CSV text");
+    let (header, rows) = parse_csv(&csv);
+    assert_eq!(header.join(","), PATH_HEADER);
+    println!(
+        "session {}: {} CSV rows over {recorded_s:.1} s (the list says {} samples)",
+        row["id"],
+        rows.len(),
+        row["samples"]
+    );
+    assert!(
+        rows.len() >= 30,
+        "{} rows in {recorded_s:.1} s of recording",
+        rows.len()
+    );
+    b.js("document.getElementById('sessions').scrollIntoView()")
+        .await;
+    b.screenshot("sessions-1280x800").await;
+
+    // Tablet in portrait: the same page, nothing wider than the screen.
+    b.set_viewport(800, 1280).await;
+    b.js("window.scrollTo(0, 0)").await;
+    b.wait_js(
+        "return window.innerWidth === 800 && window.boothcap.view.canvas.clientWidth <= 800",
+        "the page laid out for 800×1280",
+    )
+    .await;
+    // Let the resize observer redraw the view and plots at the new size.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    b.assert_fits("live at 800×1280").await;
+    b.screenshot("live-800x1280").await;
+    b.js("document.getElementById('sessions').scrollIntoView()")
+        .await;
+    b.screenshot("sessions-800x1280").await;
+
+    // (4) The page's own scripts logged no errors, by the hook and by the browser's log.
+    let hooked = b.js("return window.__bcErrors").await;
+    let log = b.browser_log().await;
+    let severe: Vec<&Value> = log.iter().filter(|e| e["level"] == "SEVERE").collect();
+    for entry in &log {
+        if entry["level"] != "SEVERE" {
+            println!("browser log {}: {}", entry["level"], entry["message"]);
+        }
+    }
+    assert_eq!(hooked, json!([]), "the page reported errors");
+    assert!(severe.is_empty(), "the browser logged errors: {severe:#?}");
+
+    // The figures, and the issue's bar on them.
+    println!(
+        "render time per frame (JS, software WebGL): mean {:.2} ms, median {:.2} ms, \
+         p95 {:.2} ms, max {:.2} ms over {} frames; page frame rate {:.1} fps, longest \
+         frame interval {:.1} ms; {} cloud messages in {:.0} s",
+        render.mean_ms,
+        render.median_ms,
+        render.p95_ms,
+        render.max_ms,
+        render.frames,
+        render.page_fps,
+        render.max_interval_ms,
+        render.clouds,
+        MEASURE.as_secs_f64()
+    );
+    for (what, l) in toggle
+        .iter()
+        .map(|l| ("Clouds toggle click", l))
+        .chain([("R key: start recording", &start), ("click: stop", &stop)])
+    {
+        println!(
+            "input latency, {what}: DOM reacts {:.1} ms, painted {:.1} ms, state settled {:.1} ms",
+            l.reacted_ms, l.painted_ms, l.settled_ms
+        );
+    }
+    let inputs: Vec<(&str, &Latency)> = toggle
+        .iter()
+        .map(|l| ("Clouds toggle", l))
+        .chain([("R key: start", &start), ("click: stop", &stop)])
+        .collect();
+    let worst = |f: fn(&Latency) -> f64| inputs.iter().map(|(_, l)| f(l)).fold(0.0, f64::max);
+    println!(
+        "input latency over {} inputs: DOM reacts within {:.1} ms at worst, painted within \
+         {:.1} ms; the record button's data-state flips {:.1} ms after R and {:.1} ms after \
+         the stop click (server round trips included)",
+        inputs.len(),
+        worst(|l| l.reacted_ms),
+        worst(|l| l.painted_ms),
+        start.settled_ms,
+        stop.settled_ms
+    );
+    assert!(
+        render.frames > 0,
+        "the view rendered no frame while measuring"
+    );
+    for (what, l) in &inputs {
+        assert!(
+            l.reacted_ms <= INPUT_BUDGET_MS,
+            "{what}: the page reacted {:.1} ms after the input (bar {INPUT_BUDGET_MS} ms)",
+            l.reacted_ms
+        );
+    }
+}
+
+/// The browser session and what the steps need around it.
+struct Browser {
+    client: Client,
+    cdp_url: String,
+    log_url: String,
+    http: reqwest::Client,
+    artifacts: PathBuf,
+}
+
+/// How a probe's input is sent: a WebDriver click on an element, or a key on the focused one.
+enum Input<'a> {
+    Click(&'a str),
+    Key(char),
+}
+
+/// Delays after one input, in ms.
+#[derive(Debug)]
+struct Latency {
+    reacted_ms: f64,
+    painted_ms: f64,
+    settled_ms: f64,
+}
+
+/// Render figures over the measurement window.
+#[derive(Debug)]
+struct Render {
+    frames: u64,
+    mean_ms: f64,
+    median_ms: f64,
+    p95_ms: f64,
+    max_ms: f64,
+    page_fps: f64,
+    max_interval_ms: f64,
+    clouds: u64,
+}
+
+impl Browser {
+    async fn js(&self, script: &str) -> Value {
+        self.client
+            .execute(script, vec![])
+            .await
+            .unwrap_or_else(|e| panic!("script failed: {e}\n{script}"))
+    }
+
+    /// Polls a script until it returns something other than null/false, or panics after PATIENCE.
+    async fn wait_js(&self, script: &str, what: &str) -> Value {
+        let deadline = Instant::now() + PATIENCE;
+        let mut last = Value::Null;
+        while Instant::now() < deadline {
+            match self.client.execute(script, vec![]).await {
+                Ok(v) if !v.is_null() && v != Value::Bool(false) => return v,
+                Ok(v) => last = v,
+                Err(e) => last = Value::String(e.to_string()),
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        self.screenshot("timeout").await;
+        panic!("waited {PATIENCE:?} for {what}; last answer {last}");
+    }
+
+    async fn cdp(&self, cmd: &str, params: Value) -> Value {
+        let r = self
+            .http
+            .post(&self.cdp_url)
+            .json(&json!({ "cmd": cmd, "params": params }))
+            .send()
+            .await
+            .unwrap_or_else(|e| panic!("CDP {cmd}: {e}"));
+        let status = r.status();
+        let body: Value = r.json().await.expect("CDP answer");
+        assert!(status.is_success(), "CDP {cmd}: {status} {body}");
+        body["value"].clone()
+    }
+
+    /// The browser's console and network log since the last call (ChromeDriver's `se/log`).
+    async fn browser_log(&self) -> Vec<Value> {
+        let body: Value = self
+            .http
+            .post(&self.log_url)
+            .json(&json!({ "type": "browser" }))
+            .send()
+            .await
+            .expect("browser log")
+            .json()
+            .await
+            .expect("browser log JSON");
+        body["value"].as_array().cloned().unwrap_or_default()
+    }
+
+    /// The CSS viewport set exactly (the window size would include whatever chrome it has).
+    async fn set_viewport(&self, width: u32, height: u32) {
+        self.cdp(
+            "Emulation.setDeviceMetricsOverride",
+            json!({ "width": width, "height": height, "deviceScaleFactor": 1, "mobile": false }),
+        )
+        .await;
+    }
+
+    async fn screenshot(&self, name: &str) {
+        match self.client.screenshot().await {
+            Ok(png) => {
+                let path = self.artifacts.join(format!("dashboard-{name}.png"));
+                std::fs::write(&path, png).expect("write a screenshot");
+                println!("screenshot: {}", path.display());
+            }
+            Err(e) => eprintln!("screenshot {name} failed: {e}"),
+        }
+    }
+
+    /// Nothing on the page is wider than the viewport (no sideways scrolling on a tablet).
+    async fn assert_fits(&self, what: &str) {
+        let v = self
+            .js("const d = document.documentElement;
+                 return { scroll: d.scrollWidth, inner: window.innerWidth };")
+            .await;
+        assert!(
+            v["scroll"].as_u64() <= v["inner"].as_u64(),
+            "{what}: the page is wider than the screen: {v}"
+        );
+    }
+
+    async fn measure_rendering(&self) -> Render {
+        self.js("const b = window.boothcap;
+             b.view.resetStats();
+             const m = { frames: 0, first: null, last: null, maxGap: 0, clouds: 0, stop: false };
+             window.__bcFrames = m;
+             const tick = (t) => {
+               if (m.last !== null) m.maxGap = Math.max(m.maxGap, t - m.last);
+               if (m.first === null) m.first = t;
+               m.last = t;
+               m.frames += 1;
+               if (!m.stop) requestAnimationFrame(tick);
+             };
+             requestAnimationFrame(tick);
+             const setCloud = b.view.setCloud;
+             b.view.setCloud = function (...a) { m.clouds += 1; return setCloud.apply(this, a); };
+             m.restore = () => { b.view.setCloud = setCloud; };")
+            .await;
+        tokio::time::sleep(MEASURE).await;
+        let v = self
+            .js(
+                "const m = window.__bcFrames;
+                 m.stop = true;
+                 m.restore();
+                 const s = window.boothcap.stats;
+                 const sorted = [...s.recentMs].sort((a, b) => a - b);
+                 const q = (f) => sorted.length ? sorted[Math.min(sorted.length - 1, Math.floor(f * sorted.length))] : 0;
+                 return { frames: s.frames, mean: s.frames ? s.totalMs / s.frames : 0,
+                          median: q(0.5), p95: q(0.95), max: s.maxMs,
+                          fps: m.frames > 1 ? (m.frames - 1) * 1000 / (m.last - m.first) : 0,
+                          maxGap: m.maxGap, clouds: m.clouds };",
+            )
+            .await;
+        let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+        Render {
+            frames: f("frames") as u64,
+            mean_ms: f("mean"),
+            median_ms: f("median"),
+            p95_ms: f("p95"),
+            max_ms: f("max"),
+            page_fps: f("fps"),
+            max_interval_ms: f("maxGap"),
+            clouds: f("clouds") as u64,
+        }
+    }
+
+    /// Sends one input and measures how soon the element reacts, paints, and reaches `attr=want`.
+    async fn probe(&self, selector: &str, attr: &str, want: &str, input: Input<'_>) -> Latency {
+        self.client
+            .execute(ARM_PROBE, vec![json!(selector), json!(attr), json!(want)])
+            .await
+            .expect("arm the latency probe");
+        match input {
+            Input::Click(css) => self
+                .client
+                .find(Locator::Css(css))
+                .await
+                .expect("element to click")
+                .click()
+                .await
+                .expect("click"),
+            Input::Key(key) => {
+                let keys = KeyActions::new("keyboard".to_owned())
+                    .then(KeyAction::Down { value: key })
+                    .then(KeyAction::Up { value: key });
+                self.client
+                    .perform_actions(keys)
+                    .await
+                    .expect("press a key");
+            }
+        }
+        let v = self
+            .wait_js(READ_PROBE, &format!("{selector} to reach {attr}={want}"))
+            .await;
+        let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+        Latency {
+            reacted_ms: f("reacted_ms"),
+            painted_ms: f("painted_ms"),
+            settled_ms: f("settled_ms"),
+        }
+    }
+}
+
+struct Tools {
+    chromium: PathBuf,
+    chromedriver: PathBuf,
+}
+
+/// Chromium and ChromeDriver, or None when the test is to be skipped; panics when they are missing.
+fn browser_tools() -> Option<Tools> {
+    if std::env::var("BOOTHCAP_SKIP_BROWSER").is_ok_and(|v| v == "1") {
+        eprintln!("BOOTHCAP_SKIP_BROWSER=1: the dashboard browser test is skipped");
+        return None;
+    }
+    let find = |var: &str, default: &str| {
+        std::env::var_os(var)
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(default))
+    };
+    let chromium = find("BOOTHCAP_CHROMIUM", "/usr/bin/chromium");
+    let chromedriver = find("BOOTHCAP_CHROMEDRIVER", "/usr/bin/chromedriver");
+    for (what, path, var) in [
+        ("Chromium", &chromium, "BOOTHCAP_CHROMIUM"),
+        ("ChromeDriver", &chromedriver, "BOOTHCAP_CHROMEDRIVER"),
+    ] {
+        assert!(
+            path.is_file(),
+            "{what} is not at {} — install Debian's packages (apt-get install -y chromium \
+             chromium-driver; .ci/run does), point {var} at it, or set \
+             BOOTHCAP_SKIP_BROWSER=1 to skip the browser test",
+            path.display()
+        );
+    }
+    Some(Tools {
+        chromium,
+        chromedriver,
+    })
+}
+
+/// `$BOOTHCAP_ARTIFACTS`, or `artifacts/` in the target folder that holds this test binary.
+fn artifacts_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("BOOTHCAP_ARTIFACTS") {
+        return PathBuf::from(dir);
+    }
+    // The test runs as <target>/<profile>/deps/dashboard-HASH.
+    let exe = std::env::current_exe().expect("test binary path");
+    exe.ancestors()
+        .nth(3)
+        .map(|target| target.join("artifacts"))
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/artifacts"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// A child process stopped on drop: SIGTERM, a few seconds' grace, then SIGKILL.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.0.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if matches!(self.0.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `boothcap demo` on a free loopback port, ready with three connected cameras.
+struct Demo {
+    base: String,
+    _child: Reaped,
+}
+
+impl Demo {
+    async fn start(data_dir: &Path) -> Self {
+        let port = free_port();
+        let child = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+            .args([
+                "demo",
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+                "--data-dir",
+            ])
+            .arg(data_dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn boothcap demo");
+        let demo = Self {
+            base: format!("http://127.0.0.1:{port}"),
+            _child: Reaped(child),
+        };
+        let http = reqwest::Client::new();
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            let nodes: Option<Value> =
+                match http.get(format!("{}/api/nodes", demo.base)).send().await {
+                    Ok(r) => r.json().await.ok(),
+                    Err(_) => None,
+                };
+            let ready = nodes
+                .as_ref()
+                .and_then(Value::as_array)
+                .map(|a| {
+                    a.iter()
+                        .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
+                        .count()
+                })
+                .unwrap_or(0);
+            if ready == 3 {
+                return demo;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "boothcap demo had no three connected cameras within {PATIENCE:?}: {nodes:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
+}
+
+/// ChromeDriver on a free loopback port.
+struct Driver {
+    url: String,
+    _child: Reaped,
+}
+
+impl Driver {
+    async fn start(path: &Path) -> Self {
+        let port = free_port();
+        let child = Command::new(path)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", path.display()));
+        let driver = Self {
+            url: format!("http://127.0.0.1:{port}"),
+            _child: Reaped(child),
+        };
+        let http = reqwest::Client::new();
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            if let Ok(r) = http.get(format!("{}/status", driver.url)).send().await {
+                if let Ok(v) = r.json::<Value>().await {
+                    if v["value"]["ready"] == true {
+                        return driver;
+                    }
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "ChromeDriver at {} not ready within {PATIENCE:?}",
+                path.display()
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+}
