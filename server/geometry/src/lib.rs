@@ -5,3 +5,4 @@
 pub mod fusion;
 pub mod kalman;
 pub mod math;
+pub mod path;
