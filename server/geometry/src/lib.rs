@@ -1,8 +1,11 @@
-//! Pure geometry for boothcap: frames, rigid transforms, filters and path processing.
+//! Pure geometry for boothcap: frames, rigid transforms, filters, path processing and path
+//! comparison.
 //!
 //! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
 
+pub mod compare;
 pub mod fusion;
 pub mod kalman;
 pub mod math;
 pub mod path;
+pub mod rigid;
