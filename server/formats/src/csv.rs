@@ -5,7 +5,8 @@
 
 use std::io::{self, Write};
 
-use crate::PathSample;
+use crate::text::seconds_to_ns;
+use crate::{FormatError, PathSample};
 
 /// The header line, without its newline.
 pub const PATH_CSV_HEADER: &str =
@@ -41,9 +42,92 @@ pub fn write_path_csv(
     Ok(())
 }
 
+/// Reads a path CSV written by [`write_path_csv`] (or edited in a spreadsheet that kept the
+/// columns). Times become ns from the session start, the only time base the file holds.
+pub fn read_path_csv(text: &str) -> Result<Vec<PathSample>, FormatError> {
+    let mut lines = text.lines().enumerate();
+    let header = lines
+        .next()
+        .map(|(_, l)| l.trim_start_matches('\u{feff}').trim())
+        .ok_or_else(|| FormatError::Invalid("empty CSV".into()))?;
+    if header != PATH_CSV_HEADER {
+        return Err(FormatError::at(
+            1,
+            format!("expected the header {PATH_CSV_HEADER}"),
+        ));
+    }
+    let mut out = Vec::new();
+    for (i, line) in lines {
+        let line = line.trim_end_matches('\r');
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.len() != 13 {
+            return Err(FormatError::at(
+                i + 1,
+                format!("{} cells, expected 13", cells.len()),
+            ));
+        }
+        let num = |k: usize| -> Result<f64, FormatError> {
+            cells[k]
+                .trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    FormatError::at(
+                        i + 1,
+                        format!("cell {} is not a number: {:?}", k + 1, cells[k]),
+                    )
+                })
+        };
+        let t_ns = seconds_to_ns(cells[0])
+            .ok_or_else(|| FormatError::at(i + 1, format!("bad t_s {:?}", cells[0])))?;
+        let orientation = if cells[5..9].iter().all(|c| c.trim().is_empty()) {
+            None
+        } else {
+            Some([num(5)?, num(6)?, num(7)?, num(8)?])
+        };
+        out.push(PathSample {
+            t_ns,
+            target: cells[1].to_owned(),
+            position_m: [num(2)?, num(3)?, num(4)?],
+            orientation,
+            speed_mps: if cells[9].is_empty() { 0.0 } else { num(9)? },
+            views: cells[10]
+                .split(';')
+                .filter(|v| !v.is_empty())
+                .map(str::to_owned)
+                .collect(),
+            residual_m: if cells[11].is_empty() { 0.0 } else { num(11)? },
+            predicted: matches!(cells[12].trim(), "1" | "true"),
+        });
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reads_what_it_writes() {
+        let mut s = PathSample::at(2_000_000_000, "blue", [0.1, 0.2, 0.3]);
+        s.views = vec!["cam1".into()];
+        s.orientation = Some([1.0, 0.0, 0.0, 0.0]);
+        let mut out = Vec::new();
+        write_path_csv(&mut out, 1_000_000_000, std::slice::from_ref(&s)).expect("writes");
+        let back = read_path_csv(std::str::from_utf8(&out).expect("utf8")).expect("reads");
+        s.t_ns = 1_000_000_000;
+        assert_eq!(back, vec![s]);
+        assert!(read_path_csv("a,b\n").is_err());
+        let bad = format!("{PATH_CSV_HEADER}\n0.1,blue,x,0,0,,,,,0,,0,0\n");
+        assert_eq!(
+            read_path_csv(&bad),
+            Err(FormatError::at(2, "cell 3 is not a number: \"x\""))
+        );
+    }
 
     #[test]
     fn writes_documented_columns() {

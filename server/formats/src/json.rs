@@ -1,0 +1,83 @@
+//! A session as one JSON document: its metadata and its samples.
+//!
+//! ```json
+//! {"format": "boothcap-session", "version": 1, "session": {...}, "frame": "booth",
+//!  "samples": [{"t_s", "t_ns", "target", "position_m": [x, y, z],
+//!               "orientation_wxyz": [w, x, y, z] | null, "speed_mps", "views", "residual_m",
+//!               "predicted"}]}
+//! ```
+
+use serde::Serialize;
+
+use crate::PathSample;
+
+#[derive(Serialize)]
+struct Sample<'a> {
+    t_s: f64,
+    t_ns: i64,
+    target: &'a str,
+    position_m: [f64; 3],
+    orientation_wxyz: Option<[f64; 4]>,
+    speed_mps: f64,
+    views: &'a [String],
+    residual_m: f64,
+    predicted: bool,
+}
+
+#[derive(Serialize)]
+struct Document<'a, M: Serialize> {
+    format: &'static str,
+    version: u32,
+    session: &'a M,
+    frame: &'a str,
+    samples: Vec<Sample<'a>>,
+}
+
+/// The document for a session's `metadata` (any serialisable value) and samples; `t_s` counts
+/// from `t0_ns`, `frame` names the frame of the positions (`booth` or `robot`).
+pub fn session_json<M: Serialize>(
+    metadata: &M,
+    frame: &str,
+    t0_ns: i64,
+    samples: &[PathSample],
+) -> serde_json::Result<Vec<u8>> {
+    let doc = Document {
+        format: "boothcap-session",
+        version: 1,
+        session: metadata,
+        frame,
+        samples: samples
+            .iter()
+            .map(|s| Sample {
+                t_s: (s.t_ns - t0_ns) as f64 * 1e-9,
+                t_ns: s.t_ns,
+                target: &s.target,
+                position_m: s.position_m,
+                orientation_wxyz: s.orientation,
+                speed_mps: s.speed_mps,
+                views: &s.views,
+                residual_m: s.residual_m,
+                predicted: s.predicted,
+            })
+            .collect(),
+    };
+    serde_json::to_vec(&doc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_metadata_and_samples() {
+        let meta = serde_json::json!({"id": 3, "name": "door"});
+        let s = PathSample::at(1_500_000_000, "blue", [0.1, 0.2, 0.3]);
+        let bytes = session_json(&meta, "booth", 1_000_000_000, &[s]).expect("json");
+        let v: serde_json::Value = serde_json::from_slice(&bytes).expect("parses");
+        assert_eq!(v["format"], "boothcap-session");
+        assert_eq!(v["session"]["name"], "door");
+        assert_eq!(v["samples"][0]["t_s"], 0.5);
+        assert_eq!(v["samples"][0]["position_m"][2], 0.3);
+        assert!(v["samples"][0]["orientation_wxyz"].is_null());
+    }
+}

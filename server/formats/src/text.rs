@@ -1,0 +1,129 @@
+//! Small text helpers shared by the readers: exact decimal times, compact numbers, civil dates.
+
+/// Parses a decimal number of seconds (`-12.3456789`, no exponent needed) into integer ns
+/// exactly, rounding past the ninth decimal. Falls back to `f64` for exponent forms.
+pub(crate) fn seconds_to_ns(text: &str) -> Option<i64> {
+    let s = text.trim();
+    if s.contains(['e', 'E']) {
+        let v: f64 = s.parse().ok()?;
+        return v.is_finite().then(|| (v * 1e9).round() as i64);
+    }
+    let (neg, digits) = match s.strip_prefix('-') {
+        Some(rest) => (true, rest),
+        None => (false, s.strip_prefix('+').unwrap_or(s)),
+    };
+    let (int, frac) = digits.split_once('.').unwrap_or((digits, ""));
+    if int.is_empty() && frac.is_empty() {
+        return None;
+    }
+    if !int.bytes().all(|b| b.is_ascii_digit()) || !frac.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let whole: i64 = if int.is_empty() { 0 } else { int.parse().ok()? };
+    let mut ns: i64 = 0;
+    for (i, b) in frac.bytes().enumerate() {
+        let d = i64::from(b - b'0');
+        if i < 9 {
+            ns += d * 10i64.pow(8 - i as u32);
+        } else {
+            if i == 9 && d >= 5 {
+                ns += 1;
+            }
+            break;
+        }
+    }
+    let total = whole.checked_mul(1_000_000_000)?.checked_add(ns)?;
+    Some(if neg { -total } else { total })
+}
+
+/// Formats ns as seconds with nine decimals (exact).
+pub(crate) fn ns_to_seconds(t_ns: i64) -> String {
+    let sign = if t_ns < 0 { "-" } else { "" };
+    let a = t_ns.unsigned_abs();
+    format!("{sign}{}.{:09}", a / 1_000_000_000, a % 1_000_000_000)
+}
+
+/// A number with up to `decimals` decimals, trailing zeros trimmed (`1.45`, `-0.006353026`).
+pub(crate) fn compact(v: f64, decimals: usize) -> String {
+    let s = format!("{v:.decimals$}");
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        s
+    };
+    if s == "-0" { "0".to_owned() } else { s }
+}
+
+/// Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm).
+pub(crate) fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let m = i64::from(m);
+    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + i64::from(d) - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// The date (year, month, day) of a day count since 1970-01-01.
+pub(crate) fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (
+        if m <= 2 {
+            yoe + era * 400 + 1
+        } else {
+            yoe + era * 400
+        },
+        m,
+        d,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decimal_seconds_are_exact() {
+        let cases: &[(&str, Option<i64>)] = &[
+            ("1305031098.6659", Some(1_305_031_098_665_900_000)),
+            ("0.000000001", Some(1)),
+            ("-1.5", Some(-1_500_000_000)),
+            ("2", Some(2_000_000_000)),
+            (".25", Some(250_000_000)),
+            ("1.0000000005", Some(1_000_000_001)),
+            ("1e-3", Some(1_000_000)),
+            ("abc", None),
+            ("", None),
+            ("1.2.3", None),
+        ];
+        for (text, want) in cases {
+            assert_eq!(seconds_to_ns(text), *want, "{text}");
+        }
+        assert_eq!(
+            ns_to_seconds(1_305_031_098_665_900_000),
+            "1305031098.665900000"
+        );
+        assert_eq!(ns_to_seconds(-1), "-0.000000001");
+    }
+
+    #[test]
+    fn compact_numbers_and_dates() {
+        assert_eq!(compact(1.45, 9), "1.45");
+        assert_eq!(compact(-0.0063530261, 9), "-0.006353026");
+        assert_eq!(compact(-0.0, 9), "0");
+        assert_eq!(compact(3.0, 9), "3");
+        let days = days_from_civil(2015, 4, 15);
+        assert_eq!(days, 16_540);
+        assert_eq!(civil_from_days(days), (2015, 4, 15));
+        assert_eq!(civil_from_days(0), (1970, 1, 1));
+        assert_eq!(civil_from_days(days_from_civil(2000, 2, 29)), (2000, 2, 29));
+    }
+}
