@@ -14,7 +14,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::pipeline::FusionInput;
 use crate::storage::{NewSession, Session, StorageError, WriteOp};
-use crate::{AppState, Recording, auth, ingest, live, now_ns, web};
+use crate::{AppState, Recording, auth, export, ingest, live, now_ns, web};
 
 /// Largest REST request body, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -110,6 +110,8 @@ pub fn router(state: AppState) -> Router {
         )
         .route("/api/sessions/{id}/stop", post(stop_session))
         .route("/api/sessions/{id}/path.csv", get(path_csv))
+        .route("/api/sessions/{id}/export", get(export::export))
+        .route("/api/sessions/{id}/compare", get(export::compare_sessions))
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
         .route_layer(middleware::from_fn_with_state(

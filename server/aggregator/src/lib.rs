@@ -6,6 +6,7 @@
 pub mod api;
 pub mod auth;
 pub mod clock;
+pub mod export;
 pub mod ingest;
 pub mod live;
 pub mod pipeline;

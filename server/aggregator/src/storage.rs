@@ -285,6 +285,19 @@ impl Storage {
             .map_err(StorageError::from)
     }
 
+    /// The events of a session (`spray_on`, `spray_off`, ...), in time order: `(t_ns, kind)`.
+    pub async fn events(&self, session_id: i64) -> Result<Vec<(i64, String)>, StorageError> {
+        let rows =
+            sqlx::query("SELECT t_ns, kind FROM events WHERE session_id = ? ORDER BY t_ns, id")
+                .bind(session_id)
+                .fetch_all(&self.pool)
+                .await?;
+        rows.iter()
+            .map(|r| Ok((r.try_get("t_ns")?, r.try_get("kind")?)))
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
     /// Sequence numbers of the frames a node delivered during a session, ascending.
     pub async fn frame_seqs(&self, session_id: i64, node: &str) -> Result<Vec<u64>, StorageError> {
         let rows =

@@ -1,0 +1,595 @@
+//! Session exports (`GET /api/sessions/{id}/export?format=F`) and comparisons
+//! (`GET /api/sessions/{id}/compare?reference=ID`), and the library functions behind them that
+//! `boothcap export` calls without a server.
+//!
+//! Processing options shared by every format: `smooth=none|ma:N|sg:N:P`, `simplify_m=`,
+//! `resample_hz=`, `max_gap_s=`, `from_s=`, `to_s=` (seconds from the session start),
+//! `outliers=none|jump:V[:M]|hampel:H:K`, `target=` (one marker or rigid body). RAPID adds
+//! `tool=`, `wobj=`, `signal=`, `module=`, `orientation=w,x,y,z`, `inline=true|false`.
+
+use std::collections::BTreeMap;
+
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use boothcap_formats::rapid::{RapidOptions, RapidTarget};
+use boothcap_formats::{Format, PathSample};
+use boothcap_geometry::compare::{Align, Assoc, CompareOptions, Stats, TimedPosition, compare};
+use boothcap_geometry::math::{Point3, UnitQuaternion};
+use boothcap_geometry::path::{self, Outliers, PathPoint, ProcessOptions, Smooth};
+use nalgebra::Quaternion;
+use serde::Serialize;
+
+use crate::AppState;
+use crate::api::{ApiError, ApiPath};
+use crate::storage::{Session, Storage};
+
+/// Everything an export can be asked for.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportOptions {
+    pub format: Format,
+    pub process: ProcessOptions,
+    /// Only this target; the single-path formats (kinectlog, tum, rapid) take the first otherwise.
+    pub target: Option<String>,
+    pub rapid: RapidOptions,
+}
+
+/// Why an export could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error("{0}")]
+    BadOption(String),
+    #[error("{0}")]
+    NotImplemented(String),
+    #[error("{0}")]
+    NoData(String),
+    #[error("writing the export: {0}")]
+    Write(String),
+}
+
+impl From<ExportError> for ApiError {
+    fn from(e: ExportError) -> Self {
+        let status = match e {
+            ExportError::BadOption(_) => StatusCode::BAD_REQUEST,
+            ExportError::NotImplemented(_) => StatusCode::NOT_IMPLEMENTED,
+            ExportError::NoData(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ExportError::Write(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+fn number(name: &str, value: &str, min: f64) -> Result<f64, ExportError> {
+    match value.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= min => Ok(v),
+        _ => Err(ExportError::BadOption(format!(
+            "option `{name}`: {value:?} is not a number >= {min}"
+        ))),
+    }
+}
+
+fn positive(name: &str, value: &str) -> Result<f64, ExportError> {
+    let v = number(name, value, 0.0)?;
+    if v <= 0.0 {
+        return Err(ExportError::BadOption(format!(
+            "option `{name}`: must be greater than 0"
+        )));
+    }
+    Ok(v)
+}
+
+impl ExportOptions {
+    /// Parses `name=value` pairs (a query string or CLI flags). `format` is required.
+    pub fn parse<'a>(
+        pairs: impl IntoIterator<Item = (&'a str, &'a str)>,
+    ) -> Result<Self, ExportError> {
+        let mut format = None;
+        let mut process = ProcessOptions::default();
+        let mut target = None;
+        let mut rapid = RapidOptions::default();
+        let mut simplify_given = false;
+        for (name, value) in pairs {
+            match name {
+                "format" => {
+                    format = Some(
+                        value
+                            .parse::<Format>()
+                            .map_err(|e| ExportError::BadOption(format!("option `format`: {e}")))?,
+                    )
+                }
+                "smooth" => {
+                    process.smooth = value
+                        .parse::<Smooth>()
+                        .map_err(|e| ExportError::BadOption(format!("option `smooth`: {e}")))?
+                }
+                "outliers" => {
+                    process.outliers = value
+                        .parse::<Outliers>()
+                        .map_err(|e| ExportError::BadOption(format!("option `outliers`: {e}")))?
+                }
+                "simplify_m" => {
+                    process.simplify_m = Some(number(name, value, 0.0)?);
+                    simplify_given = true;
+                }
+                "resample_hz" => {
+                    let hz = positive(name, value)?;
+                    if hz > 10_000.0 {
+                        return Err(ExportError::BadOption(
+                            "option `resample_hz`: at most 10000".into(),
+                        ));
+                    }
+                    process.resample_hz = Some(hz);
+                }
+                "max_gap_s" => process.max_gap_s = Some(number(name, value, 0.0)?),
+                "from_s" => process.from_s = Some(number(name, value, f64::MIN)?),
+                "to_s" => process.to_s = Some(number(name, value, f64::MIN)?),
+                "target" => target = Some(value.to_owned()),
+                "tool" => rapid.tool = value.to_owned(),
+                "wobj" => rapid.wobj = value.to_owned(),
+                "signal" => rapid.signal = value.to_owned(),
+                "module" => rapid.module_name = value.to_owned(),
+                "inline" => {
+                    rapid.declare_targets = match value {
+                        "true" | "1" => false,
+                        "false" | "0" => true,
+                        _ => {
+                            return Err(ExportError::BadOption(format!(
+                                "option `inline`: {value:?} is not true or false"
+                            )));
+                        }
+                    }
+                }
+                "orientation" => {
+                    let q: Vec<f64> = value
+                        .split(',')
+                        .map(|c| c.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| {
+                            ExportError::BadOption(format!(
+                                "option `orientation`: {value:?} is not w,x,y,z"
+                            ))
+                        })?;
+                    let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+                    if q.len() != 4 || !norm.is_finite() || norm < 1e-9 {
+                        return Err(ExportError::BadOption(format!(
+                            "option `orientation`: {value:?} is not a quaternion w,x,y,z"
+                        )));
+                    }
+                    rapid.fixed_orientation = [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm];
+                    rapid.use_measured_orientation = false;
+                }
+                other => {
+                    return Err(ExportError::BadOption(format!(
+                        "unknown option `{other}`; options are format, smooth, simplify_m, \
+                         resample_hz, max_gap_s, from_s, to_s, outliers, target, tool, wobj, \
+                         signal, module, orientation, inline"
+                    )));
+                }
+            }
+        }
+        if let (Some(from), Some(to)) = (process.from_s, process.to_s) {
+            if to < from {
+                return Err(ExportError::BadOption(
+                    "option `to_s`: must not be before from_s".into(),
+                ));
+            }
+        }
+        let format = format.ok_or_else(|| {
+            ExportError::BadOption(format!(
+                "option `format` is required: one of {}",
+                Format::names()
+            ))
+        })?;
+        if format == Format::Rapid && !simplify_given {
+            // A robot needs the few targets that describe the path, not 30 per second.
+            process.simplify_m = Some(0.002);
+        }
+        rapid.zone_m = process.simplify_m.unwrap_or(0.0);
+        Ok(Self {
+            format,
+            process,
+            target,
+            rapid,
+        })
+    }
+}
+
+fn to_point(s: &PathSample) -> PathPoint {
+    PathPoint {
+        t_ns: s.t_ns,
+        position_m: Point3::from(s.position_m),
+        orientation: s
+            .orientation
+            .map(|[w, x, y, z]| UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))),
+        bridged: s.predicted,
+        gap_before: false,
+    }
+}
+
+/// Runs the processing options over each target's samples; samples keep their views and
+/// residuals where their time survived, and speeds are recomputed from the processed path.
+pub fn process_samples(
+    samples: &[PathSample],
+    t0_ns: i64,
+    options: &ProcessOptions,
+) -> Vec<PathSample> {
+    if *options == ProcessOptions::default() {
+        return samples.to_vec();
+    }
+    let mut by_target: BTreeMap<&str, Vec<&PathSample>> = BTreeMap::new();
+    for s in samples {
+        by_target.entry(&s.target).or_default().push(s);
+    }
+    let mut out = Vec::with_capacity(samples.len());
+    for (target, group) in by_target {
+        let points: Vec<PathPoint> = group.iter().map(|s| to_point(s)).collect();
+        let processed = path::process(&points, t0_ns, options);
+        let speeds = path::speeds(&processed);
+        let original: BTreeMap<i64, &PathSample> = group.iter().map(|s| (s.t_ns, *s)).collect();
+        for (p, speed) in processed.iter().zip(speeds) {
+            let before = original.get(&p.t_ns);
+            out.push(PathSample {
+                t_ns: p.t_ns,
+                target: target.to_owned(),
+                position_m: p.position_m.into(),
+                orientation: p.orientation.map(|q| [q.w, q.i, q.j, q.k]),
+                speed_mps: speed,
+                views: before.map(|s| s.views.clone()).unwrap_or_default(),
+                residual_m: before.map_or(0.0, |s| s.residual_m),
+                predicted: before.map_or(p.bridged, |s| s.predicted),
+            });
+        }
+    }
+    out.sort_by(|a, b| a.t_ns.cmp(&b.t_ns).then_with(|| a.target.cmp(&b.target)));
+    out
+}
+
+fn one_target(
+    samples: Vec<PathSample>,
+    target: Option<&str>,
+) -> Result<Vec<PathSample>, ExportError> {
+    let Some(name) = target
+        .map(str::to_owned)
+        .or_else(|| samples.first().map(|s| s.target.clone()))
+    else {
+        return Ok(samples);
+    };
+    let picked: Vec<PathSample> = samples.into_iter().filter(|s| s.target == name).collect();
+    if picked.is_empty() {
+        return Err(ExportError::NoData(format!(
+            "no samples of target {name:?}"
+        )));
+    }
+    Ok(picked)
+}
+
+/// Strokes for the robot program: spray events when the session has them, pauses otherwise.
+fn strokes(path: &[PathSample], events: &[(i64, String)]) -> Vec<std::ops::Range<usize>> {
+    let points: Vec<PathPoint> = path.iter().map(to_point).collect();
+    let triggers: Vec<(i64, bool)> = events
+        .iter()
+        .filter_map(|(t, kind)| match kind.as_str() {
+            "spray_on" => Some((*t, true)),
+            "spray_off" => Some((*t, false)),
+            _ => None,
+        })
+        .collect();
+    let found = if triggers.is_empty() {
+        path::segment_by_pauses(&points, 0.02, 0.5)
+    } else {
+        path::segment_by_events(&points, &triggers)
+    };
+    if found.is_empty() && triggers.is_empty() && !path.is_empty() {
+        vec![0..path.len()]
+    } else {
+        found
+    }
+}
+
+/// Renders a session's export. `samples` are the stored fused samples, `events` its events.
+pub fn render(
+    session: &Session,
+    samples: Vec<PathSample>,
+    events: &[(i64, String)],
+    options: &ExportOptions,
+) -> Result<Vec<u8>, ExportError> {
+    let t0 = session.started_at_ns;
+    if let Some(t) = &options.target {
+        if !samples.iter().any(|s| &s.target == t) {
+            return Err(ExportError::BadOption(format!(
+                "option `target`: session {} has no target {t:?}",
+                session.id
+            )));
+        }
+    }
+    let write_err = |e: std::io::Error| ExportError::Write(e.to_string());
+    let mut out = Vec::with_capacity(64 + samples.len() * 96);
+    match options.format {
+        Format::Ply | Format::Pcd => {
+            return Err(ExportError::NotImplemented(format!(
+                "format `{}` exports a session's cloud keyframes, which are not stored yet",
+                options.format
+            )));
+        }
+        Format::Csv | Format::Json | Format::Trc => {
+            let samples = match &options.target {
+                Some(t) => one_target(samples, Some(t))?,
+                None => samples,
+            };
+            let processed = process_samples(&samples, t0, &options.process);
+            match options.format {
+                Format::Csv => boothcap_formats::csv::write_path_csv(&mut out, t0, &processed)
+                    .map_err(write_err)?,
+                Format::Json => {
+                    out = boothcap_formats::json::session_json(session, "booth", t0, &processed)
+                        .map_err(|e| ExportError::Write(e.to_string()))?
+                }
+                _ => {
+                    let points: Vec<PathPoint> = processed.iter().map(to_point).collect();
+                    let period = path::typical_period_ns(&points);
+                    let rate = if period > 0 {
+                        1e9 / period as f64
+                    } else {
+                        30.0
+                    };
+                    let rate = options
+                        .process
+                        .resample_hz
+                        .unwrap_or((rate * 1000.0).round() / 1000.0);
+                    boothcap_formats::trc::write_trc(
+                        &mut out,
+                        &format!("session-{}.trc", session.id),
+                        t0,
+                        rate,
+                        &processed,
+                    )
+                    .map_err(write_err)?
+                }
+            }
+        }
+        Format::Kinectlog | Format::Tum | Format::Rapid => {
+            let picked = one_target(samples, options.target.as_deref())?;
+            let processed = process_samples(&picked, t0, &options.process);
+            match options.format {
+                Format::Kinectlog => boothcap_formats::kinectlog::write_kinectlog(
+                    &mut out,
+                    &boothcap_formats::kinectlog::LogHeader::boothcap(t0),
+                    &processed,
+                )
+                .map_err(write_err)?,
+                Format::Tum => {
+                    boothcap_formats::tum::write_tum(&mut out, &processed).map_err(write_err)?
+                }
+                _ => {
+                    // Strokes are found on the unsimplified path, then each is simplified.
+                    let mut dense_options = options.process.clone();
+                    dense_options.simplify_m = None;
+                    let dense = process_samples(&picked, t0, &dense_options);
+                    let mut program = Vec::new();
+                    for range in strokes(&dense, events) {
+                        let stroke: Vec<PathPoint> = dense[range].iter().map(to_point).collect();
+                        let simple = match options.process.simplify_m {
+                            Some(tol) => path::simplify_rdp(&stroke, tol),
+                            None => stroke,
+                        };
+                        program.push(
+                            simple
+                                .iter()
+                                .map(|p| RapidTarget {
+                                    t_s: (p.t_ns - t0) as f64 * 1e-9,
+                                    position_m: p.position_m.into(),
+                                    orientation: p.orientation.map(|q| [q.w, q.i, q.j, q.k]),
+                                })
+                                .collect(),
+                        );
+                    }
+                    let mut rapid = options.rapid.clone();
+                    rapid.comments = vec![
+                        format!(
+                            "boothcap session {} {:?}, started {}",
+                            session.id, session.name, session.started_at
+                        ),
+                        format!(
+                            "target {:?}; simplified to {} mm",
+                            dense.first().map(|s| s.target.as_str()).unwrap_or(""),
+                            options.process.simplify_m.unwrap_or(0.0) * 1e3
+                        ),
+                    ];
+                    let text = boothcap_formats::rapid::write_rapid(&program, &rapid)
+                        .map_err(|e| ExportError::BadOption(e.to_string()))?;
+                    out = text.into_bytes();
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Loads a session and its data from storage and renders the export; `None` when no such session.
+pub async fn export_session(
+    storage: &Storage,
+    id: i64,
+    options: &ExportOptions,
+) -> Result<Option<Vec<u8>>, ApiError> {
+    let Some(session) = storage.session(id).await? else {
+        return Ok(None);
+    };
+    let samples = storage.path(id).await?;
+    let events = storage.events(id).await?;
+    Ok(Some(render(&session, samples, &events, options)?))
+}
+
+fn query_pairs(
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+) -> Result<Vec<(String, String)>, ApiError> {
+    query
+        .map(|Query(q)| q)
+        .map_err(|e| ApiError::bad_request(format!("invalid query: {}", e.body_text())))
+}
+
+/// `GET /api/sessions/{id}/export?format=F&...`
+pub async fn export(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let pairs = query_pairs(query)?;
+    let options = ExportOptions::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
+    let body = export_session(&state.storage, id, &options)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    Ok((
+        [
+            (
+                header::CONTENT_TYPE,
+                options.format.content_type().to_owned(),
+            ),
+            (
+                header::CONTENT_DISPOSITION,
+                format!(
+                    "attachment; filename=\"session-{id}.{}\"",
+                    options.format.extension()
+                ),
+            ),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+/// The answer of `GET /api/sessions/{id}/compare`.
+#[derive(Debug, Serialize)]
+pub struct CompareAnswer {
+    #[serde(flatten)]
+    pub stats: Stats,
+    pub align: Align,
+    pub assoc: Assoc,
+    pub reference: i64,
+    pub estimate: i64,
+}
+
+fn timed(samples: &[PathSample], t0_ns: i64, target: Option<&str>) -> Vec<TimedPosition> {
+    let name = target
+        .map(str::to_owned)
+        .or_else(|| samples.first().map(|s| s.target.clone()));
+    samples
+        .iter()
+        .filter(|s| Some(&s.target) == name.as_ref())
+        .map(|s| TimedPosition {
+            t_s: (s.t_ns - t0_ns) as f64 * 1e-9,
+            position_m: Point3::from(s.position_m),
+        })
+        .collect()
+}
+
+/// `GET /api/sessions/{id}/compare?reference=ID[&align=][&assoc=][&max_dt_s=][&target=]`:
+/// times count from each session's start, so repeated recordings of one motion line up.
+pub async fn compare_sessions(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+) -> Result<axum::Json<CompareAnswer>, ApiError> {
+    let mut reference = None;
+    let mut options = CompareOptions::default();
+    let mut target = None;
+    for (name, value) in query_pairs(query)? {
+        let bad = |why: String| ApiError::bad_request(format!("option `{name}`: {why}"));
+        match name.as_str() {
+            "reference" => {
+                reference = Some(
+                    value
+                        .parse::<i64>()
+                        .map_err(|_| bad(format!("{value:?} is not a session id")))?,
+                )
+            }
+            "align" => options.align = value.parse().map_err(bad)?,
+            "assoc" => options.assoc = value.parse().map_err(bad)?,
+            "max_dt_s" => options.max_dt_s = number(&name, &value, 0.0).map_err(ApiError::from)?,
+            "target" => target = Some(value),
+            _ => {
+                return Err(ApiError::bad_request(format!(
+                    "unknown option `{name}`; options are reference, align, assoc, max_dt_s, target"
+                )));
+            }
+        }
+    }
+    let reference =
+        reference.ok_or_else(|| ApiError::bad_request("option `reference` is required"))?;
+    let mut paths = Vec::new();
+    for sid in [reference, id] {
+        let session = state
+            .storage
+            .session(sid)
+            .await?
+            .ok_or_else(|| ApiError::not_found(format!("no session {sid}")))?;
+        let samples = state.storage.path(sid).await?;
+        paths.push(timed(&samples, session.started_at_ns, target.as_deref()));
+    }
+    let result = compare(&paths[0], &paths[1], &options)
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+    Ok(axum::Json(CompareAnswer {
+        stats: result.stats,
+        align: options.align,
+        assoc: options.assoc,
+        reference,
+        estimate: id,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(q: &[(&str, &str)]) -> Result<ExportOptions, String> {
+        ExportOptions::parse(q.iter().copied()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn parses_options_and_names_bad_ones() {
+        let o = parse(&[
+            ("format", "csv"),
+            ("smooth", "ma:5"),
+            ("from_s", "1"),
+            ("to_s", "2"),
+        ])
+        .expect("ok");
+        assert_eq!(o.process.smooth, Smooth::MovingAverage(5));
+        assert_eq!((o.process.from_s, o.process.to_s), (Some(1.0), Some(2.0)));
+        let r = parse(&[("format", "rapid")]).expect("ok");
+        assert_eq!(r.process.simplify_m, Some(0.002));
+        let cases: &[(&[(&str, &str)], &str)] = &[
+            (&[("format", "xls")], "option `format`"),
+            (&[], "option `format` is required"),
+            (&[("format", "csv"), ("smooth", "ma:x")], "option `smooth`"),
+            (
+                &[("format", "csv"), ("simplify_m", "-1")],
+                "option `simplify_m`",
+            ),
+            (
+                &[("format", "csv"), ("resample_hz", "0")],
+                "option `resample_hz`",
+            ),
+            (
+                &[("format", "csv"), ("max_gap_s", "abc")],
+                "option `max_gap_s`",
+            ),
+            (
+                &[("format", "csv"), ("from_s", "2"), ("to_s", "1")],
+                "option `to_s`",
+            ),
+            (
+                &[("format", "csv"), ("colour", "red")],
+                "unknown option `colour`",
+            ),
+            (
+                &[("format", "rapid"), ("orientation", "1,0,0")],
+                "option `orientation`",
+            ),
+        ];
+        for (q, want) in cases {
+            let e = parse(q).expect_err(want);
+            assert!(e.contains(want), "{e} / {want}");
+        }
+    }
+}
