@@ -168,12 +168,12 @@ impl ExportOptions {
                 }
             }
         }
-        if let (Some(from), Some(to)) = (process.from_s, process.to_s) {
-            if to < from {
-                return Err(ExportError::BadOption(
-                    "option `to_s`: must not be before from_s".into(),
-                ));
-            }
+        if let (Some(from), Some(to)) = (process.from_s, process.to_s)
+            && to < from
+        {
+            return Err(ExportError::BadOption(
+                "option `to_s`: must not be before from_s".into(),
+            ));
         }
         let format = format.ok_or_else(|| {
             ExportError::BadOption(format!(
@@ -281,7 +281,7 @@ fn strokes(path: &[PathSample], events: &[(i64, String)]) -> Vec<std::ops::Range
         path::segment_by_events(&points, &triggers)
     };
     if found.is_empty() && triggers.is_empty() && !path.is_empty() {
-        vec![0..path.len()]
+        std::iter::once(0..path.len()).collect()
     } else {
         found
     }
@@ -295,13 +295,13 @@ pub fn render(
     options: &ExportOptions,
 ) -> Result<Vec<u8>, ExportError> {
     let t0 = session.started_at_ns;
-    if let Some(t) = &options.target {
-        if !samples.iter().any(|s| &s.target == t) {
-            return Err(ExportError::BadOption(format!(
-                "option `target`: session {} has no target {t:?}",
-                session.id
-            )));
-        }
+    if let Some(t) = &options.target
+        && !samples.iter().any(|s| &s.target == t)
+    {
+        return Err(ExportError::BadOption(format!(
+            "option `target`: session {} has no target {t:?}",
+            session.id
+        )));
     }
     let write_err = |e: std::io::Error| ExportError::Write(e.to_string());
     let mut out = Vec::with_capacity(64 + samples.len() * 96);
