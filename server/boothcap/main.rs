@@ -2,7 +2,9 @@
 //! logging and the shutdown signal, and hands over to the library of each subcommand.
 
 mod cmd_aggregator;
+mod cmd_compare;
 mod cmd_demo;
+mod cmd_export;
 mod cmd_node;
 mod shutdown;
 
@@ -16,6 +18,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once per run, so the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the aggregator and a simulated booth with camera nodes in one process.
@@ -24,6 +28,10 @@ enum Command {
     Aggregator(cmd_aggregator::Args),
     /// Run a capture node that streams one camera's markers to an aggregator.
     Node(cmd_node::Args),
+    /// Export a recorded session (csv, json, kinectlog, trc, tum, rapid) from the data dir.
+    Export(cmd_export::Args),
+    /// Compare two trajectories (TUM, CSV, kinectlog, TRC): association, alignment, errors.
+    Compare(cmd_compare::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +59,8 @@ fn main() -> std::process::ExitCode {
             Command::Demo(args) => cmd_demo::run(args).await,
             Command::Aggregator(args) => cmd_aggregator::run(args).await,
             Command::Node(args) => cmd_node::run(args).await,
+            Command::Export(args) => cmd_export::run(args).await,
+            Command::Compare(args) => cmd_compare::run(args).await,
         }
     });
     match result {

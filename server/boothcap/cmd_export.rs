@@ -1,0 +1,101 @@
+//! `boothcap export`: writes a recorded session in one of the export formats, straight from the
+//! data dir's SQLite file (no server needed; the same code as `GET /api/sessions/{id}/export`).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, anyhow, bail};
+use boothcap_aggregator::export::{ExportOptions, export_session};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Folder of the aggregator's SQLite database.
+    #[arg(long, env = "BOOTHCAP_DATA_DIR", default_value = "./boothcap-data")]
+    pub data_dir: PathBuf,
+    /// Session id (as listed by GET /api/sessions).
+    #[arg(long, env = "BOOTHCAP_SESSION")]
+    pub session: i64,
+    /// csv, json, kinectlog, trc, tum, rapid (ply and pcd need cloud keyframes: not yet).
+    #[arg(long, env = "BOOTHCAP_FORMAT")]
+    pub format: String,
+    /// Output file; standard output when missing.
+    #[arg(short, long, env = "BOOTHCAP_OUTPUT")]
+    pub output: Option<PathBuf>,
+    /// none, ma:N (moving average) or sg:N:P (Savitzky-Golay).
+    #[arg(long, env = "BOOTHCAP_SMOOTH")]
+    pub smooth: Option<String>,
+    /// Ramer-Douglas-Peucker tolerance, metres.
+    #[arg(long, env = "BOOTHCAP_SIMPLIFY_M")]
+    pub simplify_m: Option<String>,
+    /// Resample to this rate, Hz.
+    #[arg(long, env = "BOOTHCAP_RESAMPLE_HZ")]
+    pub resample_hz: Option<String>,
+    /// Bridge gaps up to this long, seconds; longer ones stay gaps.
+    #[arg(long, env = "BOOTHCAP_MAX_GAP_S")]
+    pub max_gap_s: Option<String>,
+    /// Keep samples from this many seconds after the session start.
+    #[arg(long, env = "BOOTHCAP_FROM_S", allow_hyphen_values = true)]
+    pub from_s: Option<String>,
+    /// Keep samples up to this many seconds after the session start.
+    #[arg(long, env = "BOOTHCAP_TO_S", allow_hyphen_values = true)]
+    pub to_s: Option<String>,
+    /// none, jump:V[:M] (the seed's jump test) or hampel:H:K.
+    #[arg(long, env = "BOOTHCAP_OUTLIERS")]
+    pub outliers: Option<String>,
+    /// Only this marker or rigid body.
+    #[arg(long, env = "BOOTHCAP_TARGET")]
+    pub target: Option<String>,
+    /// RAPID: tooldata name.
+    #[arg(long, env = "BOOTHCAP_TOOL")]
+    pub tool: Option<String>,
+    /// RAPID: wobjdata name.
+    #[arg(long, env = "BOOTHCAP_WOBJ")]
+    pub wobj: Option<String>,
+    /// RAPID: paint on/off digital output.
+    #[arg(long, env = "BOOTHCAP_SIGNAL")]
+    pub signal: Option<String>,
+    /// RAPID: fixed tool orientation w,x,y,z.
+    #[arg(long, env = "BOOTHCAP_ORIENTATION", allow_hyphen_values = true)]
+    pub orientation: Option<String>,
+}
+
+pub async fn run(args: Args) -> anyhow::Result<()> {
+    if !args.data_dir.join("boothcap.sqlite").exists() {
+        bail!("no boothcap.sqlite in {}", args.data_dir.display());
+    }
+    let named = [
+        ("format", Some(&args.format)),
+        ("smooth", args.smooth.as_ref()),
+        ("simplify_m", args.simplify_m.as_ref()),
+        ("resample_hz", args.resample_hz.as_ref()),
+        ("max_gap_s", args.max_gap_s.as_ref()),
+        ("from_s", args.from_s.as_ref()),
+        ("to_s", args.to_s.as_ref()),
+        ("outliers", args.outliers.as_ref()),
+        ("target", args.target.as_ref()),
+        ("tool", args.tool.as_ref()),
+        ("wobj", args.wobj.as_ref()),
+        ("signal", args.signal.as_ref()),
+        ("orientation", args.orientation.as_ref()),
+    ];
+    let options = ExportOptions::parse(
+        named
+            .iter()
+            .filter_map(|(k, v)| v.map(|v| (*k, v.as_str()))),
+    )
+    .map_err(|e| anyhow!("{e}"))?;
+    let storage = boothcap_aggregator::Storage::open(&args.data_dir)
+        .await
+        .with_context(|| format!("opening {}", args.data_dir.display()))?;
+    let body = export_session(&storage, args.session, &options)
+        .await
+        .map_err(|e| anyhow!("{}", e.message))?
+        .ok_or_else(|| anyhow!("no session {}", args.session))?;
+    match &args.output {
+        Some(path) => {
+            std::fs::write(path, &body).with_context(|| format!("writing {}", path.display()))?
+        }
+        None => std::io::stdout().lock().write_all(&body)?,
+    }
+    Ok(())
+}
