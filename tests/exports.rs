@@ -1,0 +1,411 @@
+//! End to end: a session recorded from two simulated nodes, exported over HTTP in every format
+//! and read back by boothcap's own readers (the importers people would use); the CLI export from
+//! the data dir; bad formats and options answered 400 with `{"error"}`; `boothcap compare` on the
+//! real TUM ground truth against a perturbed copy, checked against evo_ape when it is installed.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use boothcap_formats::{kinectlog, rapid, trc, tum};
+use common::{Aggregator, PATH_HEADER, json, parse_csv, start_node, wait_nodes};
+use tokio_util::sync::CancellationToken;
+
+async fn get(url: &str) -> (u16, String) {
+    let r = reqwest::get(url).await.expect("GET");
+    let status = r.status().as_u16();
+    (status, r.text().await.expect("body"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_session_exports_in_every_format() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data_dir = dir.path().join("data");
+    let agg = Aggregator::start(&data_dir, None).await;
+    let nodes_stop = CancellationToken::new();
+    let n1 = start_node("cam1", &agg.ws(), 0, 2, &nodes_stop);
+    let n2 = start_node("cam2", &agg.ws(), 1, 2, &nodes_stop);
+    wait_nodes(&agg, 2).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    let client = reqwest::Client::new();
+    let session: serde_json::Value = client
+        .post(agg.url("/api/sessions"))
+        .json(&serde_json::json!({"name": "exports"}))
+        .send()
+        .await
+        .expect("POST")
+        .json()
+        .await
+        .expect("session");
+    let id = session["id"].as_i64().expect("id");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let stopped: serde_json::Value = client
+        .post(agg.url(&format!("/api/sessions/{id}/stop")))
+        .send()
+        .await
+        .expect("stop")
+        .json()
+        .await
+        .expect("session");
+    nodes_stop.cancel();
+    let _ = n1.await;
+    let _ = n2.await;
+    let duration_s = stopped["duration_s"].as_f64().expect("duration");
+    let start_ns = stopped["started_at_ns"].as_i64().expect("start");
+    let export = |q: &str| agg.url(&format!("/api/sessions/{id}/export?{q}"));
+
+    // CSV: the documented header, the same rows as path.csv.
+    let (status, csv) = get(&export("format=csv")).await;
+    assert_eq!(status, 200, "{csv}");
+    let (header, rows) = parse_csv(&csv);
+    assert_eq!(header.join(","), PATH_HEADER);
+    assert!(
+        rows.len() as f64 > duration_s * 30.0 - 4.0,
+        "{} rows",
+        rows.len()
+    );
+    assert!(rows.iter().all(|r| r.len() == 13));
+    let (_, path_csv) = get(&agg.url(&format!("/api/sessions/{id}/path.csv"))).await;
+    assert_eq!(csv, path_csv);
+
+    // JSON: metadata and every sample at full precision.
+    let (status, body) = get(&export("format=json")).await;
+    assert_eq!(status, 200);
+    let doc: serde_json::Value = serde_json::from_str(&body).expect("JSON");
+    assert_eq!(doc["session"]["id"].as_i64(), Some(id));
+    let samples = doc["samples"].as_array().expect("samples");
+    assert_eq!(samples.len(), rows.len());
+
+    // kinectlog: the seed's layout, read back by the importer, same samples to its resolution.
+    let (status, log) = get(&export("format=kinectlog")).await;
+    assert_eq!(status, 200);
+    assert!(log.starts_with("Kinect Motion Capture Log - "));
+    assert!(log.contains("\nformat:<frame #>,<X>,<Y>,<Z>,<Time>\n-----\n\n<STARTLOG>\n0,"));
+    let back = kinectlog::read_kinectlog(&log).expect("importer reads the export");
+    assert_eq!(back.samples.len(), samples.len());
+    for (s, j) in back.samples.iter().zip(samples) {
+        let t_ns = j["t_ns"].as_i64().expect("t_ns");
+        assert!(
+            t_ns - s.t_ns >= 0 && t_ns - s.t_ns < 100,
+            "{t_ns} vs {}",
+            s.t_ns
+        );
+        for k in 0..3 {
+            let want = j["position_m"][k].as_f64().expect("x");
+            assert!((s.position_m[k] - want).abs() <= 5e-10);
+        }
+    }
+    assert!((back.start_ns.expect("header date") - start_ns).abs() < 1_000_000_000);
+
+    // TUM: parses, one pose per sample, absolute stamps.
+    let (status, text) = get(&export("format=tum")).await;
+    assert_eq!(status, 200);
+    let poses = tum::read_tum(&text).expect("TUM parses");
+    assert_eq!(poses.len(), samples.len());
+    assert_eq!(poses[0].t_ns, samples[0]["t_ns"].as_i64().expect("t_ns"));
+
+    // TRC: parses, the marker is there, millimetres.
+    let (status, text) = get(&export("format=trc")).await;
+    assert_eq!(status, 200);
+    let parsed = trc::read_trc(&text).expect("TRC parses");
+    assert_eq!(parsed.markers, ["blue"]);
+    assert_eq!(parsed.units, "mm");
+    assert!(
+        (parsed.data_rate_hz - 30.0).abs() < 0.5,
+        "{}",
+        parsed.data_rate_hz
+    );
+    assert_eq!(
+        parsed.samples(Some("blue")).expect("blue").len(),
+        samples.len()
+    );
+
+    // RAPID: passes the structural check, paint on and off in pairs, few targets.
+    let (status, text) = get(&export(
+        "format=rapid&simplify_m=0.003&tool=tGun&signal=doSpray",
+    ))
+    .await;
+    assert_eq!(status, 200, "{text}");
+    let summary = rapid::check_rapid(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    assert!(
+        summary.moves >= 2 && summary.moves < samples.len(),
+        "{summary:?}"
+    );
+    assert!(summary.paint_on >= 1 && summary.paint_on == summary.paint_off);
+    assert!(text.contains("tGun\\WObj:=wobj0;") && text.contains("SetDO doSpray, 1;"));
+    println!(
+        "{} samples; RAPID: {} moves in {} strokes",
+        samples.len(),
+        summary.moves,
+        summary.paint_on
+    );
+
+    // Processing options: resampled to 10 Hz and smoothed.
+    let (status, text) = get(&export(
+        "format=csv&smooth=ma:5&resample_hz=10&max_gap_s=0.2",
+    ))
+    .await;
+    assert_eq!(status, 200, "{text}");
+    let (_, resampled) = parse_csv(&text);
+    assert!(
+        (resampled.len() as f64 - duration_s * 10.0).abs() <= 2.0,
+        "{}",
+        resampled.len()
+    );
+    let (_, trimmed) = parse_csv(&get(&export("format=csv&from_s=0.5&to_s=1.5")).await.1);
+    assert!((trimmed.len() as i64 - 30).abs() <= 2, "{}", trimmed.len());
+
+    // Errors: unknown format (naming the allowed ones), bad options (naming the option), clouds.
+    let cases: &[(&str, u16, &str)] = &[
+        ("format=xls", 400, "csv, json, kinectlog, trc, tum, rapid"),
+        ("", 400, "option `format` is required"),
+        ("format=csv&smooth=gauss", 400, "option `smooth`"),
+        ("format=csv&simplify_m=-1", 400, "option `simplify_m`"),
+        ("format=csv&resample_hz=abc", 400, "option `resample_hz`"),
+        ("format=csv&max_gap_s=x", 400, "option `max_gap_s`"),
+        ("format=csv&from_s=2&to_s=1", 400, "option `to_s`"),
+        ("format=csv&colour=red", 400, "unknown option `colour`"),
+        ("format=rapid&tool=1gun", 400, "not a RAPID identifier"),
+        ("format=csv&target=nose", 400, "option `target`"),
+        ("format=ply", 501, "cloud keyframes"),
+        ("format=pcd", 501, "cloud keyframes"),
+    ];
+    for (q, want_status, want) in cases {
+        let (status, body) = get(&export(q)).await;
+        assert_eq!(status, *want_status, "{q}: {body}");
+        let v: serde_json::Value = serde_json::from_str(&body).expect("JSON error");
+        let message = v["error"].as_str().expect("error string");
+        assert!(message.contains(want), "{q}: {message}");
+    }
+    let (status, _) = get(&agg.url("/api/sessions/999/export?format=csv")).await;
+    assert_eq!(status, 404);
+
+    // Compare a session with itself: every sample pairs with itself, error 0.
+    let cmp = json(&agg.url(&format!(
+        "/api/sessions/{id}/compare?reference={id}&align=se3"
+    )))
+    .await;
+    assert_eq!(cmp["n"].as_u64(), Some(samples.len() as u64), "{cmp}");
+    assert!(cmp["rmse_m"].as_f64().expect("rmse") < 1e-9);
+    assert_eq!(cmp["align"], "se3");
+    let (status, body) = get(&agg.url(&format!(
+        "/api/sessions/{id}/compare?align=affine&reference={id}"
+    )))
+    .await;
+    assert_eq!(status, 400, "{body}");
+    agg.stop().await;
+
+    // The CLI exports from the data dir with no server, byte for byte as over HTTP.
+    let out = dir.path().join("session.log");
+    let status = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(["export", "--data-dir"])
+        .arg(&data_dir)
+        .args(["--session", &id.to_string(), "--format", "kinectlog", "-o"])
+        .arg(&out)
+        .status()
+        .expect("run boothcap export");
+    assert!(status.success());
+    assert_eq!(std::fs::read_to_string(&out).expect("written"), log);
+    let bad = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(["export", "--data-dir"])
+        .arg(&data_dir)
+        .args([
+            "--session",
+            &id.to_string(),
+            "--format",
+            "csv",
+            "--smooth",
+            "box",
+        ])
+        .output()
+        .expect("run boothcap export");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("option `smooth`"));
+}
+
+/// A small deterministic normal generator (xorshift64* and Box–Muller), so the test needs no
+/// random-number crate and always perturbs the same way.
+struct Noise(u64);
+
+impl Noise {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+const FR1: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/data/motion/tum_fr1_xyz_groundtruth.txt"
+);
+
+fn compare_json(reference: &Path, estimate: &Path, extra: &[&str]) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .arg("compare")
+        .arg(reference)
+        .arg(estimate)
+        .args(extra)
+        .arg("--json")
+        .output()
+        .expect("run boothcap compare");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn compare_recovers_a_perturbation_of_real_motion_capture() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let text = std::fs::read_to_string(FR1).expect("TUM ground truth from ../shared/data");
+    let poses = tum::read_tum(&text).expect("reads");
+    // The perturbed copy: every tenth pose dropped, a rigid offset, 1 mm noise per axis.
+    let sigma_m = 0.001;
+    let (angle, axis) = (0.3f64, [0.2f64, -0.5, 0.84]);
+    let n = axis.iter().map(|a| a * a).sum::<f64>().sqrt();
+    let [kx, ky, kz] = axis.map(|a| a / n);
+    let (s, c) = angle.sin_cos();
+    let r = [
+        [
+            c + kx * kx * (1.0 - c),
+            kx * ky * (1.0 - c) - kz * s,
+            kx * kz * (1.0 - c) + ky * s,
+        ],
+        [
+            ky * kx * (1.0 - c) + kz * s,
+            c + ky * ky * (1.0 - c),
+            ky * kz * (1.0 - c) - kx * s,
+        ],
+        [
+            kz * kx * (1.0 - c) - ky * s,
+            kz * ky * (1.0 - c) + kx * s,
+            c + kz * kz * (1.0 - c),
+        ],
+    ];
+    let t = [0.4, -1.2, 0.25];
+    let mut noise = Noise(0x9e37_79b9_7f4a_7c15);
+    let mut est = String::from("# perturbed copy of tum_fr1_xyz_groundtruth.txt\n");
+    let mut kept = 0;
+    for (i, p) in text
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .zip(&poses)
+        .enumerate()
+    {
+        if i % 10 == 9 {
+            continue;
+        }
+        let stamp = p.0.split_whitespace().next().expect("stamp");
+        let x = p.1.position_m;
+        let moved: Vec<f64> = (0..3)
+            .map(|k| {
+                r[k][0] * x[0] + r[k][1] * x[1] + r[k][2] * x[2] + t[k] + sigma_m * noise.normal()
+            })
+            .collect();
+        est.push_str(&format!(
+            "{stamp} {:.9} {:.9} {:.9} 0 0 0 1\n",
+            moved[0], moved[1], moved[2]
+        ));
+        kept += 1;
+    }
+    let est_path = dir.path().join("estimate.txt");
+    std::fs::write(&est_path, est).expect("write estimate");
+    let ref_path = Path::new(FR1);
+
+    let aligned = compare_json(ref_path, &est_path, &["--align", "se3"]);
+    assert_eq!(aligned["n"].as_u64(), Some(kept), "{aligned}");
+    assert_eq!(aligned["align"], "se3");
+    assert_eq!(aligned["assoc"], "time");
+    // The error of 3-D noise of σ per axis has an RMS of √3·σ.
+    let rmse = aligned["rmse_m"].as_f64().expect("rmse");
+    let expected = 3f64.sqrt() * sigma_m;
+    assert!(
+        (rmse / expected - 1.0).abs() < 0.05,
+        "rmse {rmse} vs {expected}"
+    );
+    let keys: Vec<&String> = aligned.as_object().expect("object").keys().collect();
+    for key in [
+        "n", "rmse_m", "mean_m", "median_m", "std_m", "min_m", "max_m", "sse_m2", "align", "assoc",
+    ] {
+        assert!(keys.iter().any(|k| *k == key), "{key} missing: {aligned}");
+    }
+    assert_eq!(keys.len(), 10, "{aligned}");
+    let unaligned = compare_json(ref_path, &est_path, &[]);
+    assert!(unaligned["rmse_m"].as_f64().expect("rmse") > 0.1);
+    let nearest = compare_json(
+        ref_path,
+        &est_path,
+        &["--align", "se3", "--assoc", "nearest"],
+    );
+    // Point-to-segment aligns like ICP from the identity, so a 0.3 rad, 1.3 m offset is beyond
+    // its reach; it still measures every estimated pose.
+    assert_eq!(nearest["n"].as_u64(), Some(kept), "{nearest}");
+    assert_eq!(nearest["assoc"], "nearest");
+    println!(
+        "se3 rmse {:.4} mm (noise √3·σ = {:.4} mm)",
+        rmse * 1e3,
+        expected * 1e3
+    );
+
+    // evo's numbers on the same files, when evo is installed (pip install evo).
+    let Some(evo) = which("evo_ape") else {
+        println!("skipping the evo_ape cross-check: evo_ape is not on PATH (pip install evo)");
+        return;
+    };
+    let zip = dir.path().join("evo.zip");
+    let ran = Command::new(evo)
+        .arg("tum")
+        .arg(ref_path)
+        .arg(&est_path)
+        .args(["-a", "--no_warnings", "--save_results"])
+        .arg(&zip)
+        .output()
+        .expect("run evo_ape");
+    assert!(
+        ran.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ran.stderr)
+    );
+    let stats = Command::new("python3")
+        .args([
+            "-c",
+            "import zipfile,sys; print(zipfile.ZipFile(sys.argv[1]).read('stats.json').decode())",
+        ])
+        .arg(&zip)
+        .output()
+        .expect("python3 reads the evo results");
+    let evo_stats: serde_json::Value = serde_json::from_slice(&stats.stdout).expect("stats.json");
+    for (ours, theirs) in [
+        ("rmse_m", "rmse"),
+        ("mean_m", "mean"),
+        ("median_m", "median"),
+        ("std_m", "std"),
+        ("min_m", "min"),
+        ("max_m", "max"),
+        ("sse_m2", "sse"),
+    ] {
+        let a = aligned[ours].as_f64().expect("ours");
+        let b = evo_stats[theirs].as_f64().expect("evo's");
+        println!("{ours}: boothcap {a:.9} evo {b:.9}");
+        assert!((a - b).abs() < 1e-6, "{ours}: {a} vs evo {b}");
+    }
+}
+
+fn which(program: &str) -> Option<std::path::PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|p| p.join(program))
+            .find(|p| p.is_file())
+    })
+}
