@@ -2,8 +2,10 @@
 //! logging and the shutdown signal, and hands over to the library of each subcommand.
 
 mod cmd_aggregator;
+mod cmd_compare;
 mod cmd_demo;
 mod cmd_eval;
+mod cmd_export;
 mod cmd_node;
 mod shutdown;
 
@@ -17,6 +19,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once per run, so the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the aggregator and a simulated booth with camera nodes in one process.
@@ -27,6 +31,10 @@ enum Command {
     Node(cmd_node::Args),
     /// Run a simulated scenario through tracking and fusion and compare with ground truth.
     Eval(cmd_eval::Args),
+    /// Export a recorded session (csv, json, kinectlog, trc, tum, rapid) from the data dir.
+    Export(cmd_export::Args),
+    /// Compare two trajectories (TUM, CSV, kinectlog, TRC): association, alignment, errors.
+    Compare(cmd_compare::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -55,6 +63,8 @@ fn main() -> std::process::ExitCode {
             Command::Aggregator(args) => cmd_aggregator::run(args).await,
             Command::Node(args) => cmd_node::run(args).await,
             Command::Eval(args) => cmd_eval::run(args),
+            Command::Export(args) => cmd_export::run(args).await,
+            Command::Compare(args) => cmd_compare::run(args).await,
         }
     });
     match result {
