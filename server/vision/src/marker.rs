@@ -241,13 +241,21 @@ pub fn detect(
 /// (`x0, y0, x1, y1` inclusive, clamped to the image), labels connected blobs and returns the
 /// best one (largest and roundest, and nearest `prediction` when there is one). Returns `None`
 /// when no blob of at least [`MIN_AREA_PX`] pixels passes.
+///
+/// Without a window the search is coarse to fine (see [`COARSE_STEP`]): it finds every blob
+/// that covers a pixel of the coarse grid, which includes every ball of at least
+/// [`MIN_FULL_FRAME_RADIUS_PX`] pixels radius; smaller specks may be missed, which only matters
+/// when nothing bigger is in view. A window is always searched at full resolution.
 pub fn detect_view<P: PixelSource>(
     color: P,
     lut: &MarkerLut,
     window: Option<(u32, u32, u32, u32)>,
     prediction: Option<(f64, f64)>,
 ) -> Option<Blob> {
-    let comps = components(color, lut, window)?;
+    let comps = match window {
+        Some(_) => components(color, lut, window)?,
+        None => full_frame_components(color, lut)?,
+    };
     let best = comps
         .iter()
         .filter(|c| c.area >= u64::from(MIN_AREA_PX))
@@ -264,7 +272,11 @@ pub fn detect_all<P: PixelSource>(
     lut: &MarkerLut,
     window: Option<(u32, u32, u32, u32)>,
 ) -> Vec<Blob> {
-    let Some(comps) = components(color, lut, window) else {
+    let comps = match window {
+        Some(_) => components(color, lut, window),
+        None => full_frame_components(color, lut),
+    };
+    let Some(comps) = comps else {
         return Vec::new();
     };
     let mut scored: Vec<_> = comps
@@ -277,6 +289,158 @@ pub fn detect_all<P: PixelSource>(
         .into_iter()
         .map(|(c, _)| finish_blob(color, lut, c))
         .collect()
+}
+
+/// Full-frame searches first test one pixel in every `COARSE_STEP` rows and columns (rows and
+/// columns 1, 1 + step, ...), then label at full resolution only around the hits. A disc whose
+/// fully covered pixels reach `r − √2/2` from its centre always holds a grid pixel once that
+/// exceeds the grid's covering radius `step/√2`, so with a step of 3 no ball of 2.83 px radius or
+/// more is missed, while the coarse pass reads a third of the frame's rows and tests a ninth of
+/// its pixels.
+pub const COARSE_STEP: u32 = 3;
+
+/// The smallest ball radius (pixels) the full-frame search is guaranteed to find; see
+/// [`COARSE_STEP`].
+pub const MIN_FULL_FRAME_RADIUS_PX: f64 = 3.0;
+
+/// Above this many candidate windows, or when they cover more than half the frame, the coarse
+/// pass has not narrowed anything down and one dense pass is cheaper.
+const MAX_WINDOWS: usize = 256;
+
+/// Inclusive pixel box `(x0, y0, x1, y1)`.
+type Window = (u32, u32, u32, u32);
+
+fn overlaps(a: Window, b: Window) -> bool {
+    a.0 <= b.2.saturating_add(1)
+        && b.0 <= a.2.saturating_add(1)
+        && a.1 <= b.3.saturating_add(1)
+        && b.1 <= a.3.saturating_add(1)
+}
+
+fn union(a: Window, b: Window) -> Window {
+    (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3))
+}
+
+/// Merges boxes until no two overlap or touch.
+fn merge_windows(windows: &mut Vec<Window>) {
+    loop {
+        let mut merged: Vec<Window> = Vec::with_capacity(windows.len());
+        let mut changed = false;
+        for &w in windows.iter() {
+            match merged.iter_mut().find(|m| overlaps(**m, w)) {
+                Some(m) => {
+                    *m = union(*m, w);
+                    changed = true;
+                }
+                None => merged.push(w),
+            }
+        }
+        *windows = merged;
+        if !changed {
+            return;
+        }
+    }
+}
+
+/// Boxes around the coarse grid's threshold hits, each grown by one grid step so it holds the
+/// blob's pixels between a hit and the neighbouring misses; `None` when the hits are too many
+/// or too spread out for windows to pay off.
+fn coarse_windows<P: PixelSource>(color: P, lut: &MarkerLut) -> Option<Vec<Window>> {
+    let (w, h) = (color.width(), color.height());
+    let step = COARSE_STEP;
+    let bpp = P::BYTES_PER_PIXEL;
+    let row_bytes = w as usize * bpp;
+    let x_first = 1.min(w - 1);
+    let mut windows: Vec<Window> = Vec::new();
+    let mut y = 1.min(h - 1);
+    while y < h {
+        let row = &color.bytes()[y as usize * row_bytes..(y as usize + 1) * row_bytes];
+        let row = &row[x_first as usize * bpp..];
+        let (y0, y1) = (y.saturating_sub(step), (y + step).min(h - 1));
+        // Runs of consecutive grid hits on this row become one box.
+        let mut run: Option<(u32, u32)> = None;
+        let mut x = x_first;
+        for px in row.chunks(bpp * step as usize) {
+            if lut.contains(px[P::R], px[P::G], px[P::B]) {
+                run = Some(run.map_or((x, x), |(s, _)| (s, x)));
+            } else if let Some((s, e)) = run.take() {
+                windows.push((s.saturating_sub(step), y0, (e + step).min(w - 1), y1));
+            }
+            x += step;
+        }
+        if let Some((s, e)) = run {
+            windows.push((s.saturating_sub(step), y0, (e + step).min(w - 1), y1));
+        }
+        if windows.len() > 4 * MAX_WINDOWS {
+            return None;
+        }
+        y += step;
+    }
+    merge_windows(&mut windows);
+    let area: u64 = windows
+        .iter()
+        .map(|b| u64::from(b.2 - b.0 + 1) * u64::from(b.3 - b.1 + 1))
+        .sum();
+    (windows.len() <= MAX_WINDOWS && 2 * area <= u64::from(w) * u64::from(h)).then_some(windows)
+}
+
+/// The components of the whole frame that cover a coarse grid pixel (see [`COARSE_STEP`]),
+/// exactly as a dense labelling of the frame would measure them.
+fn full_frame_components<P: PixelSource>(color: P, lut: &MarkerLut) -> Option<Vec<Component>> {
+    if !color.is_consistent() || color.width() == 0 || color.height() == 0 {
+        return None;
+    }
+    let (w, h) = (color.width(), color.height());
+    let Some(mut pending) = coarse_windows(color, lut) else {
+        return components(color, lut, None);
+    };
+    let mut out: Vec<Component> = Vec::new();
+    while let Some(win) = pending.pop() {
+        let comps = components(color, lut, Some(win))?;
+        // A component that reaches a side of the window inside the image may go on beyond it:
+        // grow that side (doubling, so this ends quickly) and label again.
+        let (mut grow_l, mut grow_t, mut grow_r, mut grow_b) = (false, false, false, false);
+        for c in &comps {
+            grow_l |= c.bbox.0 == win.0 && win.0 > 0;
+            grow_t |= c.bbox.1 == win.1 && win.1 > 0;
+            grow_r |= c.bbox.2 == win.2 && win.2 + 1 < w;
+            grow_b |= c.bbox.3 == win.3 && win.3 + 1 < h;
+        }
+        if grow_l || grow_t || grow_r || grow_b {
+            let (bw, bh) = (win.2 - win.0 + 1, win.3 - win.1 + 1);
+            let grown = (
+                if grow_l {
+                    win.0.saturating_sub(bw)
+                } else {
+                    win.0
+                },
+                if grow_t {
+                    win.1.saturating_sub(bh)
+                } else {
+                    win.1
+                },
+                if grow_r {
+                    (win.2 + bw).min(w - 1)
+                } else {
+                    win.2
+                },
+                if grow_b {
+                    (win.3 + bh).min(h - 1)
+                } else {
+                    win.3
+                },
+            );
+            pending.push(grown);
+            continue;
+        }
+        // Grown windows may overlap others, so the same complete component can be found twice.
+        for c in comps {
+            if !out.iter().any(|o| o.bbox == c.bbox && o.area == c.area) {
+                out.push(c);
+            }
+        }
+    }
+    Some(out)
 }
 
 /// Writes the threshold mask of the whole image (row-major, `true` = marker colour).

@@ -251,3 +251,55 @@ fn marker_spec_parses_displays_and_rejects() {
     check_bad("name=b,h=100..130,h=1..2,s=0..255,v=0..255", "h");
     check_bad("name=,h=100..130,s=0..255,v=0..255", "name");
 }
+
+/// The coarse-to-fine full-frame search must measure blobs exactly as a dense pass over the
+/// whole frame does.
+fn check_coarse_matches_dense(img: &boothcap_vision::ColorImage) {
+    let lut = boothcap_vision::MarkerLut::new(&blue_spec());
+    let whole = Some((0, 0, img.width - 1, img.height - 1));
+    let coarse = boothcap_vision::marker::detect_all(img.view(), &lut, None);
+    let dense = boothcap_vision::marker::detect_all(img.view(), &lut, whole);
+    assert_eq!(coarse.first(), dense.first());
+}
+
+#[test]
+fn full_frame_search_finds_every_ball_of_3_px_radius() {
+    let spec = blue_spec();
+    let mut rng = StdRng::seed_from_u64(11);
+    for _ in 0..60 {
+        let (cx, cy) = (rng.random_range(5.0..315.0), rng.random_range(5.0..235.0));
+        let radius = rng.random_range(3.0..4.0);
+        let mut img = textured_background(W, H);
+        draw_disc(&mut img, cx, cy, radius, BLUE);
+        let blob = detect(img.view(), &spec, None, None)
+            .unwrap_or_else(|| panic!("r = {radius} at ({cx}, {cy}) missed"));
+        assert!(
+            (blob.u - cx).hypot(blob.v - cy) < 0.2,
+            "{blob:?} vs ({cx}, {cy})"
+        );
+        check_coarse_matches_dense(&img);
+    }
+}
+
+#[test]
+fn full_frame_search_follows_blobs_out_of_their_first_window() {
+    // A ball with a one-pixel tail that runs between the coarse grid's rows far beyond the
+    // ball, and a long diagonal streak: both must be measured whole.
+    let mut img = textured_background(W, H);
+    draw_disc(&mut img, 60.3, 60.6, 6.0, BLUE);
+    for x in 60..300 {
+        img.put(x, 60, BLUE);
+    }
+    check_coarse_matches_dense(&img);
+    let lut = boothcap_vision::MarkerLut::new(&blue_spec());
+    let all = boothcap_vision::marker::detect_all(img.view(), &lut, None);
+    assert_eq!(all.len(), 1);
+    assert_eq!(all[0].bbox.2, 299);
+
+    let mut img = textured_background(W, H);
+    for t in 0..200 {
+        img.put(20 + t, 20 + t / 2, BLUE);
+        img.put(21 + t, 20 + t / 2, BLUE);
+    }
+    check_coarse_matches_dense(&img);
+}
