@@ -30,6 +30,16 @@ fn ray_factors(depth: &DepthView, k: &Intrinsics) -> (Vec<f64>, Vec<f64>) {
     (xs, ys)
 }
 
+/// The colour column sampled for each depth column (nearest below, as integer scaling gives).
+fn color_columns(depth: &DepthView, color: Option<RgbView>) -> Vec<u32> {
+    match color {
+        Some(c) if c.width != depth.width => (0..depth.width)
+            .map(|u| ((u64::from(u) * u64::from(c.width)) / u64::from(depth.width)) as u32)
+            .collect(),
+        _ => (0..depth.width).collect(),
+    }
+}
+
 /// Deprojects every valid depth pixel (unorganised cloud, row-major order), with the colour of
 /// the same pixel when `color` is given (it must be registered to depth; a colour image of
 /// another size is sampled at the corresponding position). `intrinsics` are the depth camera's;
@@ -46,12 +56,7 @@ pub fn deproject(
     let (xs, ys) = ray_factors(&depth, intrinsics);
     let scale = f64::from(depth.metres_per_unit);
     let w = depth.width as usize;
-    let col_of: Vec<u32> = match color {
-        Some(c) if c.width != depth.width => (0..depth.width)
-            .map(|u| ((u64::from(u) * u64::from(c.width)) / u64::from(depth.width)) as u32)
-            .collect(),
-        _ => (0..depth.width).collect(),
-    };
+    let col_of = color_columns(&depth, color);
     let mut out = Vec::with_capacity(depth.data.len());
     if w == 0 {
         return out;
@@ -112,11 +117,63 @@ pub fn crop(points: &mut Vec<CloudPoint>, min: Point3<f32>, max: Point3<f32>) {
 }
 
 /// Running sums of one voxel's points.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 struct Voxel {
     sum: [f64; 3],
     rgb: [u32; 3],
     n: u32,
+}
+
+impl Voxel {
+    const EMPTY: Self = Self {
+        sum: [0.0; 3],
+        rgb: [0; 3],
+        n: 0,
+    };
+
+    /// The mean position and rounded mean colour; a voxel always holds at least one point.
+    fn centroid(&self) -> CloudPoint {
+        let n = f64::from(self.n.max(1));
+        let c = |s: u32| ((s + self.n / 2) / self.n.max(1)) as u8;
+        CloudPoint {
+            position_m: Point3::new(
+                (self.sum[0] / n) as f32,
+                (self.sum[1] / n) as f32,
+                (self.sum[2] / n) as f32,
+            ),
+            rgb: [c(self.rgb[0]), c(self.rgb[1]), c(self.rgb[2])],
+        }
+    }
+}
+
+/// 21 bits per axis: ±2^20 voxels, ±21 km at 2 cm, far beyond any booth.
+const CELL_BIAS: i32 = 1 << 20;
+const CELL_LIMIT: u64 = (1 << 21) - 1;
+
+/// `floor(a)` for `|a| < 2^22` without a float-to-int conversion instruction, so loops using it
+/// vectorise: adding 1.5·2^23 rounds `a` to an integer held in the low mantissa bits, and one is
+/// taken off when that rounded up. Other inputs give unspecified values (never a panic).
+#[inline(always)]
+fn floor_small(a: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0;
+    let t = a + MAGIC;
+    (t.to_bits() as i32)
+        .wrapping_sub(MAGIC.to_bits() as i32)
+        .wrapping_sub(i32::from(t - MAGIC > a))
+}
+
+/// The biased voxel coordinate of one axis, `floor(c / voxel) + 2^20` clamped to 21 bits (NaN
+/// to 0), in single precision like the points themselves.
+#[inline(always)]
+fn voxel_cell(c: f32, inv_voxel: f32) -> u64 {
+    let a = c * inv_voxel;
+    if a.abs() < CELL_BIAS as f32 {
+        (floor_small(a) + CELL_BIAS) as u64
+    } else if a > 0.0 {
+        CELL_LIMIT
+    } else {
+        0
+    }
 }
 
 /// Consecutive points that fall into the same voxel.
@@ -129,11 +186,7 @@ impl Run {
     fn new(slot: u32) -> Self {
         Self {
             slot,
-            voxel: Voxel {
-                sum: [0.0; 3],
-                rgb: [0; 3],
-                n: 0,
-            },
+            voxel: Voxel::EMPTY,
         }
     }
 
@@ -240,10 +293,7 @@ pub fn voxel_downsample(points: &[CloudPoint], voxel_m: f32) -> Vec<CloudPoint> 
     if !(voxel_m.is_finite() && voxel_m > 0.0) {
         return points.iter().copied().filter(finite).collect();
     }
-    let inv = 1.0 / f64::from(voxel_m);
-    // 21 bits per axis: ±2^20 voxels, ±21 km at 2 cm, far beyond any booth.
-    const BIAS: f64 = (1u64 << 20) as f64;
-    const LIMIT: f64 = ((1u64 << 21) - 1) as f64;
+    let inv = 1.0 / voxel_m;
     // Voxels are grouped in blocks of 4×4×4, found through a hash map by block key; a scan's
     // consecutive points mostly stay inside one block, so the (cache-missing) hash lookup is
     // paid about once per block visit instead of once per voxel.
@@ -255,8 +305,7 @@ pub fn voxel_downsample(points: &[CloudPoint], voxel_m: f32) -> Vec<CloudPoint> 
     let mut run = Run::new(NO_VOXEL);
     for p in points.iter().filter(|p| finite(p)) {
         let q = p.position_m;
-        // After the bias the value is positive, so truncation is floor (and cheaper than it).
-        let cell = |c: f32| (f64::from(c) * inv + BIAS).clamp(0.0, LIMIT) as u64;
+        let cell = |c: f32| voxel_cell(c, inv);
         let (cx, cy, cz) = (cell(q.x), cell(q.y), cell(q.z));
         let block_key = (cx >> 2) | ((cy >> 2) << 21) | ((cz >> 2) << 42);
         let block = if block_key == last_block.0 {
@@ -273,11 +322,7 @@ pub fn voxel_downsample(points: &[CloudPoint], voxel_m: f32) -> Vec<CloudPoint> 
         let entry = &mut blocks[block as usize][local];
         if *entry == NO_VOXEL {
             *entry = voxels.len() as u32;
-            voxels.push(Voxel {
-                sum: [0.0; 3],
-                rgb: [0; 3],
-                n: 0,
-            });
+            voxels.push(Voxel::EMPTY);
         }
         let slot = *entry;
         // Points arrive in runs within one voxel; summing a run in registers and adding it once
@@ -289,21 +334,196 @@ pub fn voxel_downsample(points: &[CloudPoint], voxel_m: f32) -> Vec<CloudPoint> 
         run.add(p);
     }
     run.flush(&mut voxels);
-    voxels
-        .iter()
-        .map(|v| {
-            let n = f64::from(v.n);
-            let c = |s: u32| ((s + v.n / 2) / v.n) as u8;
-            CloudPoint {
-                position_m: Point3::new(
-                    (v.sum[0] / n) as f32,
-                    (v.sum[1] / n) as f32,
-                    (v.sum[2] / n) as f32,
-                ),
-                rgb: [c(v.rgb[0]), c(v.rgb[1]), c(v.rgb[2])],
+    voxels.iter().map(Voxel::centroid).collect()
+}
+
+/// The cloud step of a capture node in one pass over the depth map: deproject, crop to a box and
+/// voxel-downsample, with the same result as [`deproject`], [`crop`] and [`voxel_downsample`]
+/// in a row (the same voxels, centroids, colours and order), several times faster.
+///
+/// Voxels are found through a dense index over the crop box's cells instead of a hash map; the
+/// index is kept between frames and only its used cells are cleared, so a builder should live as
+/// long as the camera. The index holds 4 bytes per cell of the box (a 4 m cube at 2 cm is 8 M
+/// cells, 32 MB of address space, of which only the pages near the scene's surfaces are ever
+/// touched); boxes of more than [`CloudBuilder::MAX_CELLS`] cells take the three-step path.
+#[derive(Debug, Default)]
+pub struct CloudBuilder {
+    /// Per cell of the box: 1 + the voxel's slot, 0 for an empty cell. All zero between calls.
+    index: Vec<u32>,
+    voxels: Vec<Voxel>,
+    /// The cell of each voxel, to clear exactly the used part of `index` afterwards.
+    cells: Vec<u32>,
+    /// One row's points and packed cells, between the two passes over it.
+    row_x: Vec<f32>,
+    row_y: Vec<f32>,
+    row_z: Vec<f32>,
+    row_cells: Vec<u64>,
+}
+
+/// A packed cell for pixels without a point in the box.
+const NO_CELL: u64 = u64::MAX;
+
+impl CloudBuilder {
+    /// The largest crop box, in voxels, that gets a dense index (64 MB of address space).
+    pub const MAX_CELLS: usize = 1 << 24;
+
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Deprojects `depth` (with `color` registered to it, as in [`deproject`]), keeps the points
+    /// inside `min..=max` and returns one point per occupied cube of side `voxel_m`.
+    pub fn build(
+        &mut self,
+        depth: DepthView,
+        color: Option<RgbView>,
+        intrinsics: &Intrinsics,
+        min: Point3<f32>,
+        max: Point3<f32>,
+        voxel_m: f32,
+    ) -> Vec<CloudPoint> {
+        let three_step = |depth, color| {
+            let mut points = deproject(depth, color, intrinsics);
+            crop(&mut points, min, max);
+            voxel_downsample(&points, voxel_m)
+        };
+        if !depth.is_consistent() || depth.width == 0 {
+            return Vec::new();
+        }
+        let box_ok = [min.x, min.y, min.z, max.x, max.y, max.z]
+            .iter()
+            .all(|c| c.is_finite())
+            && min.x <= max.x
+            && min.y <= max.y
+            && min.z <= max.z;
+        if !(voxel_m.is_finite() && voxel_m > 0.0) || !box_ok {
+            return three_step(depth, color);
+        }
+        let inv = 1.0 / voxel_m;
+        let cell = |c: f32| voxel_cell(c, inv);
+        // The dense path computes cells without clamping, so the box must lie inside the
+        // clamped cells' range, where both ways agree.
+        let unclamped = |c: f32| (c * inv).abs() < CELL_BIAS as f32;
+        if ![min.x, min.y, min.z, max.x, max.y, max.z]
+            .into_iter()
+            .all(unclamped)
+        {
+            return three_step(depth, color);
+        }
+        let base = [cell(min.x), cell(min.y), cell(min.z)];
+        let base_rel = base.map(|b| b as i32 - CELL_BIAS);
+        // The index is laid out in blocks of 4×4×4 cells (256 bytes), so the cells a surface
+        // passes through share cache lines and pages instead of lying a row or a plane apart.
+        let blocks = |lo: u64, hi: u64| (hi - lo) / 4 + 1;
+        let n = [
+            blocks(base[0], cell(max.x)),
+            blocks(base[1], cell(max.y)),
+            blocks(base[2], cell(max.z)),
+        ];
+        let cells = n[0]
+            .checked_mul(n[1])
+            .and_then(|c| c.checked_mul(n[2]))
+            .and_then(|c| c.checked_mul(64));
+        let Some(cells) = cells.filter(|&c| c <= Self::MAX_CELLS as u64) else {
+            return three_step(depth, color);
+        };
+        if self.index.len() < cells as usize {
+            // Zeroed memory comes from the OS untouched, so a big index costs only the pages
+            // the scene actually reaches.
+            self.index = vec![0; cells as usize];
+        }
+        let (nx, nz) = (n[0], n[2]);
+
+        let color = color.filter(|c| c.is_consistent() && c.width > 0 && c.height > 0);
+        let (xs, ys) = ray_factors(&depth, intrinsics);
+        let scale = f64::from(depth.metres_per_unit);
+        let w = depth.width as usize;
+        let col_of = color_columns(&depth, color);
+        self.voxels.clear();
+        self.cells.clear();
+        self.row_x.resize(w, 0.0);
+        self.row_y.resize(w, 0.0);
+        self.row_z.resize(w, 0.0);
+        self.row_cells.resize(w, NO_CELL);
+        for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&ys).enumerate() {
+            // First the whole row without branches, which the compiler turns into vector code:
+            // each pixel's point and its packed cell, or NO_CELL outside the box or without a
+            // reading.
+            let (px, py, pz) = (&mut self.row_x, &mut self.row_y, &mut self.row_z);
+            for (((((x, y), z), key), &raw), &xf) in px
+                .iter_mut()
+                .zip(py.iter_mut())
+                .zip(pz.iter_mut())
+                .zip(self.row_cells.iter_mut())
+                .zip(row)
+                .zip(&xs)
+            {
+                let zm = f64::from(raw) * scale;
+                (*x, *y, *z) = ((xf * zm) as f32, (yf * zm) as f32, zm as f32);
+                let inside = (raw != 0)
+                    & (*x >= min.x)
+                    & (*x <= max.x)
+                    & (*y >= min.y)
+                    & (*y <= max.y)
+                    & (*z >= min.z)
+                    & (*z <= max.z);
+                // Inside the box every cell coordinate lies in base..base + n, because the
+                // cell function is monotonic; outside it the key is not used.
+                let rel =
+                    |c: f32, base: i32| u64::from(floor_small(c * inv).wrapping_sub(base) as u32);
+                let packed =
+                    rel(*x, base_rel[0]) | rel(*y, base_rel[1]) << 21 | rel(*z, base_rel[2]) << 42;
+                *key = if inside { packed } else { NO_CELL };
             }
-        })
-        .collect()
+            let cv =
+                color.map(|c| ((v as u64 * u64::from(c.height)) / u64::from(depth.height)) as u32);
+            let points = self.row_x.iter().zip(&self.row_y).zip(&self.row_z);
+            for (u, (&key, ((&x, &y), &z))) in self.row_cells.iter().zip(points).enumerate() {
+                if key == NO_CELL {
+                    continue;
+                }
+                let q = Point3::new(x, y, z);
+                // Summing straight into the voxel, without branching on whether the previous
+                // pixel was in the same one, measured faster: cells change every two pixels or
+                // so on slanted surfaces, and those branches mispredict.
+                let mask = (1u64 << 21) - 1;
+                let (ix, iy, iz) = (key & mask, (key >> 21) & mask, key >> 42);
+                let block = ((iy >> 2) * nz + (iz >> 2)) * nx + (ix >> 2);
+                let at = (block << 6) | ((iy & 3) << 4) | ((iz & 3) << 2) | (ix & 3);
+                let Some(entry) = self.index.get_mut(at as usize) else {
+                    continue;
+                };
+                if *entry == 0 {
+                    self.voxels.push(Voxel::EMPTY);
+                    self.cells.push(at as u32);
+                    *entry = self.voxels.len() as u32;
+                }
+                let slot = *entry as usize - 1;
+                let rgb = match (color, cv) {
+                    (Some(c), Some(cv)) => {
+                        let (r, g, b) = c.rgb(col_of[u], cv);
+                        [r, g, b]
+                    }
+                    _ => [0, 0, 0],
+                };
+                if let Some(vx) = self.voxels.get_mut(slot) {
+                    vx.sum[0] += f64::from(q.x);
+                    vx.sum[1] += f64::from(q.y);
+                    vx.sum[2] += f64::from(q.z);
+                    vx.rgb[0] += u32::from(rgb[0]);
+                    vx.rgb[1] += u32::from(rgb[1]);
+                    vx.rgb[2] += u32::from(rgb[2]);
+                    vx.n += 1;
+                }
+            }
+        }
+        for &at in &self.cells {
+            if let Some(entry) = self.index.get_mut(at as usize) {
+                *entry = 0;
+            }
+        }
+        self.voxels.iter().map(Voxel::centroid).collect()
+    }
 }
 
 #[cfg(test)]
@@ -367,6 +587,47 @@ mod tests {
         assert_eq!(down[1].rgb, [0, 0, 255]);
         assert_eq!(down[2].rgb, [0, 255, 0]);
         assert_eq!(voxel_downsample(&pts, 0.0).len(), 4);
+    }
+
+    #[test]
+    fn one_pass_builder_equals_deproject_crop_downsample() {
+        let k = Intrinsics::kinect_v2_depth().scaled(128, 106);
+        let mut depth = DepthImage::new(k.width, k.height, 0.001);
+        let mut state = 99u32;
+        for d in depth.data.iter_mut() {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            // Holes, points in front of and behind the box, and a noisy surface inside it.
+            *d = match state >> 28 {
+                0 => 0,
+                1 => 300,
+                2 => 6000,
+                _ => 1200 + (state >> 20) as u16 % 1500,
+            };
+        }
+        let mut color = crate::image::ColorImage::new(256, 212);
+        for (i, c) in color.data.iter_mut().enumerate() {
+            *c = (i * 7 % 251) as u8;
+        }
+        let (min, max) = (Point3::new(-0.7, -0.5, 0.5), Point3::new(0.6, 0.5, 2.4));
+        let mut builder = CloudBuilder::new();
+        for (voxel_m, rgb) in [(0.02, None), (0.05, Some(color.view())), (0.0, None)] {
+            let mut expected = deproject(depth.view(), rgb, &k);
+            crop(&mut expected, min, max);
+            let expected = voxel_downsample(&expected, voxel_m);
+            // Twice, so the second run starts from the index the first one cleared.
+            for _ in 0..2 {
+                let got = builder.build(depth.view(), rgb, &k, min, max, voxel_m);
+                assert_eq!(got, expected, "voxel {voxel_m}");
+            }
+        }
+        assert!(builder.index.iter().all(|&e| e == 0));
+        // A box too large for the dense index takes the three-step path with the same answer.
+        let (far_min, far_max) = (Point3::new(-1e4, -1e4, 0.0), Point3::new(1e4, 1e4, 1e4));
+        let mut expected = deproject(depth.view(), None, &k);
+        crop(&mut expected, far_min, far_max);
+        let expected = voxel_downsample(&expected, 0.02);
+        let got = builder.build(depth.view(), None, &k, far_min, far_max, 0.02);
+        assert_eq!(got, expected);
     }
 
     #[test]

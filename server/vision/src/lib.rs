@@ -1,6 +1,7 @@
 //! boothcap-vision: images and depth maps, colour conversion, marker detection, depth sampling,
 //! deprojection and point clouds. Pure functions: no IO, no async.
 
+pub mod bench;
 pub mod camera;
 pub mod cloud;
 pub mod hsv;
@@ -9,7 +10,7 @@ pub mod marker;
 pub mod tracker;
 
 pub use camera::Intrinsics;
-pub use cloud::{CloudPoint, crop, deproject, deproject_organized, voxel_downsample};
+pub use cloud::{CloudBuilder, CloudPoint, crop, deproject, deproject_organized, voxel_downsample};
 pub use hsv::rgb_to_hsv;
 pub use image::{BgraView, ColorImage, DepthImage, DepthView, PixelSource, RgbView};
 pub use marker::{Blob, MarkerLut, MarkerSpec, detect, detect_view};

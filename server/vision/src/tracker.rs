@@ -55,6 +55,7 @@ struct TrackState {
 
 /// Tracks a set of markers through a stream of frames from one camera whose depth is registered
 /// to colour (same viewpoint, same intrinsics up to resolution).
+#[derive(Clone, Debug)]
 pub struct Tracker {
     specs: Vec<MarkerSpec>,
     luts: Vec<MarkerLut>,
