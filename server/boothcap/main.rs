@@ -2,8 +2,10 @@
 //! logging and the shutdown signal, and hands over to the library of each subcommand.
 
 mod cmd_aggregator;
+mod cmd_bench;
 mod cmd_demo;
 mod cmd_node;
+mod cmd_track;
 mod shutdown;
 
 use clap::{Parser, Subcommand};
@@ -24,6 +26,10 @@ enum Command {
     Aggregator(cmd_aggregator::Args),
     /// Run a capture node that streams one camera's markers to an aggregator.
     Node(cmd_node::Args),
+    /// Find markers in one colour (and depth) snapshot, for tuning marker specs.
+    Track(cmd_track::Args),
+    /// Time the tracker's hot paths on fixed synthetic inputs.
+    Bench(cmd_bench::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +57,8 @@ fn main() -> std::process::ExitCode {
             Command::Demo(args) => cmd_demo::run(args).await,
             Command::Aggregator(args) => cmd_aggregator::run(args).await,
             Command::Node(args) => cmd_node::run(args).await,
+            Command::Track(args) => cmd_track::run(args).await,
+            Command::Bench(args) => cmd_bench::run(args).await,
         }
     });
     match result {
