@@ -1,0 +1,217 @@
+//! `boothcap track` as a user runs it: the built binary on images written by the test, on bad
+//! marker specs, and on a real TUM RGB-D frame.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn boothcap(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(args)
+        .output()
+        .expect("run boothcap")
+}
+
+fn stdout_json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "boothcap failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+/// A grey, textured 320×240 image with an anti-aliased blue disc (4×4 supersampled).
+fn write_disc_png(path: &Path, cx: f64, cy: f64, radius: f64) {
+    let blue = [30.0, 60.0, 200.0];
+    let img = image::RgbImage::from_fn(320, 240, |x, y| {
+        let g = 110.0 + 20.0 * f64::from((x / 16 + y / 16) % 2);
+        let mut inside = 0;
+        for sy in 0..4 {
+            for sx in 0..4 {
+                let px = f64::from(x) - 0.375 + f64::from(sx) * 0.25;
+                let py = f64::from(y) - 0.375 + f64::from(sy) * 0.25;
+                if (px - cx).hypot(py - cy) <= radius {
+                    inside += 1;
+                }
+            }
+        }
+        let a = f64::from(inside) / 16.0;
+        image::Rgb(blue.map(|c: f64| (a * c + (1.0 - a) * g).round() as u8))
+    });
+    img.save(path).expect("write png");
+}
+
+const BLUE: &str = "name=blue,h=100..130,s=100..255,v=80..255";
+
+#[test]
+fn track_json_finds_a_disc_within_a_tenth_of_a_pixel() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let png = dir.path().join("disc.png");
+    let overlay = dir.path().join("overlay.png");
+    let (cx, cy) = (141.3, 97.8);
+    write_disc_png(&png, cx, cy, 9.0);
+    let out = boothcap(&[
+        "track",
+        "--color",
+        png.to_str().expect("utf-8 path"),
+        "--marker",
+        BLUE,
+        "--marker",
+        "name=red,h=170..10,s=120..255,v=70..255",
+        "--json",
+        "--overlay",
+        overlay.to_str().expect("utf-8 path"),
+    ]);
+    let json = stdout_json(&out);
+    let markers = json["markers"].as_array().expect("markers array");
+    assert_eq!(markers.len(), 2);
+    let blue = &markers[0];
+    assert_eq!(blue["name"], "blue");
+    assert_eq!(blue["found"], true);
+    let (u, v) = (
+        blue["u"].as_f64().expect("u"),
+        blue["v"].as_f64().expect("v"),
+    );
+    assert!((u - cx).hypot(v - cy) < 0.1, "({u}, {v}) vs ({cx}, {cy})");
+    assert!(blue["area_px"].as_u64().expect("area") > 200);
+    for key in ["depth_m", "x_m", "y_m", "z_m"] {
+        assert!(blue[key].is_null(), "{key} without depth");
+    }
+    let red = &markers[1];
+    assert_eq!(red["found"], false);
+    assert!(red["u"].is_null() && red["v"].is_null());
+    let drawn = image::open(&overlay).expect("overlay written").to_rgb8();
+    assert_eq!(drawn.dimensions(), (320, 240));
+    // The centroid cross is white.
+    assert_eq!(drawn.get_pixel(141, 98).0, [255, 255, 255]);
+
+    // Without --json: a table naming the marker.
+    let out = boothcap(&[
+        "track",
+        "--color",
+        png.to_str().expect("utf-8"),
+        "--marker",
+        BLUE,
+    ]);
+    assert!(out.status.success());
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("blue") && table.contains("yes"), "{table}");
+}
+
+#[test]
+fn bad_input_fails_with_a_message_naming_what_was_wrong() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let png = dir.path().join("disc.png");
+    write_disc_png(&png, 100.0, 100.0, 8.0);
+    let png = png.to_str().expect("utf-8");
+    let check = |args: &[&str], needle: &str| {
+        let out = boothcap(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    check(
+        &[
+            "track",
+            "--color",
+            png,
+            "--marker",
+            "name=b,h=100..300,s=0..255,v=0..255",
+        ],
+        "`h`",
+    );
+    check(
+        &[
+            "track",
+            "--color",
+            png,
+            "--marker",
+            "name=b,h=100..130,v=0..255",
+        ],
+        "`s`",
+    );
+    check(
+        &[
+            "track",
+            "--color",
+            png,
+            "--marker",
+            "name=b,h=1..2,s=0..255,v=0..255,hue=3",
+        ],
+        "`hue`",
+    );
+    check(
+        &["track", "--color", "/nonexistent/x.png", "--marker", BLUE],
+        "/nonexistent/x.png",
+    );
+    // A colour image used as depth, and a depth map of another shape.
+    check(
+        &["track", "--color", png, "--depth", png, "--marker", BLUE],
+        "16-bit",
+    );
+    let depth = dir.path().join("depth.png");
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(100, 100, image::Luma([1500u16]))
+        .save(&depth)
+        .expect("write depth");
+    check(
+        &[
+            "track",
+            "--color",
+            png,
+            "--depth",
+            depth.to_str().expect("utf-8"),
+            "--marker",
+            BLUE,
+        ],
+        "aspect ratio",
+    );
+}
+
+fn tum_dir() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/tum-rgbd");
+    if dir.join("fr3_color.png").is_file() && dir.join("fr3_depth.png").is_file() {
+        Some(dir)
+    } else {
+        println!("skipping: {} is absent", dir.display());
+        None
+    }
+}
+
+#[test]
+fn track_on_a_real_tum_frame_is_finite_or_not_found() {
+    let Some(dir) = tum_dir() else {
+        return;
+    };
+    let color = dir.join("fr3_color.png");
+    let depth = dir.join("fr3_depth.png");
+    let out = boothcap(&[
+        "track",
+        "--color",
+        color.to_str().expect("utf-8"),
+        "--depth",
+        depth.to_str().expect("utf-8"),
+        "--depth-scale",
+        "0.0002",
+        "--marker",
+        BLUE,
+        "--marker",
+        "name=red,h=170..10,s=120..255,v=70..255",
+        "--json",
+    ]);
+    // serde_json refuses NaN, so parsing proves there is none; found markers have numbers.
+    let json = stdout_json(&out);
+    for m in json["markers"].as_array().expect("markers") {
+        println!("{m}");
+        if m["found"] == true {
+            for key in ["u", "v"] {
+                assert!(m[key].as_f64().is_some_and(f64::is_finite), "{m}");
+            }
+            for key in ["depth_m", "x_m", "y_m", "z_m"] {
+                assert!(m[key].is_null() || m[key].as_f64().is_some_and(f64::is_finite));
+            }
+        } else {
+            assert_eq!(m["found"], false);
+            assert!(m["u"].is_null());
+        }
+    }
+}
