@@ -396,7 +396,7 @@ impl CloudBuilder {
             && min.x <= max.x
             && min.y <= max.y
             && min.z <= max.z;
-        if !(voxel_m.is_finite() && voxel_m > 0.0) || !box_ok {
+        if !(voxel_m.is_finite() && voxel_m > 0.0 && box_ok) {
             return three_step(depth, color);
         }
         let inv = 1.0 / voxel_m;
