@@ -2,11 +2,13 @@
 //! logging and the shutdown signal, and hands over to the library of each subcommand.
 
 mod cmd_aggregator;
+mod cmd_bench;
 mod cmd_compare;
 mod cmd_demo;
 mod cmd_eval;
 mod cmd_export;
 mod cmd_node;
+mod cmd_track;
 mod shutdown;
 
 use clap::{Parser, Subcommand};
@@ -35,6 +37,10 @@ enum Command {
     Export(cmd_export::Args),
     /// Compare two trajectories (TUM, CSV, kinectlog, TRC): association, alignment, errors.
     Compare(cmd_compare::Args),
+    /// Find markers in one colour (and depth) snapshot, for tuning marker specs.
+    Track(cmd_track::Args),
+    /// Time the tracker's hot paths on fixed synthetic inputs.
+    Bench(cmd_bench::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -65,6 +71,8 @@ fn main() -> std::process::ExitCode {
             Command::Eval(args) => cmd_eval::run(args),
             Command::Export(args) => cmd_export::run(args).await,
             Command::Compare(args) => cmd_compare::run(args).await,
+            Command::Track(args) => cmd_track::run(args).await,
+            Command::Bench(args) => cmd_bench::run(args).await,
         }
     });
     match result {
