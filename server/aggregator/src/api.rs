@@ -294,11 +294,15 @@ async fn get_session(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Session>, ApiError> {
+    session_or_404(&state, id).await.map(Json)
+}
+
+/// The session `id`, or a 404 naming it.
+pub async fn session_or_404(state: &AppState, id: i64) -> Result<Session, ApiError> {
     state
         .storage
         .session(id)
         .await?
-        .map(Json)
         .ok_or_else(|| ApiError::not_found(format!("no session {id}")))
 }
 
@@ -306,11 +310,7 @@ async fn delete_session(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<StatusCode, ApiError> {
-    let session = state
-        .storage
-        .session(id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    let session = session_or_404(&state, id).await?;
     if session.status == "recording" {
         return Err(ApiError::conflict(format!(
             "session {id} is recording; stop it first"
@@ -324,11 +324,7 @@ async fn path_csv(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Response, ApiError> {
-    let session = state
-        .storage
-        .session(id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    let session = session_or_404(&state, id).await?;
     let samples = state.storage.path(id).await?;
     let mut out = Vec::with_capacity(64 + samples.len() * 96);
     boothcap_formats::csv::write_path_csv(&mut out, session.started_at_ns, &samples)

@@ -209,6 +209,15 @@ fn std_dev(values: &[f64]) -> f64 {
     (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt()
 }
 
+/// Where the simulator put marker `target` at true time `t_ns`.
+fn truth_at(scenario: &Scenario, target: &str, t_ns: i64) -> Option<Point3<f64>> {
+    scenario
+        .marker_positions_at(t_ns)
+        .into_iter()
+        .find(|(n, _)| n == target)
+        .map(|(_, p)| p)
+}
+
 /// Everything measured on one scenario, before it is summarised.
 struct Run {
     frames: u64,
@@ -281,11 +290,7 @@ fn run_one(
                 Vector3::new(sx, sy, sz),
                 &cam.booth_from_camera,
             );
-            let truth = scenario
-                .marker_positions_at(f.t_true_ns)
-                .into_iter()
-                .find(|(n, _)| *n == m.name)
-                .map(|(_, p)| p);
+            let truth = truth_at(scenario, &m.name, f.t_true_ns);
             if let Some(truth) = truth.filter(|_| m.name == tool) {
                 camera_stats[*i].2 += 1;
                 camera_stats[*i].3.push((obs.position_m - truth).norm());
@@ -319,11 +324,7 @@ fn run_one(
         .filter(|s| s.target == tool)
         .filter(|s| s.t_ns >= start_ns && s.t_ns < start_ns + duration_ns)
         .filter_map(|s| {
-            let truth = scenario
-                .marker_positions_at(s.t_ns)
-                .into_iter()
-                .find(|(n, _)| *n == s.target)?
-                .1;
+            let truth = truth_at(scenario, &s.target, s.t_ns)?;
             let e = s.position_m - truth;
             Some((s, e))
         })
@@ -333,11 +334,7 @@ fn run_one(
         .into_iter()
         .filter(|s| s.target == tool && in_range(s.t_ns))
         .filter_map(|s| {
-            let truth = scenario
-                .marker_positions_at(s.t_ns)
-                .into_iter()
-                .find(|(n, _)| *n == s.target)?
-                .1;
+            let truth = truth_at(scenario, &s.target, s.t_ns)?;
             Some((s.position_m - truth).norm())
         })
         .collect();
