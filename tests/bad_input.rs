@@ -285,6 +285,7 @@ async fn token_guards_every_api_and_ws_route() {
         ("GET", "/api/sessions/1"),
         ("DELETE", "/api/sessions/1"),
         ("POST", "/api/sessions/1/stop"),
+        ("POST", "/api/sessions/1/refuse"),
         ("GET", "/api/sessions/1/path.csv"),
         ("GET", "/ws/ingest"),
         ("GET", "/ws/live"),

@@ -109,6 +109,28 @@ async fn two_nodes_record_a_path_that_matches_ground_truth_and_survives_restart(
     let session_after: serde_json::Value = json(&agg.url(&format!("/api/sessions/{id}"))).await;
     assert_eq!(session_after["samples"].as_u64(), Some(rows.len() as u64));
 
+    // Re-fusing from the stored raw observations gives the same path again.
+    let refused: serde_json::Value = client
+        .post(agg.url(&format!("/api/sessions/{id}/refuse")))
+        .send()
+        .await
+        .expect("refuse")
+        .json()
+        .await
+        .expect("json");
+    assert_eq!(
+        refused["samples"].as_u64(),
+        Some(rows.len() as u64),
+        "{refused}"
+    );
+    let csv_refused = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("GET csv")
+        .text()
+        .await
+        .expect("text");
+    assert_eq!(csv_refused, csv, "re-fusing is deterministic");
+
     nodes_stop.cancel();
     let _ = n1.await;
     let _ = n2.await;

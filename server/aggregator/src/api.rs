@@ -109,6 +109,7 @@ pub fn router(state: AppState) -> Router {
             get(get_session).delete(delete_session),
         )
         .route("/api/sessions/{id}/stop", post(stop_session))
+        .route("/api/sessions/{id}/refuse", post(refuse_session))
         .route("/api/sessions/{id}/path.csv", get(path_csv))
         .route("/api/sessions/{id}/export", get(export::export))
         .route("/api/sessions/{id}/compare", get(export::compare_sessions))
@@ -288,6 +289,22 @@ async fn stop_session(
         // Stopping a stopped session is idempotent.
         Some(s) => Ok(Json(s)),
     }
+}
+
+/// `POST /api/sessions/{id}/refuse`: fuses a stopped session again from its raw observations
+/// (with the smoother and the poses it was recorded with).
+async fn refuse_session(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let session = session_or_404(&state, id).await?;
+    if session.status == "recording" {
+        return Err(ApiError::conflict(format!(
+            "session {id} is recording; stop it first"
+        )));
+    }
+    let samples = crate::pipeline::refuse(&state, id).await?;
+    Ok(Json(serde_json::json!({"id": id, "samples": samples})))
 }
 
 async fn get_session(
