@@ -167,6 +167,69 @@ fn bad_input_fails_with_a_message_naming_what_was_wrong() {
     );
 }
 
+#[test]
+fn track_maps_an_unregistered_depth_camera_into_colour() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let png = dir.path().join("disc.png");
+    let (cx, cy) = (201.0, 110.0);
+    write_disc_png(&png, cx, cy, 9.0);
+    // A flat wall 1.5 m in front of a depth camera of half the colour resolution, 5 cm to the
+    // colour camera's left.
+    let depth = dir.path().join("depth.png");
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(160, 120, image::Luma([1500u16]))
+        .save(&depth)
+        .expect("write depth");
+    let camera = dir.path().join("camera.json");
+    let file = serde_json::json!({
+        "color": {"width": 320, "height": 240, "fx": 500.0, "fy": 500.0, "cx": 159.5, "cy": 119.5},
+        "depth": {"width": 160, "height": 120, "fx": 250.0, "fy": 250.0, "cx": 79.5, "cy": 59.5},
+        "color_from_depth": [[1, 0, 0, -0.05], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    });
+    std::fs::write(&camera, file.to_string()).expect("write camera");
+    let path = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let out = boothcap(&[
+        "track",
+        "--color",
+        &path(&png),
+        "--depth",
+        &path(&depth),
+        "--camera",
+        &path(&camera),
+        "--marker",
+        BLUE,
+        "--json",
+    ]);
+    let json = stdout_json(&out);
+    let m = &json["markers"][0];
+    assert_eq!(m["found"], true);
+    let get = |k: &str| m[k].as_f64().unwrap_or_else(|| panic!("{k} in {m}"));
+    assert!((get("depth_m") - 1.5).abs() < 0.001, "{m}");
+    // The centre lies behind the surface, on the colour pixel's ray, reported in the depth
+    // camera's frame (5 cm to the right of where colour sees it).
+    let z = get("z_m");
+    assert!(z > 1.5 && z < 1.525, "{m}");
+    let x_color = (get("u") - 159.5) / 500.0 * z;
+    assert!((get("x_m") - (x_color + 0.05)).abs() < 0.002, "{m}");
+
+    // A camera file whose extrinsic is not rigid is refused, naming the field.
+    let bad = dir.path().join("bad.json");
+    let mut file = file;
+    file["color_from_depth"][0][0] = serde_json::json!(2.0);
+    std::fs::write(&bad, file.to_string()).expect("write camera");
+    let out = boothcap(&[
+        "track",
+        "--color",
+        &path(&png),
+        "--camera",
+        &path(&bad),
+        "--marker",
+        BLUE,
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("color_from_depth"), "{err}");
+}
+
 fn tum_dir() -> Option<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/tum-rgbd");
     if dir.join("fr3_color.png").is_file() && dir.join("fr3_depth.png").is_file() {

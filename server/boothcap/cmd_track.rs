@@ -4,23 +4,28 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use boothcap_vision::{ColorImage, DepthImage, Intrinsics, MarkerSpec, Observation, Tracker};
+use boothcap_geometry::math::{RowMajor4, from_row_major};
+use boothcap_vision::{
+    ColorImage, DepthCamera, DepthImage, Intrinsics, MarkerSpec, Observation, Tracker,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Colour image (PNG, JPEG or TIFF).
     #[arg(long)]
     pub color: PathBuf,
-    /// Depth image registered to the colour image (16-bit PNG or TIFF); it may have another
-    /// resolution with the same aspect ratio.
+    /// Depth image (16-bit PNG or TIFF), registered to the colour image (it may have another
+    /// resolution with the same aspect ratio) unless the camera file gives a depth camera.
     #[arg(long)]
     pub depth: Option<PathBuf>,
     /// Metres per depth unit: 0.001 for millimetres (Kinect, PCL), 0.0002 for TUM PNG.
     #[arg(long, env = "BOOTHCAP_DEPTH_SCALE", default_value_t = 0.001)]
     pub depth_scale: f32,
     /// Camera intrinsics as JSON `{"width", "height", "fx", "fy", "cx", "cy"}` (pixels, OpenCV
-    /// convention), scaled to the image if given for another resolution. Default: Kinect v1
-    /// (fx = fy = 525 at 640×480) scaled to the colour image.
+    /// convention), scaled to the image if given for another resolution; or, for depth not
+    /// registered to colour (Kinect v2), `{"color": {...}, "depth": {...}, "color_from_depth":
+    /// [[4×4 row-major]]}`. Default: Kinect v1 (fx = fy = 525 at 640×480) scaled to the colour
+    /// image.
     #[arg(long, env = "BOOTHCAP_CAMERA")]
     pub camera: Option<PathBuf>,
     /// Marker to find, e.g. name=blue,h=100..130,s=100..255,v=80..255,radius_m=0.02 (repeatable).
@@ -39,16 +44,56 @@ fn read_image(path: &Path, what: &str) -> anyhow::Result<image::DynamicImage> {
     image::open(path).with_context(|| format!("cannot read the {what} image {}", path.display()))
 }
 
-/// Reads `--camera`: a JSON object with the fields of [`Intrinsics`].
-fn read_camera(path: &Path) -> anyhow::Result<Intrinsics> {
+/// The two forms of a camera file.
+#[derive(serde::Deserialize)]
+#[serde(untagged, deny_unknown_fields)]
+enum CameraFile {
+    Registered(Intrinsics),
+    Unregistered {
+        color: Intrinsics,
+        depth: Intrinsics,
+        color_from_depth: RowMajor4,
+    },
+}
+
+/// Reads `--camera`: the colour camera's intrinsics, and the depth camera when depth is not
+/// registered to colour.
+fn read_camera(path: &Path) -> anyhow::Result<(Intrinsics, Option<DepthCamera>)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the camera file {}", path.display()))?;
-    let k: Intrinsics = serde_json::from_str(&text).with_context(|| {
+    let file: CameraFile = serde_json::from_str(&text).with_context(|| {
         format!(
-            "camera file {}: expected {{\"width\", \"height\", \"fx\", \"fy\", \"cx\", \"cy\"}}",
+            "camera file {}: expected {{\"width\", \"height\", \"fx\", \"fy\", \"cx\", \"cy\"}} \
+             or {{\"color\": {{...}}, \"depth\": {{...}}, \"color_from_depth\": [[4×4]]}}",
             path.display()
         )
     })?;
+    match file {
+        CameraFile::Registered(k) => Ok((check_intrinsics(k, path, "")?, None)),
+        CameraFile::Unregistered {
+            color,
+            depth,
+            color_from_depth,
+        } => {
+            let color_from_depth = from_row_major(&color_from_depth).with_context(|| {
+                format!(
+                    "camera file {}: color_from_depth is not a rigid transform (row-major 4×4 \
+                     with an orthonormal rotation and a last row of 0 0 0 1)",
+                    path.display()
+                )
+            })?;
+            Ok((
+                check_intrinsics(color, path, "color: ")?,
+                Some(DepthCamera {
+                    intrinsics: check_intrinsics(depth, path, "depth: ")?,
+                    color_from_depth,
+                }),
+            ))
+        }
+    }
+}
+
+fn check_intrinsics(k: Intrinsics, path: &Path, what: &str) -> anyhow::Result<Intrinsics> {
     let ok = k.width > 0
         && k.height > 0
         && [k.fx, k.fy].iter().all(|f| f.is_finite() && *f > 0.0)
@@ -56,7 +101,7 @@ fn read_camera(path: &Path) -> anyhow::Result<Intrinsics> {
         && k.cy.is_finite();
     anyhow::ensure!(
         ok,
-        "camera file {}: width and height must be positive, fx and fy positive and finite, cx and cy finite",
+        "camera file {}: {what}width and height must be positive, fx and fy positive and finite, cx and cy finite",
         path.display()
     );
     Ok(k)
@@ -78,27 +123,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         "--depth-scale must be a positive number of metres per unit, got {}",
         args.depth_scale
     );
-    let depth = match &args.depth {
+    let (intrinsics, depth_camera) = match &args.camera {
         Some(path) => {
-            let d = DepthImage::from_dynamic_image(read_image(path, "depth")?, args.depth_scale)
-                .with_context(|| format!("depth image {}", path.display()))?;
-            anyhow::ensure!(
-                same_aspect(size, (d.width, d.height)),
-                "depth image {} is {}×{} but the colour image is {}×{}: a registered depth map \
-                 must have the colour image's aspect ratio",
-                path.display(),
-                d.width,
-                d.height,
-                size.0,
-                size.1
-            );
-            Some(d)
-        }
-        None => None,
-    };
-    let intrinsics = match &args.camera {
-        Some(path) => {
-            let k = read_camera(path)?;
+            let (k, depth_camera) = read_camera(path)?;
             anyhow::ensure!(
                 same_aspect(size, (k.width, k.height)),
                 "camera file {} is for {}×{} images but the colour image is {}×{}",
@@ -108,12 +135,43 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 size.0,
                 size.1
             );
-            k.scaled(size.0, size.1)
+            (k.scaled(size.0, size.1), depth_camera)
         }
-        None => Intrinsics::kinect_v1().scaled(size.0, size.1),
+        None => (Intrinsics::kinect_v1().scaled(size.0, size.1), None),
+    };
+    let depth = match &args.depth {
+        Some(path) => {
+            let d = DepthImage::from_dynamic_image(read_image(path, "depth")?, args.depth_scale)
+                .with_context(|| format!("depth image {}", path.display()))?;
+            let expected = depth_camera.map_or(size, |c| (c.intrinsics.width, c.intrinsics.height));
+            anyhow::ensure!(
+                same_aspect(expected, (d.width, d.height)),
+                "depth image {} is {}×{} but {} {}×{}: depth must have {}'s aspect ratio",
+                path.display(),
+                d.width,
+                d.height,
+                if depth_camera.is_some() {
+                    "the camera file's depth camera is"
+                } else {
+                    "the colour image is"
+                },
+                expected.0,
+                expected.1,
+                if depth_camera.is_some() {
+                    "its camera"
+                } else {
+                    "the colour image (a registered depth map)"
+                },
+            );
+            Some(d)
+        }
+        None => None,
     };
 
     let mut tracker = Tracker::new(args.markers.clone(), intrinsics);
+    if let Some(depth_camera) = depth_camera {
+        tracker = tracker.with_depth_camera(depth_camera);
+    }
     let observations = tracker.track(color.view(), depth.as_ref().map(DepthImage::view));
     let found = |i: usize| observations.iter().find(|o| o.marker == i);
 

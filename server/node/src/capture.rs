@@ -1,9 +1,9 @@
 //! The capture pipeline: a frame in, protocol messages out (a marker batch for every frame,
 //! a cloud and a preview at their low rates).
 
+use boothcap_geometry::math::Point3;
 use boothcap_protocol::{CloudMsg, Data, MarkerBatch, MarkerSample, Preview};
-use boothcap_vision::cloud::{deproject, voxel_downsample};
-use boothcap_vision::{ColorImage, Intrinsics, MarkerSpec, Tracker};
+use boothcap_vision::{CloudBuilder, ColorImage, DepthCamera, Intrinsics, MarkerSpec, Tracker};
 
 use crate::source::Frame;
 
@@ -13,6 +13,11 @@ pub struct CaptureConfig {
     pub cloud_hz: f64,
     pub preview_hz: f64,
     pub voxel_m: f32,
+    /// The box clouds are cropped to, in the depth camera's frame (min, max corners), metres;
+    /// `None` for the camera's whole view out to [`CaptureConfig::max_range_m`].
+    pub crop_box_m: Option<(Point3<f32>, Point3<f32>)>,
+    /// The far end of the default crop box (Kinect v2 reads 0.5–4.5 m).
+    pub max_range_m: f32,
     /// Width of the preview JPEG, pixels (height keeps the aspect).
     pub preview_width: u32,
 }
@@ -23,6 +28,8 @@ impl Default for CaptureConfig {
             cloud_hz: 1.0,
             preview_hz: 2.0,
             voxel_m: 0.02,
+            crop_box_m: None,
+            max_range_m: 4.5,
             preview_width: 320,
         }
     }
@@ -39,6 +46,9 @@ pub struct Capture {
     last_cloud_ns: Option<i64>,
     last_preview_ns: Option<i64>,
     mask: Vec<bool>,
+    clouds: CloudBuilder,
+    /// The depth camera when depth is not registered to colour.
+    depth_camera: Option<DepthCamera>,
 }
 
 impl Capture {
@@ -59,7 +69,33 @@ impl Capture {
             last_cloud_ns: None,
             last_preview_ns: None,
             mask: Vec::new(),
+            clouds: CloudBuilder::new(),
+            depth_camera: None,
         }
+    }
+
+    /// Depth frames come from a camera of their own, not registered to colour (Kinect v2): the
+    /// tracker maps depth pixels into colour, and clouds are deprojected with the depth camera's
+    /// intrinsics and carry no colour (black; the dashboard can colour clouds per camera).
+    pub fn with_depth_camera(mut self, depth_camera: DepthCamera) -> Self {
+        self.tracker = self.tracker.with_depth_camera(depth_camera);
+        self.depth_camera = Some(depth_camera);
+        self
+    }
+
+    /// The crop box of clouds: the configured one, or the depth camera's view frustum from
+    /// 0.1 m to the maximum range.
+    fn crop_box(&self, depth_k: &Intrinsics) -> (Point3<f32>, Point3<f32>) {
+        self.config.crop_box_m.unwrap_or_else(|| {
+            let far = f64::from(self.config.max_range_m);
+            let half = |c: f64, size: u32, f: f64| (c + 0.5).max(f64::from(size) - 0.5 - c) / f;
+            let x = (half(depth_k.cx, depth_k.width, depth_k.fx) * far) as f32;
+            let y = (half(depth_k.cy, depth_k.height, depth_k.fy) * far) as f32;
+            (
+                Point3::new(-x, -y, 0.1),
+                Point3::new(x, y, self.config.max_range_m),
+            )
+        })
     }
 
     pub fn marker_names(&self) -> Vec<String> {
@@ -110,12 +146,19 @@ impl Capture {
         self.marker_seq += 1;
         if Self::due(self.last_cloud_ns, t, self.config.cloud_hz) {
             self.last_cloud_ns = Some(t);
-            let points = deproject(
+            let (depth_k, color) = match &self.depth_camera {
+                Some(dc) => (dc.intrinsics, None),
+                None => (self.intrinsics, Some(frame.color.view())),
+            };
+            let (min, max) = self.crop_box(&depth_k);
+            let points = self.clouds.build(
                 frame.depth.view(),
-                Some(frame.color.view()),
-                &self.intrinsics,
+                color,
+                &depth_k,
+                min,
+                max,
+                self.config.voxel_m,
             );
-            let points = voxel_downsample(&points, self.config.voxel_m);
             self.cloud_seq += 1;
             out.push(Data::Cloud(CloudMsg::quantise(
                 self.cloud_seq,
@@ -172,5 +215,66 @@ impl Capture {
             height: h as u16,
             jpeg,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::open;
+    use boothcap_vision::{crop, deproject, voxel_downsample};
+
+    #[test]
+    fn clouds_are_the_cropped_voxel_grid_of_the_frame() {
+        let mut source = open("sim:booth:1", 3).expect("booth");
+        let info = source.info();
+        let frame = source.next_frame().expect("frame").expect("frame");
+        let config = CaptureConfig {
+            crop_box_m: Some((Point3::new(-1.0, -0.8, 0.5), Point3::new(1.0, 0.8, 3.0))),
+            ..CaptureConfig::default()
+        };
+        let mut capture = Capture::new(info.markers, info.intrinsics, config.clone(), 1);
+        let out = capture.process(&frame);
+        let cloud = out
+            .iter()
+            .find_map(|d| match d {
+                Data::Cloud(c) => Some(c),
+                _ => None,
+            })
+            .expect("the first frame carries a cloud");
+        let (min, max) = config.crop_box_m.expect("box");
+        let mut expected = deproject(
+            frame.depth.view(),
+            Some(frame.color.view()),
+            &info.intrinsics,
+        );
+        crop(&mut expected, min, max);
+        let expected = voxel_downsample(&expected, config.voxel_m);
+        assert!(expected.len() > 500, "{} voxels", expected.len());
+        assert_eq!(cloud.points.len(), expected.len());
+        for (got, want) in cloud.points.iter().zip(&expected) {
+            let p = want.position_m;
+            let q = cloud.position_m(got);
+            // Quantised to the message's millimetre.
+            for k in 0..3 {
+                assert!(
+                    (q[k] - [p.x, p.y, p.z][k]).abs() <= 0.0006,
+                    "{q:?} vs {p:?}"
+                );
+            }
+            assert_eq!(got.rgb, want.rgb);
+        }
+
+        // The default box is the whole view to 4.5 m: nothing in range is cut away.
+        let k = info.intrinsics;
+        let capture = Capture::new(vec![], k, CaptureConfig::default(), 1);
+        let (min, max) = capture.crop_box(&k);
+        let corner = k.deproject(0.0, 0.0, 4.49);
+        let far_corner = k.deproject(f64::from(k.width - 1), f64::from(k.height - 1), 4.49);
+        for c in [corner, far_corner] {
+            assert!(c.x as f32 >= min.x && c.x as f32 <= max.x, "{c:?}");
+            assert!(c.y as f32 >= min.y && c.y as f32 <= max.y, "{c:?}");
+        }
+        assert_eq!((min.z, max.z), (0.1, 4.5));
     }
 }

@@ -1,7 +1,7 @@
-//! Depth maps to point clouds: deprojection (organised and unorganised), cropping to a box and
-//! voxel-grid downsampling.
+//! Depth maps to point clouds: deprojection (organised and unorganised), normals of organised
+//! clouds, cropping to a box and voxel-grid downsampling.
 
-use boothcap_geometry::math::Point3;
+use boothcap_geometry::math::{Point3, Vector3};
 
 use crate::camera::Intrinsics;
 use crate::image::{DepthView, PixelSource, RgbView};
@@ -14,18 +14,19 @@ pub struct CloudPoint {
 }
 
 /// Per-column and per-row factors `(u − cx)/fx` and `(v − cy)/fy`, so deprojecting a pixel costs
-/// two multiplications.
-fn ray_factors(depth: &DepthView, k: &Intrinsics) -> (Vec<f64>, Vec<f64>) {
+/// two multiplications. Single precision, like the points: a point is then within one unit in
+/// the last place of the exact product, and four pixels fit one SSE register.
+fn ray_factors(depth: &DepthView, k: &Intrinsics) -> (Vec<f32>, Vec<f32>) {
     let k = if (k.width, k.height) == (depth.width, depth.height) {
         *k
     } else {
         k.scaled(depth.width, depth.height)
     };
     let xs = (0..depth.width)
-        .map(|u| (f64::from(u) - k.cx) / k.fx)
+        .map(|u| ((f64::from(u) - k.cx) / k.fx) as f32)
         .collect();
     let ys = (0..depth.height)
-        .map(|v| (f64::from(v) - k.cy) / k.fy)
+        .map(|v| ((f64::from(v) - k.cy) / k.fy) as f32)
         .collect();
     (xs, ys)
 }
@@ -54,7 +55,7 @@ pub fn deproject(
     }
     let color = color.filter(|c| c.is_consistent() && c.width > 0 && c.height > 0);
     let (xs, ys) = ray_factors(&depth, intrinsics);
-    let scale = f64::from(depth.metres_per_unit);
+    let scale = depth.metres_per_unit;
     let w = depth.width as usize;
     let col_of = color_columns(&depth, color);
     let mut out = Vec::with_capacity(depth.data.len());
@@ -68,7 +69,7 @@ pub fn deproject(
             if raw == 0 {
                 continue;
             }
-            let z = f64::from(raw) * scale;
+            let z = f32::from(raw) * scale;
             let rgb = match (color, cv) {
                 (Some(c), Some(cv)) => {
                     let (r, g, b) = c.rgb(col_of[u], cv);
@@ -77,7 +78,7 @@ pub fn deproject(
                 _ => [0, 0, 0],
             };
             out.push(CloudPoint {
-                position_m: Point3::new((xf * z) as f32, (yf * z) as f32, z as f32),
+                position_m: Point3::new(xf * z, yf * z, z),
                 rgb,
             });
         }
@@ -92,7 +93,7 @@ pub fn deproject_organized(depth: DepthView, intrinsics: &Intrinsics) -> Vec<Poi
         return Vec::new();
     }
     let (xs, ys) = ray_factors(&depth, intrinsics);
-    let scale = f64::from(depth.metres_per_unit);
+    let scale = depth.metres_per_unit;
     let nan = Point3::new(f32::NAN, f32::NAN, f32::NAN);
     let mut out = Vec::with_capacity(depth.data.len());
     for (row, &yf) in depth.data.chunks_exact(depth.width as usize).zip(&ys) {
@@ -100,10 +101,51 @@ pub fn deproject_organized(depth: DepthView, intrinsics: &Intrinsics) -> Vec<Poi
             if raw == 0 {
                 nan
             } else {
-                let z = f64::from(raw) * scale;
-                Point3::new((xf * z) as f32, (yf * z) as f32, z as f32)
+                let z = f32::from(raw) * scale;
+                Point3::new(xf * z, yf * z, z)
             }
         }));
+    }
+    out
+}
+
+/// Unit surface normals of an organised cloud (row-major, `width` points a row, NaN where there
+/// is no point, as [`deproject_organized`] gives), from central differences: the cross product
+/// of the horizontal and vertical neighbours' differences, turned towards the camera. NaN where
+/// a neighbour is missing, at the image border, or across a depth edge (neighbours more than
+/// `max_jump` of the point's depth apart along z, e.g. 0.05 for 5 %), where a difference would
+/// span two surfaces. One pass of a few operations a pixel: about as cheap as deprojection.
+pub fn organized_normals(points: &[Point3<f32>], width: usize, max_jump: f32) -> Vec<Vector3<f32>> {
+    let nan = Vector3::new(f32::NAN, f32::NAN, f32::NAN);
+    let mut out = vec![nan; points.len()];
+    if width < 3 || !points.len().is_multiple_of(width) {
+        return out;
+    }
+    let height = points.len() / width;
+    for v in 1..height.saturating_sub(1) {
+        for u in 1..width - 1 {
+            let i = v * width + u;
+            let p = points[i];
+            let (l, r, t, b) = (
+                points[i - 1],
+                points[i + 1],
+                points[i - width],
+                points[i + width],
+            );
+            let limit = max_jump * p.z;
+            let close = |q: &Point3<f32>| (q.z - p.z).abs() <= limit;
+            // NaN fails every comparison, so a missing point or neighbour is not close.
+            if !(p.z > 0.0 && close(&l) && close(&r) && close(&t) && close(&b)) {
+                continue;
+            }
+            let n = (r - l).cross(&(b - t));
+            let len = n.norm();
+            if len > 0.0 && len.is_finite() {
+                // Seen from the camera at the origin, a surface faces it: n · p < 0.
+                let n = n / len;
+                out[i] = if n.dot(&p.coords) > 0.0 { -n } else { n };
+            }
+        }
     }
     out
 }
@@ -343,29 +385,54 @@ pub fn voxel_downsample(points: &[CloudPoint], voxel_m: f32) -> Vec<CloudPoint> 
 ///
 /// Voxels are found through a dense index over the crop box's cells instead of a hash map; the
 /// index is kept between frames and only its used cells are cleared, so a builder should live as
-/// long as the camera. The index holds 4 bytes per cell of the box (a 4 m cube at 2 cm is 8 M
-/// cells, 32 MB of address space, of which only the pages near the scene's surfaces are ever
-/// touched); boxes of more than [`CloudBuilder::MAX_CELLS`] cells take the three-step path.
+/// long as the camera. The index holds 4 bytes per cell of the box, rounded up to whole blocks
+/// (a 4 m cube at 2 cm is 13 M cells, 52 MB of address space, of which only the pages near the
+/// scene's surfaces are ever touched); boxes of more than [`CloudBuilder::MAX_CELLS`] cells take
+/// the three-step path. Pixels are summed into their voxels without a branch on the data (see
+/// [`CloudBuilder::build`]), so the voxel store holds a slot per pixel of the largest depth map
+/// seen (40 bytes each, 8.7 MB for 512×424).
 #[derive(Debug, Default)]
 pub struct CloudBuilder {
     /// Per cell of the box: 1 + the voxel's slot, 0 for an empty cell. All zero between calls.
     index: Vec<u32>,
+    /// Slot 0 collects the pixels without a point in the box; slots 1.. are the voxels in
+    /// order of their first point. All empty between calls.
     voxels: Vec<Voxel>,
-    /// The cell of each voxel, to clear exactly the used part of `index` afterwards.
-    cells: Vec<u32>,
-    /// One row's points and packed cells, between the two passes over it.
+    /// The index entry of each slot, to clear exactly the used part of `index` afterwards.
+    entries: Vec<u32>,
+    /// One row's index entries, between the two passes over it.
+    row_entries: Vec<u32>,
     row_x: Vec<f32>,
     row_y: Vec<f32>,
     row_z: Vec<f32>,
-    row_cells: Vec<u64>,
 }
 
-/// A packed cell for pixels without a point in the box.
-const NO_CELL: u64 = u64::MAX;
+/// Where the cells of the crop box lie in the dense index: in blocks of 4×4×4 cells (256
+/// bytes), so the cells a surface passes through share cache lines and pages instead of lying a
+/// row or a plane apart. The blocks along x and z are rounded up to powers of two, so an entry
+/// is found with shifts alone, which vectorise (SSE2 has no 32-bit multiply).
+#[derive(Clone, Copy, Debug)]
+struct BoxIndex {
+    /// log2 of the blocks along x, and along x and z together.
+    shift_x: u32,
+    shift_xz: u32,
+    /// The entry that pixels without a point in the box go to (one past the box's cells).
+    outside: u32,
+}
+
+impl BoxIndex {
+    /// The index entry of a cell, given relative to the box's first cell.
+    #[inline(always)]
+    fn entry(&self, ix: u32, iy: u32, iz: u32) -> u32 {
+        let block = (iy >> 2) << self.shift_xz | (iz >> 2) << self.shift_x | (ix >> 2);
+        (block << 6) | ((iy & 3) << 4) | ((iz & 3) << 2) | (ix & 3)
+    }
+}
 
 impl CloudBuilder {
-    /// The largest crop box, in voxels, that gets a dense index (64 MB of address space).
-    pub const MAX_CELLS: usize = 1 << 24;
+    /// The largest crop box, in cells, that gets a dense index (256 MB of address space, only
+    /// touched where the scene has surfaces): the whole Kinect v2 frustum to 4.5 m at 2 cm.
+    pub const MAX_CELLS: usize = 1 << 26;
 
     pub fn new() -> Self {
         Self::default()
@@ -412,13 +479,11 @@ impl CloudBuilder {
         }
         let base = [cell(min.x), cell(min.y), cell(min.z)];
         let base_rel = base.map(|b| b as i32 - CELL_BIAS);
-        // The index is laid out in blocks of 4×4×4 cells (256 bytes), so the cells a surface
-        // passes through share cache lines and pages instead of lying a row or a plane apart.
         let blocks = |lo: u64, hi: u64| (hi - lo) / 4 + 1;
         let n = [
-            blocks(base[0], cell(max.x)),
+            blocks(base[0], cell(max.x)).next_power_of_two(),
             blocks(base[1], cell(max.y)),
-            blocks(base[2], cell(max.z)),
+            blocks(base[2], cell(max.z)).next_power_of_two(),
         ];
         let cells = n[0]
             .checked_mul(n[1])
@@ -427,39 +492,51 @@ impl CloudBuilder {
         let Some(cells) = cells.filter(|&c| c <= Self::MAX_CELLS as u64) else {
             return three_step(depth, color);
         };
-        if self.index.len() < cells as usize {
+        let at = BoxIndex {
+            shift_x: n[0].trailing_zeros(),
+            shift_xz: n[0].trailing_zeros() + n[2].trailing_zeros(),
+            outside: cells as u32,
+        };
+        let outside = at.outside as usize;
+        if self.index.len() <= outside {
             // Zeroed memory comes from the OS untouched, so a big index costs only the pages
             // the scene actually reaches.
-            self.index = vec![0; cells as usize];
+            self.index = vec![0; outside + 1];
         }
-        let (nx, nz) = (n[0], n[2]);
+        // Every pixel may start a voxel, plus the slot of the pixels outside the box.
+        let slots = depth.data.len() + 1;
+        if self.voxels.len() < slots {
+            self.voxels.resize(slots, Voxel::EMPTY);
+            self.entries.resize(slots, 0);
+        }
+        self.index[outside] = 1;
+        self.entries[0] = at.outside;
 
         let color = color.filter(|c| c.is_consistent() && c.width > 0 && c.height > 0);
         let (xs, ys) = ray_factors(&depth, intrinsics);
-        let scale = f64::from(depth.metres_per_unit);
+        let scale = depth.metres_per_unit;
         let w = depth.width as usize;
         let col_of = color_columns(&depth, color);
-        self.voxels.clear();
-        self.cells.clear();
         self.row_x.resize(w, 0.0);
         self.row_y.resize(w, 0.0);
         self.row_z.resize(w, 0.0);
-        self.row_cells.resize(w, NO_CELL);
+        self.row_entries.resize(w, at.outside);
+        let mut used = 1;
         for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&ys).enumerate() {
             // First the whole row without branches, which the compiler turns into vector code:
-            // each pixel's point and its packed cell, or NO_CELL outside the box or without a
-            // reading.
+            // each pixel's point and its index entry, or the outside entry outside the box or
+            // without a reading.
             let (px, py, pz) = (&mut self.row_x, &mut self.row_y, &mut self.row_z);
-            for (((((x, y), z), key), &raw), &xf) in px
+            for (((((x, y), z), entry), &raw), &xf) in px
                 .iter_mut()
                 .zip(py.iter_mut())
                 .zip(pz.iter_mut())
-                .zip(self.row_cells.iter_mut())
+                .zip(self.row_entries.iter_mut())
                 .zip(row)
                 .zip(&xs)
             {
-                let zm = f64::from(raw) * scale;
-                (*x, *y, *z) = ((xf * zm) as f32, (yf * zm) as f32, zm as f32);
+                let zm = f32::from(raw) * scale;
+                (*x, *y, *z) = (xf * zm, yf * zm, zm);
                 let inside = (raw != 0)
                     & (*x >= min.x)
                     & (*x <= max.x)
@@ -468,61 +545,68 @@ impl CloudBuilder {
                     & (*z >= min.z)
                     & (*z <= max.z);
                 // Inside the box every cell coordinate lies in base..base + n, because the
-                // cell function is monotonic; outside it the key is not used.
-                let rel =
-                    |c: f32, base: i32| u64::from(floor_small(c * inv).wrapping_sub(base) as u32);
-                let packed =
-                    rel(*x, base_rel[0]) | rel(*y, base_rel[1]) << 21 | rel(*z, base_rel[2]) << 42;
-                *key = if inside { packed } else { NO_CELL };
+                // cell function is monotonic; outside it the entry is not used.
+                let rel = |c: f32, base: i32| floor_small(c * inv).wrapping_sub(base) as u32;
+                let e = at.entry(
+                    rel(*x, base_rel[0]),
+                    rel(*y, base_rel[1]),
+                    rel(*z, base_rel[2]),
+                );
+                *entry = if inside { e } else { at.outside };
             }
-            let cv =
-                color.map(|c| ((v as u64 * u64::from(c.height)) / u64::from(depth.height)) as u32);
-            let points = self.row_x.iter().zip(&self.row_y).zip(&self.row_z);
-            for (u, (&key, ((&x, &y), &z))) in self.row_cells.iter().zip(points).enumerate() {
-                if key == NO_CELL {
-                    continue;
-                }
-                let q = Point3::new(x, y, z);
-                // Summing straight into the voxel, without branching on whether the previous
-                // pixel was in the same one, measured faster: cells change every two pixels or
-                // so on slanted surfaces, and those branches mispredict.
-                let mask = (1u64 << 21) - 1;
-                let (ix, iy, iz) = (key & mask, (key >> 21) & mask, key >> 42);
-                let block = ((iy >> 2) * nz + (iz >> 2)) * nx + (ix >> 2);
-                let at = (block << 6) | ((iy & 3) << 4) | ((iz & 3) << 2) | (ix & 3);
-                let Some(entry) = self.index.get_mut(at as usize) else {
-                    continue;
-                };
-                if *entry == 0 {
-                    self.voxels.push(Voxel::EMPTY);
-                    self.cells.push(at as u32);
-                    *entry = self.voxels.len() as u32;
-                }
-                let slot = *entry as usize - 1;
-                let rgb = match (color, cv) {
-                    (Some(c), Some(cv)) => {
+            used = match color {
+                Some(c) => {
+                    let cv = ((v as u64 * u64::from(c.height)) / u64::from(depth.height)) as u32;
+                    self.accumulate_row(used, |u| {
                         let (r, g, b) = c.rgb(col_of[u], cv);
                         [r, g, b]
-                    }
-                    _ => [0, 0, 0],
-                };
-                if let Some(vx) = self.voxels.get_mut(slot) {
-                    vx.sum[0] += f64::from(q.x);
-                    vx.sum[1] += f64::from(q.y);
-                    vx.sum[2] += f64::from(q.z);
-                    vx.rgb[0] += u32::from(rgb[0]);
-                    vx.rgb[1] += u32::from(rgb[1]);
-                    vx.rgb[2] += u32::from(rgb[2]);
-                    vx.n += 1;
+                    })
                 }
-            }
+                None => self.accumulate_row(used, |_| [0; 3]),
+            };
         }
-        for &at in &self.cells {
-            if let Some(entry) = self.index.get_mut(at as usize) {
+        let cloud = self.voxels[1..used].iter().map(Voxel::centroid).collect();
+        for (&e, voxel) in self.entries[..used].iter().zip(&mut self.voxels) {
+            if let Some(entry) = self.index.get_mut(e as usize) {
                 *entry = 0;
             }
+            *voxel = Voxel::EMPTY;
         }
-        self.voxels.iter().map(Voxel::centroid).collect()
+        cloud
+    }
+
+    /// Adds one row's points to their voxels, the first `used` slots being taken; returns the
+    /// slots taken after it.
+    ///
+    /// Without a branch on the data: a pixel outside the box goes to slot 0, and a new voxel is
+    /// taken by a conditional move rather than a jump. Slots change every two pixels or so on
+    /// slanted surfaces and about one point in four starts a voxel, so branches there
+    /// mispredict often, and measured slower.
+    #[inline(always)]
+    fn accumulate_row(&mut self, mut used: usize, rgb_of: impl Fn(usize) -> [u8; 3]) -> usize {
+        let points = self.row_x.iter().zip(&self.row_y).zip(&self.row_z);
+        for (u, (&e, ((&x, &y), &z))) in self.row_entries.iter().zip(points).enumerate() {
+            let Some(entry) = self.index.get_mut(e as usize) else {
+                continue;
+            };
+            let fresh = *entry == 0;
+            let slot = if fresh { used } else { *entry as usize - 1 };
+            *entry = slot as u32 + 1;
+            used += usize::from(fresh);
+            if let (Some(vx), Some(owner)) = (self.voxels.get_mut(slot), self.entries.get_mut(slot))
+            {
+                *owner = e;
+                vx.sum[0] += f64::from(x);
+                vx.sum[1] += f64::from(y);
+                vx.sum[2] += f64::from(z);
+                let rgb = rgb_of(u);
+                vx.rgb[0] += u32::from(rgb[0]);
+                vx.rgb[1] += u32::from(rgb[1]);
+                vx.rgb[2] += u32::from(rgb[2]);
+                vx.n += 1;
+            }
+        }
+        used
     }
 }
 
@@ -557,6 +641,57 @@ mod tests {
         assert_eq!(organised.len(), 12);
         assert_eq!(organised.iter().filter(|p| p.z.is_finite()).count(), 1);
         assert_eq!(organised[5], cloud[0].position_m);
+    }
+
+    #[test]
+    fn normals_of_a_tilted_plane_face_the_camera() {
+        // The plane z = 2 + 0.5 x, seen by a 40×30 camera; a step (a second surface) on the
+        // right and one missing pixel.
+        let k = Intrinsics {
+            width: 40,
+            height: 30,
+            fx: 40.0,
+            fy: 40.0,
+            cx: 19.5,
+            cy: 14.5,
+        };
+        let mut depth = DepthImage::new(k.width, k.height, 0.001);
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let xf = (f64::from(u) - k.cx) / k.fx;
+                let z = if u >= 30 { 3.0 } else { 2.0 / (1.0 - 0.5 * xf) };
+                depth.data[(v * k.width + u) as usize] = (z * 1000.0).round() as u16;
+            }
+        }
+        depth.data[(10 * k.width + 10) as usize] = 0;
+        let cloud = deproject_organized(depth.view(), &k);
+        let normals = organized_normals(&cloud, k.width as usize, 0.05);
+        assert_eq!(normals.len(), cloud.len());
+        let expected = Vector3::new(0.5f32, 0.0, -1.0).normalize();
+        let at = |u: u32, v: u32| normals[(v * k.width + u) as usize];
+        for (u, v) in [(5, 5), (20, 20), (25, 3)] {
+            let n = at(u, v);
+            assert!((n - expected).norm() < 0.02, "({u}, {v}): {n:?}");
+        }
+        // Missing point, its neighbours, the depth edge and the border have no normal.
+        for (u, v) in [
+            (10, 10),
+            (11, 10),
+            (10, 9),
+            (29, 12),
+            (30, 12),
+            (0, 5),
+            (5, 0),
+        ] {
+            assert!(at(u, v).x.is_nan(), "({u}, {v})");
+        }
+        // The second surface (z = 3, facing the camera) beyond the edge.
+        assert!((at(35, 15) - Vector3::new(0.0, 0.0, -1.0)).norm() < 0.01);
+        assert!(
+            organized_normals(&cloud, 7, 0.05)
+                .iter()
+                .all(|n| n.x.is_nan())
+        );
     }
 
     #[test]

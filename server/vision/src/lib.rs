@@ -10,11 +10,14 @@ pub mod marker;
 pub mod tracker;
 
 pub use camera::Intrinsics;
-pub use cloud::{CloudBuilder, CloudPoint, crop, deproject, deproject_organized, voxel_downsample};
+pub use cloud::{
+    CloudBuilder, CloudPoint, crop, deproject, deproject_organized, organized_normals,
+    voxel_downsample,
+};
 pub use hsv::rgb_to_hsv;
 pub use image::{BgraView, ColorImage, DepthImage, DepthView, PixelSource, RgbView};
 pub use marker::{Blob, MarkerLut, MarkerSpec, detect, detect_view};
-pub use tracker::{Observation, Tracker, flags};
+pub use tracker::{DepthCamera, Observation, Tracker, flags};
 
 /// Everything that can go wrong in this crate; each variant says which input was wrong and how.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! Multi-marker tracking over frames: windowed search around the prediction with full-frame
 //! fallback, robust depth from the blob, surface-to-centre correction and a noise-model sigma.
 
-use boothcap_geometry::math::{Point3, Vector3};
+use boothcap_geometry::math::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::camera::Intrinsics;
 use crate::image::{DepthView, PixelSource, RgbView};
@@ -53,13 +53,36 @@ struct TrackState {
     radius_px: f64,
 }
 
-/// Tracks a set of markers through a stream of frames from one camera whose depth is registered
-/// to colour (same viewpoint, same intrinsics up to resolution).
+/// A depth camera that is not registered to the colour camera (Kinect v2: 512×424 depth beside
+/// a 1920×1080 colour camera, about 5 cm apart; DESIGN.md §4).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthCamera {
+    pub intrinsics: Intrinsics,
+    /// Maps a point in the depth camera's frame to the colour camera's frame.
+    pub color_from_depth: Isometry3<f64>,
+}
+
+impl DepthCamera {
+    /// Kinect v2's depth camera with the design's default extrinsic: the depth camera 5.2 cm to
+    /// the colour camera's left, so a depth-frame point is 5.2 cm further left in colour.
+    pub fn kinect_v2() -> Self {
+        Self {
+            intrinsics: Intrinsics::kinect_v2_depth(),
+            color_from_depth: Isometry3::translation(-0.052, 0.0, 0.0),
+        }
+    }
+}
+
+/// Tracks a set of markers through a stream of frames from one camera. By default its depth is
+/// registered to colour (same viewpoint, same intrinsics up to resolution); with
+/// [`Tracker::with_depth_camera`] depth comes from a camera of its own, and each blob's depth
+/// pixels are found by mapping depth pixels into the colour image.
 #[derive(Clone, Debug)]
 pub struct Tracker {
     specs: Vec<MarkerSpec>,
     luts: Vec<MarkerLut>,
     intrinsics: Intrinsics,
+    depth_camera: Option<DepthCamera>,
     states: Vec<Option<TrackState>>,
 }
 
@@ -71,8 +94,16 @@ impl Tracker {
             specs,
             luts,
             intrinsics,
+            depth_camera: None,
             states,
         }
+    }
+
+    /// Depth frames come from `depth_camera`, not registered to colour; positions are then in
+    /// the depth camera's frame.
+    pub fn with_depth_camera(mut self, depth_camera: DepthCamera) -> Self {
+        self.depth_camera = Some(depth_camera);
+        self
     }
 
     pub fn specs(&self) -> &[MarkerSpec] {
@@ -160,7 +191,11 @@ impl Tracker {
                 dv: state.map_or(0.0, |s| blob.v - s.v),
                 radius_px,
             });
-            let mut obs = observe(i, &blob, &color_k, depth, self.specs[i].radius_m, (cw, ch));
+            let radius_m = self.specs[i].radius_m;
+            let mut obs = match self.depth_camera {
+                None => observe(i, &blob, &color_k, depth, radius_m, (cw, ch)),
+                Some(dc) => observe_unregistered(i, &blob, &color_k, depth, &dc, radius_m),
+            };
             if found_in_window {
                 obs.flags |= flags::WINDOWED;
             }
@@ -282,6 +317,101 @@ pub fn sample_ball(
     })
 }
 
+/// [`sample_ball`] for a depth camera that is not registered to colour: measures the ball whose
+/// blob is centred at colour pixel `(u, v)` with radius `radius_px`, returning its centre and
+/// surface depth in the **colour** camera's frame.
+///
+/// The ball lies on the colour pixel's ray, which the depth camera sees as a segment of its
+/// epipolar line (from 0.4 m to 5 m away). Depth pixels near that segment are deprojected, moved
+/// into the colour frame and projected into the colour image; those landing within the central
+/// 75 % of the blob see the ball, unless they lie behind it (background seen past the ball from
+/// the depth camera's other viewpoint: more than a ball's diameter behind the nearest of them).
+/// Each remaining point estimates the centre along the ray as in [`sample_ball`].
+pub fn sample_ball_unregistered(
+    depth: DepthView,
+    depth_camera: &DepthCamera,
+    color_k: &Intrinsics,
+    (u, v): (f64, f64),
+    radius_px: f64,
+    radius_m: f64,
+) -> Option<BallDepth> {
+    if !depth.is_consistent() || depth.width == 0 || depth.height == 0 {
+        return None;
+    }
+    let depth_k = if (
+        depth_camera.intrinsics.width,
+        depth_camera.intrinsics.height,
+    ) == (depth.width, depth.height)
+    {
+        depth_camera.intrinsics
+    } else {
+        depth_camera.intrinsics.scaled(depth.width, depth.height)
+    };
+    let ray = color_k.ray(u, v);
+    let depth_from_color = depth_camera.color_from_depth.inverse();
+    let r = radius_m.max(0.0);
+    let (near_m, far_m) = (0.4, 5.0);
+    let ends: Option<Vec<(f64, f64)>> = [near_m, far_m]
+        .iter()
+        .map(|&z| {
+            depth_k.project(&depth_from_color.transform_point(&Point3::from(ray * (z / ray.z))))
+        })
+        .collect();
+    let ends = ends?;
+    let reach_d = depth_k.fx * r / near_m + 2.0;
+    let win = clamp_window(
+        ends[0].0.min(ends[1].0) - reach_d,
+        ends[0].1.min(ends[1].1) - reach_d,
+        ends[0].0.max(ends[1].0) + reach_d,
+        ends[0].1.max(ends[1].1) + reach_d,
+        depth.width,
+        depth.height,
+    )?;
+    let reach = (0.75 * radius_px).max(1.0);
+    let perp_max2 = (0.8 * r).powi(2);
+    // (distance along the ray, surface z in the colour frame, centre estimate along the ray)
+    let mut hits: Vec<(f64, f64, f64)> = Vec::new();
+    for y in win.1..=win.3 {
+        for x in win.0..=win.2 {
+            let Some(z_m) = depth.depth_m(x, y) else {
+                continue;
+            };
+            let p_depth = depth_k.deproject(f64::from(x), f64::from(y), z_m);
+            let p = depth_camera.color_from_depth.transform_point(&p_depth);
+            let Some((uc, vc)) = color_k.project(&p) else {
+                continue;
+            };
+            if (uc - u).powi(2) + (vc - v).powi(2) > reach * reach {
+                continue;
+            }
+            let along = p.coords.dot(&ray);
+            let perp2 = (p.coords.norm_squared() - along * along).max(0.0);
+            if perp2 > perp_max2 {
+                continue;
+            }
+            hits.push((along, p.z, along + (r * r - perp2).sqrt()));
+        }
+    }
+    // The nearest tenth rather than the nearest one, so a stray flying pixel in front of the
+    // ball does not cut the ball away.
+    if hits.is_empty() {
+        return None;
+    }
+    let mut along: Vec<f64> = hits.iter().map(|h| h.0).collect();
+    let tenth = along.len() / 10;
+    let nearest = *along.select_nth_unstable_by(tenth, f64::total_cmp).1;
+    hits.retain(|h| h.0 <= nearest + 2.0 * r);
+    let mut z: Vec<f64> = hits.iter().map(|h| h.1).collect();
+    let mut t: Vec<f64> = hits.iter().map(|h| h.2).collect();
+    let surface_z_m = median(&mut z)?;
+    let t_m = median(&mut t)?;
+    Some(BallDepth {
+        surface_z_m,
+        centre_m: Point3::from(ray * t_m),
+        pixels: z.len(),
+    })
+}
+
 fn median(values: &mut [f64]) -> Option<f64> {
     if values.is_empty() {
         return None;
@@ -319,13 +449,6 @@ fn observe(
     radius_m: f64,
     (cw, ch): (u32, u32),
 ) -> Observation {
-    let mut flags = 0;
-    if blob.touches_border {
-        flags |= flags::BORDER;
-    }
-    if blob.roundness < PARTIAL_ROUNDNESS {
-        flags |= flags::PARTIAL;
-    }
     let radius_px = (f64::from(blob.area_px) / std::f64::consts::PI).sqrt();
     let measured = depth.and_then(|d| {
         // Registered depth may come at another resolution than colour; map pixel centres.
@@ -339,26 +462,82 @@ fn observe(
             color_k.scaled(d.width, d.height)
         };
         let (ud, vd) = ((blob.u + 0.5) * sx - 0.5, (blob.v + 0.5) * sy - 0.5);
-        sample_ball(d, &depth_k, ud, vd, radius_px * sx.min(sy), radius_m).map(|m| (m, depth_k))
+        sample_ball(d, &depth_k, ud, vd, radius_px * sx.min(sy), radius_m)
+            .map(|m| (m, sigma_m(&m, blob, &depth_k)))
     });
+    observation(marker, blob, measured)
+}
+
+/// [`observe`] for a depth camera of its own: the ball is measured in the colour camera's frame
+/// (along the colour pixel's ray) and reported in the depth camera's.
+fn observe_unregistered(
+    marker: usize,
+    blob: &Blob,
+    color_k: &Intrinsics,
+    depth: Option<DepthView>,
+    depth_camera: &DepthCamera,
+    radius_m: f64,
+) -> Observation {
+    let radius_px = (f64::from(blob.area_px) / std::f64::consts::PI).sqrt();
+    let measured = depth.and_then(|d| {
+        let m = sample_ball_unregistered(
+            d,
+            depth_camera,
+            color_k,
+            (blob.u, blob.v),
+            radius_px,
+            radius_m,
+        )?;
+        // The noise model in the colour frame, turned into the depth frame's axes.
+        let sigma_color = sigma_m(&m, blob, color_k);
+        let r = depth_camera
+            .color_from_depth
+            .rotation
+            .inverse()
+            .to_rotation_matrix();
+        let cov = r.matrix()
+            * Matrix3::from_diagonal(&sigma_color.component_mul(&sigma_color))
+            * r.matrix().transpose();
+        let centre_m = depth_camera
+            .color_from_depth
+            .inverse_transform_point(&m.centre_m);
+        let sigma = Vector3::new(cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]).map(f64::sqrt);
+        Some((BallDepth { centre_m, ..m }, sigma))
+    });
+    observation(marker, blob, measured)
+}
+
+/// Per-axis sigma of a measured ball centre in the frame of the camera with intrinsics `k`,
+/// from the noise model (axial from depth, lateral from the centroid's pixel error).
+fn sigma_m(m: &BallDepth, blob: &Blob, k: &Intrinsics) -> Vector3<f64> {
+    let c = m.centre_m;
+    let sigma_axial = axial_sigma_m(m.surface_z_m) / averaging_gain(m.pixels);
+    // Centroid error of a blob shrinks with its size; 0.05 px is the floor the sub-pixel
+    // centroid reaches on clean discs.
+    let sigma_px = (0.5 / f64::from(blob.area_px).sqrt()).clamp(0.05, 0.5);
+    let lateral = |f: f64, coord: f64| {
+        let from_pixels = sigma_px * c.z / f;
+        let from_depth = coord / c.z * sigma_axial;
+        from_pixels.hypot(from_depth)
+    };
+    Vector3::new(lateral(k.fx, c.x), lateral(k.fy, c.y), sigma_axial)
+}
+
+/// The observation of a blob, with its measured ball and sigma when depth was found.
+fn observation(
+    marker: usize,
+    blob: &Blob,
+    measured: Option<(BallDepth, Vector3<f64>)>,
+) -> Observation {
+    let mut flags = 0;
+    if blob.touches_border {
+        flags |= flags::BORDER;
+    }
+    if blob.roundness < PARTIAL_ROUNDNESS {
+        flags |= flags::PARTIAL;
+    }
     let (depth_m, position_m, sigma_m) = match measured {
-        Some((m, k)) => {
-            let c = m.centre_m;
-            let sigma_axial = axial_sigma_m(m.surface_z_m) / averaging_gain(m.pixels);
-            // Centroid error of a blob shrinks with its size; 0.05 px is the floor the
-            // sub-pixel centroid reaches on clean discs.
-            let sigma_px = (0.5 / f64::from(blob.area_px).sqrt()).clamp(0.05, 0.5);
-            let lateral = |f: f64, coord: f64| {
-                let from_pixels = sigma_px * c.z / f;
-                let from_depth = coord / c.z * sigma_axial;
-                from_pixels.hypot(from_depth)
-            };
-            (
-                Some(m.surface_z_m),
-                Some(c),
-                Vector3::new(lateral(k.fx, c.x), lateral(k.fy, c.y), sigma_axial),
-            )
-        }
+        Some((m, sigma)) => (Some(m.surface_z_m), Some(m.centre_m), sigma),
         None => {
             flags |= flags::NO_DEPTH;
             (None, None, Vector3::zeros())

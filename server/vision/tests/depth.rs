@@ -104,3 +104,101 @@ fn half_resolution_registered_depth_is_mapped() {
         "{p:?}"
     );
 }
+
+#[test]
+fn unregistered_kinect_v2_depth_is_mapped_into_colour() {
+    use boothcap_geometry::math::Isometry3;
+    use boothcap_vision::DepthCamera;
+    // A 640×360 window of the Kinect v2 colour camera, and the whole depth camera 5.2 cm to
+    // its left (DESIGN.md §4).
+    let full = Intrinsics::kinect_v2_color();
+    let color_k = Intrinsics {
+        width: 640,
+        height: 360,
+        cx: 319.5,
+        cy: 179.5,
+        ..full
+    };
+    let depth_camera = DepthCamera {
+        intrinsics: Intrinsics::kinect_v2_depth(),
+        color_from_depth: Isometry3::translation(-0.052, 0.0, 0.0),
+    };
+    assert_eq!(depth_camera, DepthCamera::kinect_v2());
+    let radius_m = 0.02;
+    let mut rng = StdRng::seed_from_u64(5);
+    let (mut sum_dz, mut sum_d3, mut sum_naive) = (0.0, 0.0, 0.0);
+    let trials = 20;
+    for t in 0..trials {
+        let z = [0.8, 1.5, 2.5][t % 3];
+        let centre_color = [
+            rng.random_range(-0.1..0.1) * z,
+            rng.random_range(-0.05..0.05) * z,
+            z + rng.random_range(-0.01..0.01),
+        ];
+        let centre_depth = [centre_color[0] + 0.052, centre_color[1], centre_color[2]];
+        let sigma = axial_sigma_m(z);
+        let (color, _) = render_ball(&color_k, centre_color, radius_m, 3.5, 0.0, 300 + t as u64);
+        let (_, depth) = render_ball(
+            &depth_camera.intrinsics,
+            centre_depth,
+            radius_m,
+            3.5,
+            sigma,
+            400 + t as u64,
+        );
+        let mut tracker = Tracker::new(vec![blue_spec()], color_k).with_depth_camera(depth_camera);
+        let obs = tracker.track(color.view(), Some(depth.view()));
+        assert_eq!(obs.len(), 1, "trial {t}");
+        let p = obs[0].position_m.expect("position");
+        assert!(obs[0].sigma_m.iter().all(|s| s.is_finite() && *s > 0.0));
+        let d = [
+            p.x - centre_depth[0],
+            p.y - centre_depth[1],
+            p.z - centre_depth[2],
+        ];
+        sum_dz += d[2];
+        sum_d3 += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        // Treating the depth map as registered (scaled to colour) reads depth at the wrong
+        // place: the ball is not there, or only its edge is.
+        let mut naive = Tracker::new(vec![blue_spec()], color_k);
+        let wrong = naive.track(color.view(), Some(depth.view()));
+        sum_naive += wrong[0].position_m.map_or(1.0, |q| {
+            ((q.x - centre_depth[0]).powi(2)
+                + (q.y - centre_depth[1]).powi(2)
+                + (q.z - centre_depth[2]).powi(2))
+            .sqrt()
+        });
+    }
+    let n = trials as f64;
+    let (mean_dz, mean_d3, mean_naive) = (sum_dz / n, sum_d3 / n, sum_naive / n);
+    println!(
+        "unregistered: mean z error {:.3} mm, mean 3D error {:.3} mm; as if registered {:.1} mm",
+        mean_dz * 1e3,
+        mean_d3 * 1e3,
+        mean_naive * 1e3
+    );
+    assert!(mean_dz.abs() < 0.001, "z bias {mean_dz}");
+    assert!(mean_d3 < 0.003, "3D error {mean_d3}");
+    assert!(mean_naive > 0.02, "the mapping must matter: {mean_naive}");
+}
+
+#[test]
+fn unregistered_depth_without_the_ball_gives_no_position() {
+    use boothcap_vision::DepthCamera;
+    let color_k = Intrinsics {
+        width: 320,
+        height: 240,
+        cx: 159.5,
+        cy: 119.5,
+        ..Intrinsics::kinect_v2_color()
+    };
+    let (color, _) = render_ball(&color_k, [0.0, 0.0, 1.5], 0.02, 3.0, 0.0, 1);
+    let mut depth = boothcap_vision::DepthImage::new(512, 424, 0.001);
+    depth.data.iter_mut().for_each(|d| *d = 0);
+    let mut tracker =
+        Tracker::new(vec![blue_spec()], color_k).with_depth_camera(DepthCamera::kinect_v2());
+    let obs = tracker.track(color.view(), Some(depth.view()));
+    assert_eq!(obs.len(), 1);
+    assert_ne!(obs[0].flags & flags::NO_DEPTH, 0);
+    assert!(obs[0].position_m.is_none());
+}
