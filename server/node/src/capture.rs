@@ -22,6 +22,23 @@ pub struct CaptureConfig {
     pub preview_width: u32,
 }
 
+impl CaptureConfig {
+    /// The crop box of clouds for a depth camera with intrinsics `depth_k`: the configured one,
+    /// or the camera's view frustum from 0.1 m to the maximum range.
+    pub fn crop_box_for(&self, depth_k: &Intrinsics) -> (Point3<f32>, Point3<f32>) {
+        self.crop_box_m.unwrap_or_else(|| {
+            let far = f64::from(self.max_range_m);
+            let half = |c: f64, size: u32, f: f64| (c + 0.5).max(f64::from(size) - 0.5 - c) / f;
+            let x = (half(depth_k.cx, depth_k.width, depth_k.fx) * far) as f32;
+            let y = (half(depth_k.cy, depth_k.height, depth_k.fy) * far) as f32;
+            (
+                Point3::new(-x, -y, 0.1),
+                Point3::new(x, y, self.max_range_m),
+            )
+        })
+    }
+}
+
 impl Default for CaptureConfig {
     fn default() -> Self {
         Self {
@@ -83,21 +100,6 @@ impl Capture {
         self
     }
 
-    /// The crop box of clouds: the configured one, or the depth camera's view frustum from
-    /// 0.1 m to the maximum range.
-    fn crop_box(&self, depth_k: &Intrinsics) -> (Point3<f32>, Point3<f32>) {
-        self.config.crop_box_m.unwrap_or_else(|| {
-            let far = f64::from(self.config.max_range_m);
-            let half = |c: f64, size: u32, f: f64| (c + 0.5).max(f64::from(size) - 0.5 - c) / f;
-            let x = (half(depth_k.cx, depth_k.width, depth_k.fx) * far) as f32;
-            let y = (half(depth_k.cy, depth_k.height, depth_k.fy) * far) as f32;
-            (
-                Point3::new(-x, -y, 0.1),
-                Point3::new(x, y, self.config.max_range_m),
-            )
-        })
-    }
-
     pub fn marker_names(&self) -> Vec<String> {
         self.tracker
             .specs()
@@ -150,7 +152,7 @@ impl Capture {
                 Some(dc) => (dc.intrinsics, None),
                 None => (self.intrinsics, Some(frame.color.view())),
             };
-            let (min, max) = self.crop_box(&depth_k);
+            let (min, max) = self.config.crop_box_for(&depth_k);
             let points = self.clouds.build(
                 frame.depth.view(),
                 color,
@@ -267,8 +269,7 @@ mod tests {
 
         // The default box is the whole view to 4.5 m: nothing in range is cut away.
         let k = info.intrinsics;
-        let capture = Capture::new(vec![], k, CaptureConfig::default(), 1);
-        let (min, max) = capture.crop_box(&k);
+        let (min, max) = CaptureConfig::default().crop_box_for(&k);
         let corner = k.deproject(0.0, 0.0, 4.49);
         let far_corner = k.deproject(f64::from(k.width - 1), f64::from(k.height - 1), 4.49);
         for c in [corner, far_corner] {

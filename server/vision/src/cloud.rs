@@ -13,22 +13,40 @@ pub struct CloudPoint {
     pub rgb: [u8; 3],
 }
 
-/// Per-column and per-row factors `(u − cx)/fx` and `(v − cy)/fy`, so deprojecting a pixel costs
-/// two multiplications. Single precision, like the points: a point is then within one unit in
-/// the last place of the exact product, and four pixels fit one SSE register.
-fn ray_factors(depth: &DepthView, k: &Intrinsics) -> (Vec<f32>, Vec<f32>) {
-    let k = if (k.width, k.height) == (depth.width, depth.height) {
-        *k
-    } else {
-        k.scaled(depth.width, depth.height)
-    };
-    let xs = (0..depth.width)
-        .map(|u| ((f64::from(u) - k.cx) / k.fx) as f32)
-        .collect();
-    let ys = (0..depth.height)
-        .map(|v| ((f64::from(v) - k.cy) / k.fy) as f32)
-        .collect();
-    (xs, ys)
+/// Per-column and per-row offsets `u − cx` and `v − cy` and the inverse focal lengths, so
+/// deprojecting a pixel costs four multiplications, in single precision and in PCL's order
+/// (`x = (u − cx) · z · (1/fx)`), which makes its clouds of Kinect frames bit for bit ours.
+struct Rays {
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    inv_fx: f32,
+    inv_fy: f32,
+}
+
+impl Rays {
+    fn new(depth: &DepthView, k: &Intrinsics) -> Self {
+        let k = if (k.width, k.height) == (depth.width, depth.height) {
+            *k
+        } else {
+            k.scaled(depth.width, depth.height)
+        };
+        Self {
+            xs: (0..depth.width)
+                .map(|u| (f64::from(u) - k.cx) as f32)
+                .collect(),
+            ys: (0..depth.height)
+                .map(|v| (f64::from(v) - k.cy) as f32)
+                .collect(),
+            inv_fx: (1.0 / k.fx) as f32,
+            inv_fy: (1.0 / k.fy) as f32,
+        }
+    }
+
+    /// The point at column offset `xo`, row offset `yo` and depth `z`.
+    #[inline(always)]
+    fn point(&self, xo: f32, yo: f32, z: f32) -> (f32, f32, f32) {
+        (xo * z * self.inv_fx, yo * z * self.inv_fy, z)
+    }
 }
 
 /// The colour column sampled for each depth column (nearest below, as integer scaling gives).
@@ -54,7 +72,7 @@ pub fn deproject(
         return Vec::new();
     }
     let color = color.filter(|c| c.is_consistent() && c.width > 0 && c.height > 0);
-    let (xs, ys) = ray_factors(&depth, intrinsics);
+    let rays = Rays::new(&depth, intrinsics);
     let scale = depth.metres_per_unit;
     let w = depth.width as usize;
     let col_of = color_columns(&depth, color);
@@ -62,10 +80,10 @@ pub fn deproject(
     if w == 0 {
         return out;
     }
-    for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&ys).enumerate() {
+    for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&rays.ys).enumerate() {
         let cv = color
             .map(|c| ((v as u64 * u64::from(c.height)) / u64::from(depth.height.max(1))) as u32);
-        for (u, (&raw, &xf)) in row.iter().zip(&xs).enumerate() {
+        for (u, (&raw, &xf)) in row.iter().zip(&rays.xs).enumerate() {
             if raw == 0 {
                 continue;
             }
@@ -78,7 +96,10 @@ pub fn deproject(
                 _ => [0, 0, 0],
             };
             out.push(CloudPoint {
-                position_m: Point3::new(xf * z, yf * z, z),
+                position_m: {
+                    let (x, y, z) = rays.point(xf, yf, z);
+                    Point3::new(x, y, z)
+                },
                 rgb,
             });
         }
@@ -92,17 +113,17 @@ pub fn deproject_organized(depth: DepthView, intrinsics: &Intrinsics) -> Vec<Poi
     if !depth.is_consistent() || depth.width == 0 {
         return Vec::new();
     }
-    let (xs, ys) = ray_factors(&depth, intrinsics);
+    let rays = Rays::new(&depth, intrinsics);
     let scale = depth.metres_per_unit;
     let nan = Point3::new(f32::NAN, f32::NAN, f32::NAN);
     let mut out = Vec::with_capacity(depth.data.len());
-    for (row, &yf) in depth.data.chunks_exact(depth.width as usize).zip(&ys) {
-        out.extend(row.iter().zip(&xs).map(|(&raw, &xf)| {
+    for (row, &yf) in depth.data.chunks_exact(depth.width as usize).zip(&rays.ys) {
+        out.extend(row.iter().zip(&rays.xs).map(|(&raw, &xf)| {
             if raw == 0 {
                 nan
             } else {
-                let z = f32::from(raw) * scale;
-                Point3::new(xf * z, yf * z, z)
+                let (x, y, z) = rays.point(xf, yf, f32::from(raw) * scale);
+                Point3::new(x, y, z)
             }
         }));
     }
@@ -513,7 +534,7 @@ impl CloudBuilder {
         self.entries[0] = at.outside;
 
         let color = color.filter(|c| c.is_consistent() && c.width > 0 && c.height > 0);
-        let (xs, ys) = ray_factors(&depth, intrinsics);
+        let rays = Rays::new(&depth, intrinsics);
         let scale = depth.metres_per_unit;
         let w = depth.width as usize;
         let col_of = color_columns(&depth, color);
@@ -522,7 +543,7 @@ impl CloudBuilder {
         self.row_z.resize(w, 0.0);
         self.row_entries.resize(w, at.outside);
         let mut used = 1;
-        for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&ys).enumerate() {
+        for (v, (row, &yf)) in depth.data.chunks_exact(w).zip(&rays.ys).enumerate() {
             // First the whole row without branches, which the compiler turns into vector code:
             // each pixel's point and its index entry, or the outside entry outside the box or
             // without a reading.
@@ -533,10 +554,10 @@ impl CloudBuilder {
                 .zip(pz.iter_mut())
                 .zip(self.row_entries.iter_mut())
                 .zip(row)
-                .zip(&xs)
+                .zip(&rays.xs)
             {
                 let zm = f32::from(raw) * scale;
-                (*x, *y, *z) = (xf * zm, yf * zm, zm);
+                (*x, *y, *z) = rays.point(xf, yf, zm);
                 let inside = (raw != 0)
                     & (*x >= min.x)
                     & (*x <= max.x)
