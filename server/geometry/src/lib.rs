@@ -6,6 +6,7 @@
 pub mod compare;
 pub mod fusion;
 pub mod kalman;
+pub mod kdtree;
 pub mod math;
 pub mod path;
 pub mod rigid;
