@@ -9,5 +9,7 @@ pub mod kalman;
 pub mod kdtree;
 pub mod math;
 pub mod path;
+pub mod plane;
+pub mod ransac;
 pub mod rigid;
 pub mod smoother;

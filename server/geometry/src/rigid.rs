@@ -15,8 +15,10 @@ pub enum RigidError {
     TooFewPoints { need: usize, got: usize },
     #[error("the two point sets differ in length ({0} vs {1})")]
     LengthMismatch(usize, usize),
-    #[error("the source points are all at one place")]
+    #[error("the source points are all at one place (or on one line)")]
     Degenerate,
+    #[error("no transform is shared by three or more point pairs (best consensus: {inliers} pairs)")]
+    NoConsensus { inliers: usize },
 }
 
 /// A similarity transform `dst ≈ scale · rotation · src + translation`.
