@@ -5,6 +5,7 @@
 
 pub mod compare;
 pub mod fusion;
+pub mod icp;
 pub mod kalman;
 pub mod kdtree;
 pub mod math;
