@@ -7,6 +7,7 @@
 pub mod csv;
 pub mod json;
 pub mod kinectlog;
+pub mod pointcloud_read;
 pub mod rapid;
 pub mod trc;
 pub mod tum;

@@ -1,0 +1,752 @@
+//! Readers of point clouds for registration: PCD (PCL's format, `DATA ascii` and `binary`) and
+//! PLY (`ascii`, `binary_little_endian`, `binary_big_endian`), positions in f64 and normals when
+//! the file has them; recognised by content, not by file name.
+//!
+//! Points with a non-finite coordinate (the NaNs of an organised PCL cloud where depth was
+//! missing) are dropped and counted. Errors name the format, the header line or point, and what
+//! was wrong.
+
+use boothcap_geometry::math::{Point3, Vector3};
+use thiserror::Error;
+
+/// Why a cloud file could not be read.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum CloudReadError {
+    #[error("not a PCD or PLY file (it starts with {start:?})")]
+    UnknownFormat { start: String },
+    #[error("{format} header, line {line}: {reason}")]
+    Header {
+        format: &'static str,
+        line: usize,
+        reason: String,
+    },
+    #[error("{format} data, point {point}: {reason}")]
+    Data {
+        format: &'static str,
+        point: usize,
+        reason: String,
+    },
+}
+
+/// A cloud as read from a file: positions (metres, in the file's frame) and, when the file has
+/// `normal_x/y/z` (PCD) or `nx/ny/nz` (PLY), one normal per point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointCloud {
+    pub points_m: Vec<Point3<f64>>,
+    pub normals: Option<Vec<Vector3<f64>>>,
+    /// Points left out because a coordinate was NaN or infinite.
+    pub dropped_non_finite: usize,
+}
+
+/// Reads a PCD or PLY file from its bytes.
+pub fn read_point_cloud(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
+    let start = &bytes[..bytes.len().min(16)];
+    if start.starts_with(b"ply\n") || start.starts_with(b"ply\r\n") {
+        read_ply(bytes)
+    } else if start.starts_with(b"#")
+        || start.starts_with(b"VERSION")
+        || start.starts_with(b"FIELDS")
+    {
+        read_pcd(bytes)
+    } else {
+        Err(CloudReadError::UnknownFormat {
+            start: String::from_utf8_lossy(start).into_owned(),
+        })
+    }
+}
+
+/// A scalar type of a PCD field or PLY property.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    I64,
+    U64,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::I64 | Scalar::U64 | Scalar::F64 => 8,
+        }
+    }
+
+    fn ply(name: &str) -> Option<Self> {
+        Some(match name {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    fn pcd(kind: &str, size: usize) -> Option<Self> {
+        Some(match (kind, size) {
+            ("I", 1) => Scalar::I8,
+            ("U", 1) => Scalar::U8,
+            ("I", 2) => Scalar::I16,
+            ("U", 2) => Scalar::U16,
+            ("I", 4) => Scalar::I32,
+            ("U", 4) => Scalar::U32,
+            ("I", 8) => Scalar::I64,
+            ("U", 8) => Scalar::U64,
+            ("F", 4) => Scalar::F32,
+            ("F", 8) => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    /// Decodes one value from exactly `size()` bytes.
+    fn decode(self, b: &[u8], little: bool) -> f64 {
+        macro_rules! num {
+            ($t:ty, $n:expr) => {{
+                let mut a = [0u8; $n];
+                a.copy_from_slice(&b[..$n]);
+                if little {
+                    <$t>::from_le_bytes(a) as f64
+                } else {
+                    <$t>::from_be_bytes(a) as f64
+                }
+            }};
+        }
+        match self {
+            Scalar::I8 => num!(i8, 1),
+            Scalar::U8 => num!(u8, 1),
+            Scalar::I16 => num!(i16, 2),
+            Scalar::U16 => num!(u16, 2),
+            Scalar::I32 => num!(i32, 4),
+            Scalar::U32 => num!(u32, 4),
+            Scalar::I64 => num!(i64, 8),
+            Scalar::U64 => num!(u64, 8),
+            Scalar::F32 => num!(f32, 4),
+            Scalar::F64 => num!(f64, 8),
+        }
+    }
+}
+
+/// Splits off the header: the lines up to and including the one `is_last` accepts, and the byte
+/// offset where the data begins.
+fn header_lines(
+    bytes: &[u8],
+    format: &'static str,
+    is_last: impl Fn(&str) -> bool,
+) -> Result<(Vec<String>, usize), CloudReadError> {
+    let mut lines = Vec::new();
+    let mut pos = 0;
+    while pos < bytes.len() {
+        let end = bytes[pos..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(bytes.len(), |i| pos + i);
+        let line = std::str::from_utf8(&bytes[pos..end]).map_err(|_| CloudReadError::Header {
+            format,
+            line: lines.len() + 1,
+            reason: "the header is not text".to_owned(),
+        })?;
+        let line = line.trim_end_matches('\r').to_owned();
+        pos = (end + 1).min(bytes.len());
+        let last = is_last(&line);
+        lines.push(line);
+        if last {
+            return Ok((lines, pos));
+        }
+        if lines.len() > 10_000 {
+            break;
+        }
+    }
+    Err(CloudReadError::Header {
+        format,
+        line: lines.len(),
+        reason: "the header never ends (no DATA / end_header line)".to_owned(),
+    })
+}
+
+/// Where x, y, z and the normal components sit among a point's values.
+struct Layout {
+    xyz: [usize; 3],
+    normal: Option<[usize; 3]>,
+}
+
+fn push_point(
+    cloud: &mut PointCloud,
+    values: &[f64],
+    layout: &Layout,
+    normals: &mut Vec<Vector3<f64>>,
+) {
+    let [x, y, z] = layout.xyz.map(|i| values[i]);
+    if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+        cloud.dropped_non_finite += 1;
+        return;
+    }
+    cloud.points_m.push(Point3::new(x, y, z));
+    if let Some(ni) = layout.normal {
+        let [a, b, c] = ni.map(|i| values[i]);
+        normals.push(Vector3::new(a, b, c));
+    }
+}
+
+/// Reads a PCD file (v0.5–0.7 header; `DATA ascii` or `binary`).
+pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
+    const F: &str = "PCD";
+    let (lines, data_start) = header_lines(bytes, F, |l| l.starts_with("DATA"))?;
+    let herr = |line: usize, reason: String| CloudReadError::Header {
+        format: F,
+        line,
+        reason,
+    };
+    let mut fields: Vec<String> = Vec::new();
+    let mut sizes: Vec<usize> = Vec::new();
+    let mut types: Vec<String> = Vec::new();
+    let mut counts: Option<Vec<usize>> = None;
+    let (mut width, mut height, mut points) = (None, None, None);
+    let mut data = "";
+    for (i, line) in lines.iter().enumerate() {
+        let n = i + 1;
+        let mut words = line.split_whitespace();
+        let Some(key) = words.next() else { continue };
+        let rest: Vec<&str> = words.collect();
+        let nums = |what: &str| -> Result<Vec<usize>, CloudReadError> {
+            rest.iter()
+                .map(|w| {
+                    w.parse::<usize>()
+                        .map_err(|_| herr(n, format!("{what}: {w:?} is not a whole number")))
+                })
+                .collect()
+        };
+        let one = |what: &str| -> Result<usize, CloudReadError> {
+            match nums(what)?.as_slice() {
+                [v] => Ok(*v),
+                _ => Err(herr(n, format!("{what} needs exactly one number"))),
+            }
+        };
+        match key {
+            k if k.starts_with('#') => {}
+            "VERSION" | "VIEWPOINT" => {}
+            "FIELDS" | "COLUMNS" => fields = rest.iter().map(|s| (*s).to_owned()).collect(),
+            "SIZE" => sizes = nums("SIZE")?,
+            "TYPE" => types = rest.iter().map(|s| (*s).to_owned()).collect(),
+            "COUNT" => counts = Some(nums("COUNT")?),
+            "WIDTH" => width = Some(one("WIDTH")?),
+            "HEIGHT" => height = Some(one("HEIGHT")?),
+            "POINTS" => points = Some(one("POINTS")?),
+            "DATA" => {
+                data = rest.first().copied().unwrap_or("");
+            }
+            other => return Err(herr(n, format!("unknown header key {other:?}"))),
+        }
+    }
+    let data_line = lines.len();
+    if fields.is_empty() {
+        return Err(herr(data_line, "no FIELDS line before DATA".to_owned()));
+    }
+    let counts = counts.unwrap_or_else(|| vec![1; fields.len()]);
+    if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len()
+    {
+        return Err(herr(
+            data_line,
+            format!(
+                "FIELDS has {} entries but SIZE {}, TYPE {}, COUNT {}",
+                fields.len(),
+                sizes.len(),
+                types.len(),
+                counts.len()
+            ),
+        ));
+    }
+    let mut scalars = Vec::new();
+    for (f, (t, s)) in fields.iter().zip(types.iter().zip(&sizes)) {
+        scalars.push(
+            Scalar::pcd(t, *s)
+                .ok_or_else(|| herr(data_line, format!("field {f}: no type {t} of size {s}")))?,
+        );
+    }
+    // Value index of each field's first element (a field with COUNT > 1 spans several).
+    let mut first_value = Vec::new();
+    let mut total = 0;
+    for c in &counts {
+        first_value.push(total);
+        total += c;
+    }
+    let index_of = |name: &str| fields.iter().position(|f| f == name).map(|i| first_value[i]);
+    let (Some(x), Some(y), Some(z)) = (index_of("x"), index_of("y"), index_of("z")) else {
+        return Err(herr(
+            data_line,
+            format!("FIELDS {} lack x, y and z", fields.join(" ")),
+        ));
+    };
+    let normal = match (
+        index_of("normal_x"),
+        index_of("normal_y"),
+        index_of("normal_z"),
+    ) {
+        (Some(a), Some(b), Some(c)) => Some([a, b, c]),
+        _ => None,
+    };
+    let layout = Layout {
+        xyz: [x, y, z],
+        normal,
+    };
+    let n_points = match (points, width, height) {
+        (Some(p), _, _) => p,
+        (None, Some(w), Some(h)) => w * h,
+        _ => return Err(herr(data_line, "neither POINTS nor WIDTH and HEIGHT".to_owned())),
+    };
+    if let (Some(w), Some(h)) = (width, height) {
+        if w * h != n_points {
+            return Err(herr(
+                data_line,
+                format!("WIDTH × HEIGHT = {w} × {h} but POINTS {n_points}"),
+            ));
+        }
+    }
+    let mut cloud = PointCloud {
+        points_m: Vec::with_capacity(n_points),
+        normals: None,
+        dropped_non_finite: 0,
+    };
+    let mut normals = Vec::new();
+    let derr = |point: usize, reason: String| CloudReadError::Data {
+        format: F,
+        point,
+        reason,
+    };
+    let body = &bytes[data_start..];
+    match data {
+        "ascii" => {
+            let text = std::str::from_utf8(body)
+                .map_err(|_| derr(0, "ASCII data that is not text".to_owned()))?;
+            let mut values = vec![0.0; total];
+            let mut k = 0;
+            for line in text.lines() {
+                let line = line.trim();
+                if line.is_empty() || line.starts_with('#') {
+                    continue;
+                }
+                if k == n_points {
+                    return Err(derr(k + 1, format!("more points than POINTS {n_points}")));
+                }
+                let mut got = 0;
+                for (slot, word) in values.iter_mut().zip(line.split_whitespace()) {
+                    *slot = parse_number(word)
+                        .ok_or_else(|| derr(k + 1, format!("{word:?} is not a number")))?;
+                    got += 1;
+                }
+                if got != total || line.split_whitespace().count() != total {
+                    return Err(derr(
+                        k + 1,
+                        format!(
+                            "{} values, the fields need {total}",
+                            line.split_whitespace().count()
+                        ),
+                    ));
+                }
+                push_point(&mut cloud, &values, &layout, &mut normals);
+                k += 1;
+            }
+            if k != n_points {
+                return Err(derr(k, format!("only {k} points, POINTS says {n_points}")));
+            }
+        }
+        "binary" => {
+            let stride: usize = scalars
+                .iter()
+                .zip(&counts)
+                .map(|(s, c)| s.size() * c)
+                .sum();
+            let need = stride * n_points;
+            if body.len() < need {
+                return Err(derr(
+                    body.len() / stride.max(1) + 1,
+                    format!(
+                        "the data ends after {} bytes; {n_points} points of {stride} bytes need {need}",
+                        body.len()
+                    ),
+                ));
+            }
+            let mut values = vec![0.0; total];
+            for p in body[..need].chunks_exact(stride) {
+                let mut off = 0;
+                let mut v = 0;
+                for (s, c) in scalars.iter().zip(&counts) {
+                    for _ in 0..*c {
+                        values[v] = s.decode(&p[off..off + s.size()], true);
+                        off += s.size();
+                        v += 1;
+                    }
+                }
+                push_point(&mut cloud, &values, &layout, &mut normals);
+            }
+        }
+        "binary_compressed" => {
+            return Err(herr(
+                data_line,
+                "DATA binary_compressed is not supported: save the cloud as ascii or binary \
+                 (pcl_convert_pcd_ascii_binary IN OUT 1)"
+                    .to_owned(),
+            ));
+        }
+        other => {
+            return Err(herr(
+                data_line,
+                format!("DATA {other:?}: expected ascii or binary"),
+            ));
+        }
+    }
+    if layout.normal.is_some() {
+        cloud.normals = Some(normals);
+    }
+    Ok(cloud)
+}
+
+/// Parses a number as C's `strtod` would for PCD/PLY files, including `nan` and `inf`.
+fn parse_number(word: &str) -> Option<f64> {
+    word.parse::<f64>().ok().or_else(|| {
+        match word.to_ascii_lowercase().trim_start_matches(['+', '-']) {
+            "nan" | "-nan" => Some(f64::NAN),
+            "inf" | "infinity" => Some(f64::INFINITY),
+            _ => None,
+        }
+    })
+}
+
+/// One property of a PLY element.
+#[derive(Clone, Debug)]
+enum Property {
+    Scalar(String, Scalar),
+    /// A count type and an item type; the list's name is not needed.
+    List(Scalar, Scalar),
+}
+
+#[derive(Clone, Debug)]
+struct Element {
+    name: String,
+    count: usize,
+    properties: Vec<Property>,
+}
+
+/// Reads a PLY file's `vertex` element (ascii, binary_little_endian or binary_big_endian).
+pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
+    const F: &str = "PLY";
+    let (lines, data_start) = header_lines(bytes, F, |l| l.trim() == "end_header")?;
+    let herr = |line: usize, reason: String| CloudReadError::Header {
+        format: F,
+        line,
+        reason,
+    };
+    let mut encoding = None;
+    let mut elements: Vec<Element> = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        let n = i + 1;
+        let w: Vec<&str> = line.split_whitespace().collect();
+        match w.as_slice() {
+            ["ply"] if n == 1 => {}
+            ["format", e, version] => {
+                if *version != "1.0" {
+                    return Err(herr(n, format!("format version {version}: only 1.0 exists")));
+                }
+                encoding = Some(match *e {
+                    "ascii" => None,
+                    "binary_little_endian" => Some(true),
+                    "binary_big_endian" => Some(false),
+                    other => return Err(herr(n, format!("unknown format {other:?}"))),
+                });
+            }
+            ["comment", ..] | ["obj_info", ..] | [] | ["end_header"] => {}
+            ["element", name, count] => elements.push(Element {
+                name: (*name).to_owned(),
+                count: count
+                    .parse()
+                    .map_err(|_| herr(n, format!("element count {count:?} is not a number")))?,
+                properties: Vec::new(),
+            }),
+            ["property", "list", ct, it, _name] => {
+                let (Some(c), Some(t)) = (Scalar::ply(ct), Scalar::ply(it)) else {
+                    return Err(herr(n, format!("unknown list types {ct} {it}")));
+                };
+                let Some(el) = elements.last_mut() else {
+                    return Err(herr(n, "a property before any element".to_owned()));
+                };
+                el.properties.push(Property::List(c, t));
+            }
+            ["property", ty, name] => {
+                let Some(t) = Scalar::ply(ty) else {
+                    return Err(herr(n, format!("unknown property type {ty:?}")));
+                };
+                let Some(el) = elements.last_mut() else {
+                    return Err(herr(n, "a property before any element".to_owned()));
+                };
+                el.properties.push(Property::Scalar((*name).to_owned(), t));
+            }
+            _ if n == 1 => return Err(herr(1, "the first line must be \"ply\"".to_owned())),
+            _ => return Err(herr(n, format!("cannot read header line {line:?}"))),
+        }
+    }
+    let last = lines.len();
+    let Some(encoding) = encoding else {
+        return Err(herr(last, "no format line".to_owned()));
+    };
+    let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
+        return Err(herr(last, "no vertex element".to_owned()));
+    };
+    let vertex = &elements[vi];
+    let scalar_index = |names: &[&str]| {
+        vertex.properties.iter().position(
+            |p| matches!(p, Property::Scalar(n, _) if names.contains(&n.as_str())),
+        )
+    };
+    let (Some(x), Some(y), Some(z)) = (
+        scalar_index(&["x"]),
+        scalar_index(&["y"]),
+        scalar_index(&["z"]),
+    ) else {
+        return Err(herr(last, "the vertex element lacks x, y and z".to_owned()));
+    };
+    let normal = match (
+        scalar_index(&["nx", "normal_x"]),
+        scalar_index(&["ny", "normal_y"]),
+        scalar_index(&["nz", "normal_z"]),
+    ) {
+        (Some(a), Some(b), Some(c)) => Some([a, b, c]),
+        _ => None,
+    };
+    let layout = Layout {
+        xyz: [x, y, z],
+        normal,
+    };
+    let mut cloud = PointCloud {
+        points_m: Vec::with_capacity(vertex.count.min(1 << 26)),
+        normals: None,
+        dropped_non_finite: 0,
+    };
+    let mut normals = Vec::new();
+    let body = &bytes[data_start..];
+    let derr = |point: usize, reason: String| CloudReadError::Data {
+        format: F,
+        point,
+        reason,
+    };
+    let mut values = vec![0.0; vertex.properties.len()];
+    match encoding {
+        None => {
+            let text = std::str::from_utf8(body)
+                .map_err(|_| derr(0, "ASCII data that is not text".to_owned()))?;
+            let mut rows = text.lines().filter(|l| !l.trim().is_empty());
+            // Rows of the elements before the vertices (one row per item).
+            for e in &elements[..vi] {
+                for _ in 0..e.count {
+                    rows.next();
+                }
+            }
+            for k in 0..vertex.count {
+                let Some(row) = rows.next() else {
+                    return Err(derr(
+                        k + 1,
+                        format!("only {k} vertex rows, the header says {}", vertex.count),
+                    ));
+                };
+                let mut words = row.split_whitespace();
+                for (slot, p) in values.iter_mut().zip(&vertex.properties) {
+                    let word = words
+                        .next()
+                        .ok_or_else(|| derr(k + 1, "fewer values than properties".to_owned()))?;
+                    let v = parse_number(word)
+                        .ok_or_else(|| derr(k + 1, format!("{word:?} is not a number")))?;
+                    *slot = v;
+                    if let Property::List(..) = p {
+                        // Skip the list's items: the vertex list properties carry nothing ICP
+                        // needs.
+                        for _ in 0..(v.max(0.0) as usize) {
+                            words.next();
+                        }
+                    }
+                }
+                push_point(&mut cloud, &values, &layout, &mut normals);
+            }
+        }
+        Some(little) => {
+            let mut pos = 0;
+            let truncated = |k: usize| {
+                derr(
+                    k + 1,
+                    format!("the binary data ends after {} bytes", body.len()),
+                )
+            };
+            let read = |s: Scalar, pos: &mut usize, k: usize| -> Result<f64, CloudReadError> {
+                let end = *pos + s.size();
+                let b = body.get(*pos..end).ok_or_else(|| truncated(k))?;
+                *pos = end;
+                Ok(s.decode(b, little))
+            };
+            for e in &elements[..vi] {
+                for _ in 0..e.count {
+                    for p in &e.properties {
+                        match p {
+                            Property::Scalar(_, s) => {
+                                read(*s, &mut pos, 0)?;
+                            }
+                            Property::List(c, t) => {
+                                let n = read(*c, &mut pos, 0)?;
+                                for _ in 0..(n.max(0.0) as usize) {
+                                    read(*t, &mut pos, 0)?;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            for k in 0..vertex.count {
+                for (slot, p) in values.iter_mut().zip(&vertex.properties) {
+                    match p {
+                        Property::Scalar(_, s) => *slot = read(*s, &mut pos, k)?,
+                        Property::List(c, t) => {
+                            let n = read(*c, &mut pos, k)?;
+                            for _ in 0..(n.max(0.0) as usize) {
+                                read(*t, &mut pos, k)?;
+                            }
+                        }
+                    }
+                }
+                push_point(&mut cloud, &values, &layout, &mut normals);
+            }
+        }
+    }
+    if layout.normal.is_some() {
+        cloud.normals = Some(normals);
+    }
+    Ok(cloud)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shared(path: &str) -> Vec<u8> {
+        let p = format!("{}/../../../shared/data/{path}", env!("CARGO_MANIFEST_DIR"));
+        std::fs::read(&p).unwrap_or_else(|e| panic!("{p}: {e}"))
+    }
+
+    #[test]
+    fn reads_pcl_bunny_ascii_pcd_with_normals() {
+        let c = read_point_cloud(&shared("registration/bun0.pcd")).expect("bun0");
+        assert_eq!(c.points_m.len(), 397);
+        assert_eq!(c.dropped_non_finite, 0);
+        let first = c.points_m[0];
+        assert!((first - Point3::new(0.0054215998, 0.11349, 0.040748999)).norm() < 1e-12);
+        let n = c.normals.as_ref().expect("normals");
+        assert_eq!(n.len(), 397);
+        assert!((n[0] - Vector3::new(-0.16884723, -0.45159745, -0.87609947)).norm() < 1e-12);
+        let c4 = read_point_cloud(&shared("registration/bun4.pcd")).expect("bun4");
+        assert_eq!(c4.points_m.len(), 361);
+    }
+
+    #[test]
+    fn reads_pcl_organised_binary_pcd_and_drops_its_nans() {
+        let c = read_point_cloud(&shared(
+            "pcl-kinect-v1/frame_20121214T142255.814212_cloud.pcd",
+        ))
+        .expect("binary PCD");
+        assert_eq!(c.points_m.len() + c.dropped_non_finite, 640 * 480);
+        // 88.4 % of the depth pixels are valid (data/README.md).
+        let valid = c.points_m.len() as f64 / (640.0 * 480.0);
+        assert!((valid - 0.884).abs() < 0.001, "{valid}");
+        assert!(c.normals.is_none());
+        assert!(c.points_m.iter().all(|p| p.z > 0.3 && p.z < 10.0));
+    }
+
+    fn ply_header(format: &str, n: usize, extra: &str) -> String {
+        format!(
+            "ply\nformat {format} 1.0\ncomment made by a test\nelement vertex {n}\n\
+             property float x\nproperty float y\nproperty float z\n\
+             property float nx\nproperty float ny\nproperty float nz\nproperty uchar red\n\
+             {extra}end_header\n"
+        )
+    }
+
+    #[test]
+    fn reads_ply_ascii_and_binary_alike() {
+        let pts = [[0.5f32, -1.25, 2.0], [1.0, 2.0, 3.0], [f32::NAN, 0.0, 1.0]];
+        let mut ascii = ply_header("ascii", 3, "element face 1\nproperty list uchar int vertex_indices\n");
+        for p in &pts {
+            ascii.push_str(&format!("{} {} {} 0 0 1 200\n", p[0], p[1], p[2]));
+        }
+        ascii.push_str("3 0 1 2\n");
+        let mut le = ply_header("binary_little_endian", 3, "").into_bytes();
+        let mut be = ply_header("binary_big_endian", 3, "").into_bytes();
+        for p in &pts {
+            for v in p.iter().chain(&[0.0, 0.0, 1.0]) {
+                le.extend_from_slice(&v.to_le_bytes());
+                be.extend_from_slice(&v.to_be_bytes());
+            }
+            le.push(200);
+            be.push(200);
+        }
+        for bytes in [ascii.into_bytes(), le, be] {
+            let c = read_point_cloud(&bytes).expect("ply");
+            assert_eq!(c.points_m, vec![Point3::new(0.5, -1.25, 2.0), Point3::new(1.0, 2.0, 3.0)]);
+            assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::z()]));
+            assert_eq!(c.dropped_non_finite, 1);
+        }
+    }
+
+    #[test]
+    fn reads_binary_pcd_with_double_and_multi_count_fields() {
+        let mut b = b"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z hist\nSIZE 8 8 8 2\nTYPE F F F U\n\
+COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary\n"
+            .to_vec();
+        for p in [[1.0f64, 2.0, 3.0], [-4.0, 5.5, 6.25]] {
+            for v in p {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+            for h in [7u16, 8, 9] {
+                b.extend_from_slice(&h.to_le_bytes());
+            }
+        }
+        let c = read_point_cloud(&b).expect("pcd");
+        assert_eq!(c.points_m, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(-4.0, 5.5, 6.25)]);
+        // One byte short: the error says so.
+        let err = read_point_cloud(&b[..b.len() - 1]).expect_err("short");
+        assert!(err.to_string().contains("the data ends after"), "{err}");
+    }
+
+    #[test]
+    fn bad_files_get_errors_that_name_the_problem() {
+        let check = |bytes: &[u8], expect: &str| {
+            let err = read_point_cloud(bytes).expect_err("bad").to_string();
+            assert!(err.contains(expect), "{err:?} lacks {expect:?}");
+        };
+        check(b"hello world", "not a PCD or PLY file");
+        check(b"VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nPOINTS 1\nDATA ascii\n1 2\n", "lack x, y and z");
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 2\nDATA ascii\n1 2 3\n",
+            "only 1 points, POINTS says 2",
+        );
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n1 two 3\n",
+            "PCD data, point 1: \"two\" is not a number",
+        );
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 1\nDATA binary_compressed\n",
+            "binary_compressed is not supported",
+        );
+        check(b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n", "SIZE 2");
+        check(b"VERSION 0.7\nFIELDS x y z\n", "never ends");
+        check(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n", "only 1 vertex rows");
+        check(b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00", "binary data ends after 2 bytes");
+        check(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", "unknown property type \"quad\"");
+        check(b"ply\nformat ascii 1.0\nelement face 1\nend_header\n", "no vertex element");
+    }
+}
