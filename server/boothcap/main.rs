@@ -8,6 +8,7 @@ mod cmd_demo;
 mod cmd_eval;
 mod cmd_export;
 mod cmd_node;
+mod cmd_register;
 mod cmd_track;
 mod shutdown;
 
@@ -37,6 +38,8 @@ enum Command {
     Export(cmd_export::Args),
     /// Compare two trajectories (TUM, CSV, kinectlog, TRC): association, alignment, errors.
     Compare(cmd_compare::Args),
+    /// Register one point cloud onto another by ICP (PCD or PLY): the 4×4 transform, RMSE, fitness.
+    Register(cmd_register::Args),
     /// Find markers in one colour (and depth) snapshot, for tuning marker specs.
     Track(cmd_track::Args),
     /// Time the tracker's hot paths on fixed synthetic inputs.
@@ -71,6 +74,7 @@ fn main() -> std::process::ExitCode {
             Command::Eval(args) => cmd_eval::run(args),
             Command::Export(args) => cmd_export::run(args).await,
             Command::Compare(args) => cmd_compare::run(args).await,
+            Command::Register(args) => cmd_register::run(args),
             Command::Track(args) => cmd_track::run(args).await,
             Command::Bench(args) => cmd_bench::run(args).await,
         }

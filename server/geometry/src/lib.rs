@@ -14,3 +14,4 @@ pub mod plane;
 pub mod ransac;
 pub mod rigid;
 pub mod smoother;
+pub mod wand;
