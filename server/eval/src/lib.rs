@@ -14,6 +14,8 @@ use boothcap_sim::{Renderer, Scenario};
 use serde::Serialize;
 use thiserror::Error;
 
+pub mod wand;
+
 /// Why an evaluation could not run.
 #[derive(Debug, Error)]
 pub enum EvalError {
@@ -23,6 +25,8 @@ pub enum EvalError {
     UnknownScenario(String, String),
     #[error("wire round trip failed: {0}")]
     Wire(#[from] boothcap_protocol::DecodeError),
+    #[error("wand calibration: {0}")]
+    Wand(#[from] boothcap_geometry::wand::WandError),
 }
 
 /// How to evaluate.
@@ -111,16 +115,16 @@ impl ErrorStats {
 }
 
 /// One camera's tracked frame, in capture order.
-struct CameraFrame {
-    t_true_ns: i64,
-    t_capture_ns: i64,
-    data: Data,
+pub(crate) struct CameraFrame {
+    pub(crate) t_true_ns: i64,
+    pub(crate) t_capture_ns: i64,
+    pub(crate) data: Data,
     /// Raw depth at the pixel under the true marker centre, metres (for `pixel_sigma_m`).
     centre_depth_m: Option<f64>,
 }
 
 /// Renders and tracks every frame of one camera over `[start, start + duration)` true time.
-fn camera_frames(
+pub(crate) fn camera_frames(
     scenario: &Scenario,
     index: usize,
     start_ns: i64,

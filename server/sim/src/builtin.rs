@@ -1,7 +1,8 @@
 //! The named built-in scenarios: `static` (a ball held still at the seed's eight distances),
 //! `dynamic` (the seed's robot test path at four speeds), `occlusion` (the painter's body passes
 //! between the gun and camera 0) and `booth` (a painter's raster strokes over a panel, with the
-//! trigger LED lit while spraying).
+//! trigger LED lit while spraying) and `wand` (a marker waved through the shared volume, for
+//! calibrating the cameras against each other).
 //!
 //! Each returns one [`Scenario`] per phase; the phases follow one another in true time, as in one
 //! recording session.
@@ -18,7 +19,7 @@ use boothcap_vision::camera::Intrinsics;
 use std::f64::consts::TAU;
 
 /// The names [`builtin`] accepts.
-pub const BUILTIN: &[&str] = &["static", "dynamic", "occlusion", "booth"];
+pub const BUILTIN: &[&str] = &["static", "dynamic", "occlusion", "booth", "wand"];
 
 /// The seed's static test distances, metres.
 pub const STATIC_DISTANCES_M: [f64; 8] = [0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0];
@@ -53,6 +54,7 @@ pub fn builtin(name: &str, cameras: usize) -> Result<Vec<Scenario>, SimError> {
         "dynamic" => Ok(dynamic_scenarios(cameras)),
         "occlusion" => Ok(vec![occlusion_scenario(cameras)]),
         "booth" => Ok(vec![booth_scenario(cameras)]),
+        "wand" => Ok(vec![wand_scenario(cameras)]),
         _ => Err(SimError::UnknownScenario {
             name: name.to_owned(),
             known: BUILTIN.join(", "),
@@ -375,6 +377,46 @@ fn booth_scenario(n: usize) -> Scenario {
         scene,
         start_ns: DEFAULT_START_NS,
         duration_ns: LONG_DURATION_NS,
+    }
+}
+
+/// Length of the `wand` scenario: 30 s, what a user spends waving a wand in a booth.
+const WAND_DURATION_NS: i64 = 30_000_000_000;
+
+/// `wand`: the blue ball waved through a 0.8 × 0.8 × 0.7 m volume about the work centre on a
+/// Lissajous path whose three frequencies (2, 3 and 5 cycles in 30 s) fill the box, at up to
+/// 0.4 m/s; cameras on a ring 2.2 m out, 1.9 m up (0.7 m above the centre), looking at it, at
+/// different heights by ±0.15 m so no two share a plane. Kinect v2 depth intrinsics. What a
+/// user does to calibrate the cameras against each other.
+fn wand_scenario(n: usize) -> Scenario {
+    let centre = work_centre();
+    let scene = Scene::booth(2.8, 0.75);
+    let cameras: Vec<SimCamera> = (0..n)
+        .map(|i| {
+            let a = ring_azimuth_rad(i, n);
+            let dz = [0.0, 0.15, -0.15][i % 3];
+            let eye = Point3::new(2.2 * a.cos(), 2.2 * a.sin(), centre.z + 0.7 + dz);
+            camera(i, eye, centre, Intrinsics::kinect_v2_depth())
+        })
+        .collect();
+    Scenario {
+        name: "wand".to_owned(),
+        phase: Phase::named("wand"),
+        cameras,
+        markers: vec![SimMarker::blue(&scene.lighting)],
+        motion: Motion::Lissajous {
+            centre_m: centre,
+            amplitude_m: Vector3::new(0.4, 0.4, 0.35),
+            harmonics: [2, 3, 5],
+            phase_rad: [0.0, 0.7, 1.9],
+            period_ns: WAND_DURATION_NS,
+        },
+        body: Vec::new(),
+        noise: NoiseModel::kinect_v2(),
+        seed: SEED ^ 0x500,
+        scene,
+        start_ns: DEFAULT_START_NS,
+        duration_ns: WAND_DURATION_NS,
     }
 }
 
