@@ -71,10 +71,12 @@ def boothcap_run(exe, src, dst, max_dist, max_iter, p2l, reps):
 
 
 def open3d_run(src, dst, max_dist, max_iter, p2l, reps, estimate_normals):
-    s = o3d.io.read_point_cloud(src)
+    # Open3D keeps the NaN points of an organised cloud (and counts them in its fitness); boothcap
+    # drops them on reading, so drop them here too.
+    s = o3d.io.read_point_cloud(src).remove_non_finite_points()
     times, res = [], None
     for _ in range(reps):
-        t = o3d.io.read_point_cloud(dst)
+        t = o3d.io.read_point_cloud(dst).remove_non_finite_points()
         start = time.perf_counter()
         if p2l and (estimate_normals or not t.has_normals()):
             t.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(20))

@@ -112,7 +112,10 @@ fn bunny_scans_register_as_in_pcl_icp_test() {
     ]));
     let d = transform_of(&p2l) * transform_of(&v).inverse();
     assert!(d.rotation.angle().to_degrees() < 1.0, "{p2l}");
-    assert!(p2l["iterations"].as_u64().expect("iterations") < iterations, "{p2l}");
+    assert!(
+        p2l["iterations"].as_u64().expect("iterations") < iterations,
+        "{p2l}"
+    );
     assert_eq!(p2l["method"], "point_to_plane");
 }
 
@@ -122,8 +125,10 @@ fn recovers_a_known_transform_from_files_it_wrote() {
     let bunny = read_point_cloud(&std::fs::read(data("registration/bun0.pcd")).expect("read"))
         .expect("bun0")
         .points_m;
-    let target_from_source =
-        Isometry3::new(Vector3::new(0.012, -0.02, 0.008), Vector3::new(0.05, -0.08, 0.06));
+    let target_from_source = Isometry3::new(
+        Vector3::new(0.012, -0.02, 0.008),
+        Vector3::new(0.05, -0.08, 0.06),
+    );
     let moved: Vec<Point3<f64>> = bunny.iter().map(|p| target_from_source * p).collect();
     let source_pcd = dir.path().join("source.pcd");
     let target_ply = dir.path().join("target.ply");
@@ -155,8 +160,10 @@ fn real_kinect_cloud_moved_by_a_known_transform_is_found_again() {
     let source = data("pcl-kinect-v1/frame_20121214T142255.814212_cloud.pcd");
     let cloud = read_point_cloud(&std::fs::read(&source).expect("read")).expect("kinect");
     // Every 4th point keeps the test quick; the source keeps all 271k.
-    let target_from_source =
-        Isometry3::new(Vector3::new(0.02, 0.01, -0.015), Vector3::new(0.01, 0.02, -0.01));
+    let target_from_source = Isometry3::new(
+        Vector3::new(0.02, 0.01, -0.015),
+        Vector3::new(0.01, 0.02, -0.01),
+    );
     let moved: Vec<Point3<f64>> = cloud
         .points_m
         .iter()
@@ -194,13 +201,35 @@ fn bad_files_get_clear_errors() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(expect), "{args:?}: {err:?} lacks {expect:?}");
     };
-    check(&["register", junk.to_str().expect("p"), bun], "not a PCD or PLY file");
+    check(
+        &["register", junk.to_str().expect("p"), bun],
+        "not a PCD or PLY file",
+    );
     check(&["register", junk.to_str().expect("p"), bun], "junk.ply");
-    check(&["register", bun, "/nonexistent/cloud.pcd"], "reading /nonexistent/cloud.pcd");
-    check(&["register", bun, bun, "--max-dist=-1"], "--max-dist must be a positive");
-    check(&["register", bun, bun, "--max-dist", "0"], "--max-dist must be a positive");
+    check(
+        &["register", bun, "/nonexistent/cloud.pcd"],
+        "reading /nonexistent/cloud.pcd",
+    );
+    check(
+        &["register", bun, bun, "--max-dist=-1"],
+        "--max-dist must be a positive",
+    );
+    check(
+        &["register", bun, bun, "--max-dist", "0"],
+        "--max-dist must be a positive",
+    );
     // Clouds that do not overlap at the start.
     let far = dir.path().join("far.ply");
-    write_ply_binary(&far, &[Point3::new(10.0, 0.0, 0.0), Point3::new(10.0, 1.0, 0.0), Point3::new(10.0, 0.0, 1.0)]);
-    check(&["register", bun, far.to_str().expect("p")], "do not overlap");
+    write_ply_binary(
+        &far,
+        &[
+            Point3::new(10.0, 0.0, 0.0),
+            Point3::new(10.0, 1.0, 0.0),
+            Point3::new(10.0, 0.0, 1.0),
+        ],
+    );
+    check(
+        &["register", bun, far.to_str().expect("p")],
+        "do not overlap",
+    );
 }

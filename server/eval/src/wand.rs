@@ -52,16 +52,15 @@ pub fn wand_observations(
     start_ns: i64,
     duration_ns: i64,
 ) -> Result<Vec<Observation>, EvalError> {
-    let per_camera: Vec<Result<Vec<crate::CameraFrame>, EvalError>> =
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..scenario.cameras.len())
-                .map(|i| scope.spawn(move || camera_frames(scenario, i, start_ns, duration_ns)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_else(|_| Ok(Vec::new())))
-                .collect()
-        });
+    let per_camera: Vec<Result<Vec<crate::CameraFrame>, EvalError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..scenario.cameras.len())
+            .map(|i| scope.spawn(move || camera_frames(scenario, i, start_ns, duration_ns)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Ok(Vec::new())))
+            .collect()
+    });
     let tool = scenario
         .markers
         .first()
@@ -200,9 +199,17 @@ mod tests {
         // 0.2 mm (the geometry crate's tests).
         assert!(report.translation_error_m < 0.003, "{report:?}");
         assert!(report.work_volume_error_m < 0.002, "{report:?}");
-        assert!(report.cameras.iter().all(|c| c.observations > 850), "{report:?}");
-        assert!(report.cameras.iter().all(|c| c.rms_residual_m < 0.002), "{report:?}");
-        assert!(report.cameras.iter().all(|c| c.coverage >= 0.4), "{report:?}");
+        assert!(
+            report.cameras.iter().all(|c| c.observations > 850),
+            "{report:?}"
+        );
+        assert!(
+            report.cameras.iter().all(|c| c.rms_residual_m < 0.002),
+            "{report:?}"
+        );
+        assert!(
+            report.cameras.iter().all(|c| c.coverage >= 0.4),
+            "{report:?}"
+        );
     }
 }
-

@@ -254,8 +254,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         return Err(herr(data_line, "no FIELDS line before DATA".to_owned()));
     }
     let counts = counts.unwrap_or_else(|| vec![1; fields.len()]);
-    if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len()
-    {
+    if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len() {
         return Err(herr(
             data_line,
             format!(
@@ -281,7 +280,12 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         first_value.push(total);
         total += c;
     }
-    let index_of = |name: &str| fields.iter().position(|f| f == name).map(|i| first_value[i]);
+    let index_of = |name: &str| {
+        fields
+            .iter()
+            .position(|f| f == name)
+            .map(|i| first_value[i])
+    };
     let (Some(x), Some(y), Some(z)) = (index_of("x"), index_of("y"), index_of("z")) else {
         return Err(herr(
             data_line,
@@ -303,7 +307,12 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     let n_points = match (points, width, height) {
         (Some(p), _, _) => p,
         (None, Some(w), Some(h)) => w * h,
-        _ => return Err(herr(data_line, "neither POINTS nor WIDTH and HEIGHT".to_owned())),
+        _ => {
+            return Err(herr(
+                data_line,
+                "neither POINTS nor WIDTH and HEIGHT".to_owned(),
+            ));
+        }
     };
     if let (Some(w), Some(h)) = (width, height) {
         if w * h != n_points {
@@ -362,11 +371,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
             }
         }
         "binary" => {
-            let stride: usize = scalars
-                .iter()
-                .zip(&counts)
-                .map(|(s, c)| s.size() * c)
-                .sum();
+            let stride: usize = scalars.iter().zip(&counts).map(|(s, c)| s.size() * c).sum();
             let need = stride * n_points;
             if body.len() < need {
                 return Err(derr(
@@ -456,7 +461,10 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
             ["ply"] if n == 1 => {}
             ["format", e, version] => {
                 if *version != "1.0" {
-                    return Err(herr(n, format!("format version {version}: only 1.0 exists")));
+                    return Err(herr(
+                        n,
+                        format!("format version {version}: only 1.0 exists"),
+                    ));
                 }
                 encoding = Some(match *e {
                     "ascii" => None,
@@ -504,9 +512,10 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     };
     let vertex = &elements[vi];
     let scalar_index = |names: &[&str]| {
-        vertex.properties.iter().position(
-            |p| matches!(p, Property::Scalar(n, _) if names.contains(&n.as_str())),
-        )
+        vertex
+            .properties
+            .iter()
+            .position(|p| matches!(p, Property::Scalar(n, _) if names.contains(&n.as_str())))
     };
     let (Some(x), Some(y), Some(z)) = (
         scalar_index(&["x"]),
@@ -679,7 +688,11 @@ mod tests {
     #[test]
     fn reads_ply_ascii_and_binary_alike() {
         let pts = [[0.5f32, -1.25, 2.0], [1.0, 2.0, 3.0], [f32::NAN, 0.0, 1.0]];
-        let mut ascii = ply_header("ascii", 3, "element face 1\nproperty list uchar int vertex_indices\n");
+        let mut ascii = ply_header(
+            "ascii",
+            3,
+            "element face 1\nproperty list uchar int vertex_indices\n",
+        );
         for p in &pts {
             ascii.push_str(&format!("{} {} {} 0 0 1 200\n", p[0], p[1], p[2]));
         }
@@ -696,7 +709,10 @@ mod tests {
         }
         for bytes in [ascii.into_bytes(), le, be] {
             let c = read_point_cloud(&bytes).expect("ply");
-            assert_eq!(c.points_m, vec![Point3::new(0.5, -1.25, 2.0), Point3::new(1.0, 2.0, 3.0)]);
+            assert_eq!(
+                c.points_m,
+                vec![Point3::new(0.5, -1.25, 2.0), Point3::new(1.0, 2.0, 3.0)]
+            );
             assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::z()]));
             assert_eq!(c.dropped_non_finite, 1);
         }
@@ -716,7 +732,10 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
             }
         }
         let c = read_point_cloud(&b).expect("pcd");
-        assert_eq!(c.points_m, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(-4.0, 5.5, 6.25)]);
+        assert_eq!(
+            c.points_m,
+            vec![Point3::new(1.0, 2.0, 3.0), Point3::new(-4.0, 5.5, 6.25)]
+        );
         // One byte short: the error says so.
         let err = read_point_cloud(&b[..b.len() - 1]).expect_err("short");
         assert!(err.to_string().contains("the data ends after"), "{err}");
@@ -729,7 +748,10 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
             assert!(err.contains(expect), "{err:?} lacks {expect:?}");
         };
         check(b"hello world", "not a PCD or PLY file");
-        check(b"VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nPOINTS 1\nDATA ascii\n1 2\n", "lack x, y and z");
+        check(
+            b"VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nPOINTS 1\nDATA ascii\n1 2\n",
+            "lack x, y and z",
+        );
         check(
             b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 2\nDATA ascii\n1 2 3\n",
             "only 1 points, POINTS says 2",
@@ -742,11 +764,20 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
             b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 1\nDATA binary_compressed\n",
             "binary_compressed is not supported",
         );
-        check(b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n", "SIZE 2");
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n",
+            "SIZE 2",
+        );
         check(b"VERSION 0.7\nFIELDS x y z\n", "never ends");
         check(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n", "only 1 vertex rows");
         check(b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00", "binary data ends after 2 bytes");
-        check(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", "unknown property type \"quad\"");
-        check(b"ply\nformat ascii 1.0\nelement face 1\nend_header\n", "no vertex element");
+        check(
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n",
+            "unknown property type \"quad\"",
+        );
+        check(
+            b"ply\nformat ascii 1.0\nelement face 1\nend_header\n",
+            "no vertex element",
+        );
     }
 }

@@ -9,7 +9,9 @@
 use thiserror::Error;
 
 use crate::kdtree::KdTree3;
-use crate::math::{Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use crate::math::{
+    Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 use crate::rigid::umeyama;
 
 /// Why ICP could not run.
@@ -19,7 +21,9 @@ pub enum IcpError {
     Empty(&'static str),
     #[error("the {which} cloud has a non-finite coordinate at point {index}")]
     NonFinite { which: &'static str, index: usize },
-    #[error("point-to-plane needs one normal per target point ({normals} normals, {points} points)")]
+    #[error(
+        "point-to-plane needs one normal per target point ({normals} normals, {points} points)"
+    )]
     NormalCount { normals: usize, points: usize },
     #[error("{0} must be a positive, finite number")]
     BadOption(&'static str),
@@ -103,7 +107,10 @@ pub fn estimate_normals(
             if nb.len() < 3 {
                 return Vector3::zeros();
             }
-            let mean = nb.iter().map(|n| points[n.index].coords).sum::<Vector3<f64>>()
+            let mean = nb
+                .iter()
+                .map(|n| points[n.index].coords)
+                .sum::<Vector3<f64>>()
                 / nb.len() as f64;
             let mut cov = Matrix3::zeros();
             for n in &nb {
@@ -306,7 +313,8 @@ pub fn icp(
         let rmse = rms_of(&pairs);
         let small_step = step.translation.vector.norm_squared() <= options.transformation_epsilon
             && step.rotation.angle().powi(2) <= options.transformation_epsilon;
-        let flat = prev_rmse > 0.0 && ((prev_rmse - rmse).abs() / prev_rmse) < options.relative_rmse;
+        let flat =
+            prev_rmse > 0.0 && ((prev_rmse - rmse).abs() / prev_rmse) < options.relative_rmse;
         prev_rmse = rmse;
         if small_step || flat {
             converged = true;
@@ -351,8 +359,10 @@ mod tests {
 
     fn check_recovers(method: IcpMethod) {
         let target_pts = surface(60);
-        let true_target_from_source =
-            Isometry3::new(Vector3::new(0.03, -0.02, 0.015), Vector3::new(0.02, -0.03, 0.05));
+        let true_target_from_source = Isometry3::new(
+            Vector3::new(0.03, -0.02, 0.015),
+            Vector3::new(0.02, -0.03, 0.05),
+        );
         // Source = the target seen from the other frame, so target_from_source maps it back.
         let source: Vec<Point3<f64>> = target_pts
             .iter()
@@ -367,7 +377,10 @@ mod tests {
         };
         let r = icp(&source, &mut target, &Isometry3::identity(), &options).expect("icp");
         let err = r.target_from_source * true_target_from_source.inverse();
-        assert!(err.rotation.angle().to_degrees() < 0.01, "{method:?}: {r:?}");
+        assert!(
+            err.rotation.angle().to_degrees() < 0.01,
+            "{method:?}: {r:?}"
+        );
         assert!(err.translation.vector.norm() < 1e-4, "{method:?}: {r:?}");
         assert!(r.rmse_m < 1e-4, "{method:?}: {r:?}");
         assert!(r.fitness > 0.99, "{method:?}: {r:?}");
@@ -383,7 +396,10 @@ mod tests {
     fn point_to_plane_recovers_a_known_transform_in_fewer_steps() {
         check_recovers(IcpMethod::PointToPlane);
         let target_pts = surface(60);
-        let t = Isometry3::new(Vector3::new(0.03, -0.02, 0.015), Vector3::new(0.02, -0.03, 0.05));
+        let t = Isometry3::new(
+            Vector3::new(0.03, -0.02, 0.015),
+            Vector3::new(0.02, -0.03, 0.05),
+        );
         let source: Vec<Point3<f64>> = target_pts.iter().map(|p| t.inverse() * p).collect();
         let run = |method| {
             let mut target = IcpTarget::new(&target_pts, None).expect("target");
@@ -403,7 +419,10 @@ mod tests {
     #[test]
     fn partial_overlap_lowers_fitness_not_accuracy() {
         let target_pts = surface(60);
-        let t = Isometry3::new(Vector3::new(0.01, 0.02, -0.01), Vector3::new(0.0, 0.02, -0.02));
+        let t = Isometry3::new(
+            Vector3::new(0.01, 0.02, -0.01),
+            Vector3::new(0.0, 0.02, -0.02),
+        );
         // The source sees only the left two thirds of the patch.
         let source: Vec<Point3<f64>> = target_pts
             .iter()
@@ -434,7 +453,11 @@ mod tests {
         let tree = KdTree3::new(&plane);
         let normals = estimate_normals(&plane, &tree, 10, &Point3::origin());
         // Facing the viewpoint at the origin: −z.
-        assert!(normals.iter().all(|n| (n - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9));
+        assert!(
+            normals
+                .iter()
+                .all(|n| (n - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9)
+        );
     }
 
     #[test]
@@ -454,15 +477,24 @@ mod tests {
                 index: 0
             })
         );
-        let far: Vec<Point3<f64>> = pts.iter().map(|p| p + Vector3::new(5.0, 0.0, 0.0)).collect();
+        let far: Vec<Point3<f64>> = pts
+            .iter()
+            .map(|p| p + Vector3::new(5.0, 0.0, 0.0))
+            .collect();
         assert!(matches!(
             icp(&far, &mut target, &Isometry3::identity(), &o),
             Err(IcpError::TooFewCorrespondences { found: 0, .. })
         ));
         assert!(matches!(
             IcpTarget::new(&pts, Some(vec![Vector3::z()])),
-            Err(IcpError::NormalCount { normals: 1, points: 25 })
+            Err(IcpError::NormalCount {
+                normals: 1,
+                points: 25
+            })
         ));
-        assert_eq!(IcpTarget::new(&[], None).err(), Some(IcpError::Empty("target")));
+        assert_eq!(
+            IcpTarget::new(&[], None).err(),
+            Some(IcpError::Empty("target"))
+        );
     }
 }

@@ -81,7 +81,11 @@ fn fit_plane_indices<'a>(
     if n < 3 {
         return Err(PlaneError::TooFewPoints(n));
     }
-    let mean = indices.clone().map(|&i| points[i].coords).sum::<Vector3<f64>>() / n as f64;
+    let mean = indices
+        .clone()
+        .map(|&i| points[i].coords)
+        .sum::<Vector3<f64>>()
+        / n as f64;
     let mut cov = Matrix3::zeros();
     for &i in indices {
         let d = points[i].coords - mean;
@@ -224,7 +228,12 @@ mod tests {
 
     /// Points on the plane through `c` with unit normal `n`, with Gaussian noise of `sigma_m`
     /// along the normal.
-    fn noisy_plane(c: Point3<f64>, n: Vector3<f64>, count: usize, sigma_m: f64) -> Vec<Point3<f64>> {
+    fn noisy_plane(
+        c: Point3<f64>,
+        n: Vector3<f64>,
+        count: usize,
+        sigma_m: f64,
+    ) -> Vec<Point3<f64>> {
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
         let normal = Normal::new(0.0, sigma_m).expect("sigma");
         let u = n.cross(&Vector3::x()).normalize();
@@ -284,14 +293,19 @@ mod tests {
             },
         )
         .expect_err("too few");
-        assert!(matches!(err, PlaneError::NoConsensus { needed: 1500, .. }), "{err}");
+        assert!(
+            matches!(err, PlaneError::NoConsensus { needed: 1500, .. }),
+            "{err}"
+        );
     }
 
     #[test]
     fn degenerate_input_is_an_error() {
         let p = Point3::new(1.0, 2.0, 3.0);
         assert_eq!(fit_plane(&[p, p]), Err(PlaneError::TooFewPoints(2)));
-        let line: Vec<Point3<f64>> = (0..10).map(|i| Point3::new(f64::from(i), 0.0, 0.0)).collect();
+        let line: Vec<Point3<f64>> = (0..10)
+            .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
+            .collect();
         assert_eq!(fit_plane(&line), Err(PlaneError::Degenerate));
     }
 

@@ -132,8 +132,16 @@ pub fn ransac_umeyama(
         return Err(RigidError::TooFewPoints { need: 3, got: n });
     }
     let extent_m = {
-        let mean = src.iter().map(|p| p.coords).sum::<crate::math::Vector3<f64>>() / n as f64;
-        (src.iter().map(|p| (p.coords - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
+        let mean = src
+            .iter()
+            .map(|p| p.coords)
+            .sum::<crate::math::Vector3<f64>>()
+            / n as f64;
+        (src.iter()
+            .map(|p| (p.coords - mean).norm_squared())
+            .sum::<f64>()
+            / n as f64)
+            .sqrt()
     };
     if extent_m <= f64::EPSILON {
         return Err(RigidError::Degenerate);
@@ -338,8 +346,13 @@ mod tests {
             Err(RigidError::Degenerate)
         );
         // Collinear points fix no rotation.
-        let line: Vec<Point3<f64>> = (0..10).map(|i| Point3::new(f64::from(i), 0.0, 0.0)).collect();
-        assert_eq!(ransac_umeyama(&line, &line, &o), Err(RigidError::Degenerate));
+        let line: Vec<Point3<f64>> = (0..10)
+            .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
+            .collect();
+        assert_eq!(
+            ransac_umeyama(&line, &line, &o),
+            Err(RigidError::Degenerate)
+        );
     }
 
     #[test]

@@ -17,7 +17,9 @@ pub enum RigidError {
     LengthMismatch(usize, usize),
     #[error("the source points are all at one place (or on one line)")]
     Degenerate,
-    #[error("no transform is shared by three or more point pairs (best consensus: {inliers} pairs)")]
+    #[error(
+        "no transform is shared by three or more point pairs (best consensus: {inliers} pairs)"
+    )]
     NoConsensus { inliers: usize },
 }
 

@@ -198,7 +198,9 @@ pub fn calibrate_wand(
         t.sort_by_key(|o| o.t_ns);
     }
     let grid0_ns = observations.iter().map(|o| o.t_ns).min().unwrap_or(0);
-    let steps: Vec<Vec<Sample>> = interpolate(&tracks, grid0_ns, options).into_values().collect();
+    let steps: Vec<Vec<Sample>> = interpolate(&tracks, grid0_ns, options)
+        .into_values()
+        .collect();
     let n = names.len();
 
     // (2) Chain the cameras to the reference by pairwise RANSAC + Umeyama.
@@ -258,17 +260,18 @@ pub fn calibrate_wand(
 
     // (3) Joint Gauss–Newton with the consensus points eliminated.
     let gate2 = options.outlier_threshold_m.powi(2);
-    let consensus = |poses: &[Isometry3<f64>], st: &[Sample], used: &[bool]| -> Option<Point3<f64>> {
-        let mut info = Matrix3::zeros();
-        let mut rhs = Vector3::zeros();
-        for (x, _) in st.iter().zip(used).filter(|(_, u)| **u) {
-            let r = poses[x.camera].rotation.to_rotation_matrix();
-            let w = information(&(r.matrix() * x.cov_m2 * r.matrix().transpose()));
-            info += w;
-            rhs += w * (poses[x.camera] * x.position_m).coords;
-        }
-        info.try_inverse().map(|i| Point3::from(i * rhs))
-    };
+    let consensus =
+        |poses: &[Isometry3<f64>], st: &[Sample], used: &[bool]| -> Option<Point3<f64>> {
+            let mut info = Matrix3::zeros();
+            let mut rhs = Vector3::zeros();
+            for (x, _) in st.iter().zip(used).filter(|(_, u)| **u) {
+                let r = poses[x.camera].rotation.to_rotation_matrix();
+                let w = information(&(r.matrix() * x.cov_m2 * r.matrix().transpose()));
+                info += w;
+                rhs += w * (poses[x.camera] * x.position_m).coords;
+            }
+            info.try_inverse().map(|i| Point3::from(i * rhs))
+        };
     let mut used: Vec<Vec<bool>> = steps.iter().map(|st| vec![true; st.len()]).collect();
     let dim = 6 * (n - 1);
     let mut iterations = 0;
@@ -279,7 +282,9 @@ pub fn calibrate_wand(
         for (st, u) in steps.iter().zip(used.iter_mut()) {
             u.iter_mut().for_each(|x| *x = true);
             while u.iter().filter(|x| **x).count() >= 2 {
-                let Some(x) = consensus(&poses, st, u) else { break };
+                let Some(x) = consensus(&poses, st, u) else {
+                    break;
+                };
                 let worst = st
                     .iter()
                     .enumerate()
@@ -302,13 +307,19 @@ pub fn calibrate_wand(
         let mut s_mat = DMatrix::<f64>::zeros(dim, dim);
         let mut s_rhs = DVector::<f64>::zeros(dim);
         for (st, u) in steps.iter().zip(&used) {
-            let Some(x) = consensus(&poses, st, u) else { continue };
+            let Some(x) = consensus(&poses, st, u) else {
+                continue;
+            };
             // Per sample: residual r = T_c p − X, Jacobians J_c = [−[q]×, I] (left
             // perturbation), J_X = −I; weight W.
             let mut d = Matrix3::zeros();
             let mut bx = Vector3::zeros();
-            let mut blocks: Vec<(usize, nalgebra::Matrix6<f64>, nalgebra::Matrix6x3<f64>, nalgebra::Vector6<f64>)> =
-                Vec::new();
+            let mut blocks: Vec<(
+                usize,
+                nalgebra::Matrix6<f64>,
+                nalgebra::Matrix6x3<f64>,
+                nalgebra::Vector6<f64>,
+            )> = Vec::new();
             for (s, _) in st.iter().zip(u).filter(|(_, u)| **u) {
                 let pose = &poses[s.camera];
                 let r_m = pose.rotation.to_rotation_matrix();
@@ -321,12 +332,16 @@ pub fn calibrate_wand(
                     continue;
                 }
                 let mut j = nalgebra::Matrix3x6::zeros();
-                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&q.coords)));
-                j.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+                j.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-skew(&q.coords)));
+                j.fixed_view_mut::<3, 3>(0, 3)
+                    .copy_from(&Matrix3::identity());
                 let jtw = j.transpose() * w;
                 blocks.push((s.camera, jtw * j, -jtw, jtw * r));
             }
-            let Some(d_inv) = d.try_inverse() else { continue };
+            let Some(d_inv) = d.try_inverse() else {
+                continue;
+            };
             // Schur complement: S = A − B D⁻¹ Bᵀ, rhs = −b_c + B D⁻¹ b_x.
             for (ci, a, b, bc) in &blocks {
                 let oi = 6 * (ci - 1);
@@ -350,8 +365,10 @@ pub fn calibrate_wand(
             let omega = Vector3::new(dlt[0], dlt[1], dlt[2]);
             let v = Vector3::new(dlt[3], dlt[4], dlt[5]);
             largest = largest.max(omega.norm()).max(v.norm());
-            let step =
-                Isometry3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(omega));
+            let step = Isometry3::from_parts(
+                Translation3::from(v),
+                UnitQuaternion::from_scaled_axis(omega),
+            );
             poses[c] = step * poses[c];
         }
         if largest < 1e-10 {
@@ -380,7 +397,10 @@ pub fn calibrate_wand(
         }
     }
     let (lo, hi) = all_points.iter().fold(
-        (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY)),
+        (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        ),
         |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
     );
     let cells = options.coverage_cells.max(1);
@@ -409,12 +429,21 @@ pub fn calibrate_wand(
                 .map(|p| (p.coords - mean) * (p.coords - mean).transpose())
                 .sum::<Matrix3<f64>>()
                 / m;
-            let mut ev: Vec<f64> = cov.symmetric_eigen().eigenvalues.iter().map(|e| e.max(0.0).sqrt()).collect();
+            let mut ev: Vec<f64> = cov
+                .symmetric_eigen()
+                .eigenvalues
+                .iter()
+                .map(|e| e.max(0.0).sqrt())
+                .collect();
             ev.sort_by(|a, b| b.total_cmp(a));
             WandCamera {
                 name,
                 reference_from_camera: pose,
-                rms_residual_m: if pts.is_empty() { 0.0 } else { (sum2 / m).sqrt() },
+                rms_residual_m: if pts.is_empty() {
+                    0.0
+                } else {
+                    (sum2 / m).sqrt()
+                },
                 observations: pts.len(),
                 outliers,
                 coverage: occupied.iter().filter(|o| **o).count() as f64 / occupied.len() as f64,
@@ -505,7 +534,10 @@ mod tests {
                 let i: usize = c.name[3..].parse().expect("camN");
                 let est = truth[0] * c.reference_from_camera;
                 let err = est.inverse() * truth[i];
-                (err.rotation.angle().to_degrees(), err.translation.vector.norm())
+                (
+                    err.rotation.angle().to_degrees(),
+                    err.translation.vector.norm(),
+                )
             })
             .collect()
     }
@@ -531,11 +563,18 @@ mod tests {
         assert!(cal.iterations >= 1);
         let errs = errors(&cal, &truth);
         for (c, (rot_deg, trans_m)) in cal.cameras.iter().zip(&errs) {
-            assert!(*rot_deg < 0.1 && *trans_m < 0.002, "{}: {rot_deg}° {trans_m} m", c.name);
+            assert!(
+                *rot_deg < 0.1 && *trans_m < 0.002,
+                "{}: {rot_deg}° {trans_m} m",
+                c.name
+            );
             // The outliers were found: 3 % of 900 observations, each spoiling the two grid steps
             // interpolated from it (up to about 54), and not many more; the residual is near the noise.
             assert!(c.outliers >= 10 && c.outliers <= 80, "{c:?}");
-            assert!(c.rms_residual_m > 0.0005 && c.rms_residual_m < 0.005, "{c:?}");
+            assert!(
+                c.rms_residual_m > 0.0005 && c.rms_residual_m < 0.005,
+                "{c:?}"
+            );
             assert!(c.observations > 800, "{c:?}");
             assert!(c.coverage > 0.3, "{c:?}");
             assert!(c.spread_m[2] > 0.1, "{c:?}");
