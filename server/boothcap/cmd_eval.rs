@@ -6,7 +6,7 @@ use anyhow::Context;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Built-in scenario: static, dynamic, occlusion or booth.
+    /// Built-in scenario: static, dynamic, occlusion, booth or wand (which also calibrates).
     #[arg(long, env = "BOOTHCAP_SCENARIO", default_value = "booth")]
     pub scenario: String,
     /// Cameras of the built-in scenario.
@@ -56,12 +56,50 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if show {
         eprintln!();
     }
+    // The wand scenario also calibrates its cameras from what they saw and compares the poses
+    // with the true ones.
+    let calibration = if args.scenario == "wand" {
+        let p = &phases[0];
+        Some(boothcap_eval::wand::evaluate_wand(
+            &p.scenario,
+            p.start_ns,
+            p.duration_ns,
+        )?)
+    } else {
+        None
+    };
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("serialising the report")?
-        );
+        let mut v = serde_json::to_value(&report).context("serialising the report")?;
+        if let Some(c) = &calibration {
+            v["calibration"] = serde_json::to_value(c).context("serialising the calibration")?;
+        }
+        println!("{v}");
         return Ok(());
+    }
+    if let Some(c) = &calibration {
+        println!(
+            "wand calibration against {} ({} steps, {} iterations): worst {:.4}°, {:.2} mm \
+             (camera centre), {:.2} mm (work volume)",
+            c.reference,
+            c.steps,
+            c.iterations,
+            c.rotation_error_deg,
+            c.translation_error_m * 1e3,
+            c.work_volume_error_m * 1e3
+        );
+        for cam in &c.cameras {
+            println!(
+                "  camera {}: {:.4}°, {:.2} mm, residual {:.2} mm, {} observations, {} outliers, \
+                 coverage {:.2}",
+                cam.name,
+                cam.rotation_error_deg,
+                cam.translation_error_m * 1e3,
+                cam.rms_residual_m * 1e3,
+                cam.observations,
+                cam.outliers,
+                cam.coverage
+            );
+        }
     }
     println!(
         "scenario {}: {} frames, tracked {:.1} %",
