@@ -306,7 +306,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     };
     let n_points = match (points, width, height) {
         (Some(p), _, _) => p,
-        (None, Some(w), Some(h)) => w * h,
+        (None, Some(w), Some(h)) => w.saturating_mul(h),
         _ => {
             return Err(herr(
                 data_line,
@@ -314,16 +314,17 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
             ));
         }
     };
-    if let (Some(w), Some(h)) = (width, height) {
-        if w * h != n_points {
-            return Err(herr(
-                data_line,
-                format!("WIDTH × HEIGHT = {w} × {h} but POINTS {n_points}"),
-            ));
-        }
+    if let (Some(w), Some(h)) = (width, height)
+        && w.checked_mul(h) != Some(n_points)
+    {
+        return Err(herr(
+            data_line,
+            format!("WIDTH × HEIGHT = {w} × {h} but POINTS {n_points}"),
+        ));
     }
     let mut cloud = PointCloud {
-        points_m: Vec::with_capacity(n_points),
+        // A header can claim any number of points; every point takes at least a byte.
+        points_m: Vec::with_capacity(n_points.min(bytes.len() - data_start)),
         normals: None,
         dropped_non_finite: 0,
     };
@@ -372,7 +373,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         }
         "binary" => {
             let stride: usize = scalars.iter().zip(&counts).map(|(s, c)| s.size() * c).sum();
-            let need = stride * n_points;
+            let need = stride.saturating_mul(n_points);
             if body.len() < need {
                 return Err(derr(
                     body.len() / stride.max(1) + 1,
@@ -537,7 +538,7 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         normal,
     };
     let mut cloud = PointCloud {
-        points_m: Vec::with_capacity(vertex.count.min(1 << 26)),
+        points_m: Vec::with_capacity(vertex.count.min(bytes.len() - data_start)),
         normals: None,
         dropped_non_finite: 0,
     };
@@ -769,6 +770,11 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
             "SIZE 2",
         );
         check(b"VERSION 0.7\nFIELDS x y z\n", "never ends");
+        // A header that claims far more points than the file holds is refused, not allocated.
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 18446744073709551615\nDATA binary\n",
+            "the data ends after 0 bytes",
+        );
         check(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n", "only 1 vertex rows");
         check(b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00", "binary data ends after 2 bytes");
         check(

@@ -167,13 +167,11 @@ impl<'a> IcpTarget<'a> {
         normals: Option<Vec<Vector3<f64>>>,
     ) -> Result<Self, IcpError> {
         check_cloud(points, "target")?;
-        if let Some(n) = &normals {
-            if n.len() != points.len() {
-                return Err(IcpError::NormalCount {
-                    normals: n.len(),
-                    points: points.len(),
-                });
-            }
+        if let Some(n) = normals.as_ref().filter(|n| n.len() != points.len()) {
+            return Err(IcpError::NormalCount {
+                normals: n.len(),
+                points: points.len(),
+            });
         }
         Ok(Self {
             points,

@@ -162,6 +162,15 @@ fn information(cov_m2: &Matrix3<f64>) -> Matrix3<f64> {
     c.try_inverse().unwrap_or_else(|| Matrix3::identity() * 1e8)
 }
 
+/// One sample's contribution to the normal equations of its camera: the camera index, the 6×6
+/// block JᵀWJ, the 6×3 coupling with the step's point (−JᵀW) and the gradient JᵀWr.
+type CameraBlock = (
+    usize,
+    nalgebra::Matrix6<f64>,
+    nalgebra::Matrix6x3<f64>,
+    nalgebra::Vector6<f64>,
+);
+
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
@@ -314,12 +323,7 @@ pub fn calibrate_wand(
             // perturbation), J_X = −I; weight W.
             let mut d = Matrix3::zeros();
             let mut bx = Vector3::zeros();
-            let mut blocks: Vec<(
-                usize,
-                nalgebra::Matrix6<f64>,
-                nalgebra::Matrix6x3<f64>,
-                nalgebra::Vector6<f64>,
-            )> = Vec::new();
+            let mut blocks: Vec<CameraBlock> = Vec::new();
             for (s, _) in st.iter().zip(u).filter(|(_, u)| **u) {
                 let pose = &poses[s.camera];
                 let r_m = pose.rotation.to_rotation_matrix();
@@ -360,7 +364,7 @@ pub fn calibrate_wand(
             break;
         };
         let mut largest: f64 = 0.0;
-        for c in 1..n {
+        for (c, pose) in poses.iter_mut().enumerate().skip(1) {
             let dlt = delta.rows(6 * (c - 1), 6);
             let omega = Vector3::new(dlt[0], dlt[1], dlt[2]);
             let v = Vector3::new(dlt[3], dlt[4], dlt[5]);
@@ -369,7 +373,7 @@ pub fn calibrate_wand(
                 Translation3::from(v),
                 UnitQuaternion::from_scaled_axis(omega),
             );
-            poses[c] = step * poses[c];
+            *pose = step * *pose;
         }
         if largest < 1e-10 {
             break;
