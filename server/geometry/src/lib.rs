@@ -5,8 +5,13 @@
 
 pub mod compare;
 pub mod fusion;
+pub mod icp;
 pub mod kalman;
+pub mod kdtree;
 pub mod math;
 pub mod path;
+pub mod plane;
+pub mod ransac;
 pub mod rigid;
 pub mod smoother;
+pub mod wand;
