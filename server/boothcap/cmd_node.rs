@@ -10,7 +10,8 @@ pub struct Args {
     /// This node's name (letters, digits, '-', '_', '.').
     #[arg(long, env = "BOOTHCAP_NAME")]
     pub name: String,
-    /// Frame source: sim, sim:K (camera K of the simulated booth).
+    /// Frame source: sim, sim:K (camera K of the simulated booth), sim:SCENARIO[@PHASE][:K],
+    /// replay:PATH (a TUM RGB-D folder, a PCL TIFF sequence, or a --record-frames folder).
     #[arg(long, env = "BOOTHCAP_SOURCE", default_value = "sim")]
     pub source: String,
     /// Cameras in the simulated booth (for sim:K).
@@ -22,6 +23,10 @@ pub struct Args {
     /// Bearer token of the aggregator.
     #[arg(long, env = "BOOTHCAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Also write every frame the source delivers to this new (or empty) folder, as a PCL TIFF
+    /// sequence that replay:DIR plays back.
+    #[arg(long, env = "BOOTHCAP_RECORD_FRAMES")]
+    pub record_frames: Option<std::path::PathBuf>,
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {
@@ -29,6 +34,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     options.sim_cameras = args.sim_cameras;
     options.markers = args.markers;
     options.token = args.token.filter(|t| !t.is_empty());
+    options.record_frames = args.record_frames;
     let shutdown = crate::shutdown::on_signal();
     boothcap_node::run(options, shutdown).await?;
     Ok(())

@@ -2,6 +2,7 @@
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
 pub mod capture;
+pub mod record;
 pub mod replay;
 pub mod source;
 pub mod uplink;
@@ -45,6 +46,8 @@ pub struct NodeOptions {
     pub markers: Vec<MarkerSpec>,
     pub capture: CaptureConfig,
     pub max_backlog: usize,
+    /// Write every frame the source delivers to this (new or empty) folder, for `replay:`.
+    pub record_frames: Option<std::path::PathBuf>,
 }
 
 impl NodeOptions {
@@ -59,6 +62,7 @@ impl NodeOptions {
             capture: CaptureConfig::default(),
             // Ten minutes of 30 fps frames.
             max_backlog: 18_000,
+            record_frames: None,
         }
     }
 }
@@ -96,6 +100,18 @@ pub async fn run_with_source(
     // restarts of the node and the aggregator's duplicate check stays sound.
     let first_seq = (source::system_now_ns() / 1_000).max(1) as u64;
     let mut capture = Capture::new(markers, info.intrinsics, options.capture.clone(), first_seq);
+    let recorder = match &options.record_frames {
+        Some(dir) if !info.depth_registered => {
+            return Err(NodeError::Source(source::SourceError::Replay {
+                path: dir.clone(),
+                why: "recording frames of a depth camera not registered to colour is not \
+                      supported yet"
+                    .into(),
+            }));
+        }
+        Some(dir) => Some(record::FrameRecorder::start(dir, &info.intrinsics)?),
+        None => None,
+    };
     let hello = Hello {
         protocol: protocol_version(),
         node: options.name.clone(),
@@ -124,6 +140,9 @@ pub async fn run_with_source(
             while !stop.is_cancelled() {
                 match source.next_frame() {
                     Ok(Some(frame)) => {
+                        if let Some(r) = &recorder {
+                            r.record(&frame);
+                        }
                         for data in capture.process(&frame) {
                             if tx.blocking_send(data).is_err() {
                                 return;
