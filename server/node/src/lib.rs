@@ -2,6 +2,7 @@
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
 pub mod capture;
+pub mod pipe;
 pub mod record;
 pub mod replay;
 pub mod source;

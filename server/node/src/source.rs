@@ -1,6 +1,7 @@
 //! Frame sources: where a node's RGB-D frames come from: the simulator (`sim`, `sim:K`,
-//! `sim:SCENARIO[:K]`) and recorded frames (`replay:PATH`, in [`crate::replay`]); pipe and Kinect
-//! hardware grow here behind the same trait.
+//! `sim:SCENARIO[:K]`), recorded frames (`replay:PATH`, in [`crate::replay`]) and another
+//! program's output (`pipe:CMD`, in [`crate::pipe`]); Kinect hardware grows here behind the same
+//! trait.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -24,6 +25,8 @@ pub enum SourceError {
     },
     #[error("replay {}: {why}", path.display())]
     Replay { path: PathBuf, why: String },
+    #[error("pipe {command:?}: {why}")]
+    Pipe { command: String, why: String },
 }
 
 /// One registered RGB-D frame.
@@ -142,7 +145,8 @@ impl FrameSource for SimSource {
 /// - `sim:SCENARIO` or `sim:SCENARIO:K`: camera K of a built-in scenario (`static`, `dynamic`,
 ///   `occlusion`, `booth`) with `cameras` cameras, its first phase (`SCENARIO@LABEL` picks
 ///   another, e.g. `sim:static@2.0 m:1`), played in real time;
-/// - `replay:PATH`: a TUM RGB-D folder or a PCL TIFF sequence, in real time, looping.
+/// - `replay:PATH`: a TUM RGB-D folder or a PCL TIFF sequence, in real time, looping;
+/// - `pipe:CMD`: frames in the raw format of [`crate::pipe`] on the standard output of `sh -c CMD`.
 pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceError> {
     let bad = |why: &str| SourceError::Spec {
         spec: spec.to_owned(),
@@ -180,8 +184,14 @@ pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceEr
                 std::path::Path::new(arg),
             )?))
         }
-        "kinect" | "pipe" => Err(bad(
-            "this source is not built yet; use sim, sim:K, sim:SCENARIO:K or replay:PATH",
+        "pipe" => {
+            if arg.trim().is_empty() {
+                return Err(bad("pipe:CMD needs a command"));
+            }
+            Ok(Box::new(crate::pipe::PipeSource::spawn(arg)?))
+        }
+        "kinect" => Err(bad(
+            "this source is not built yet; use sim, sim:K, sim:SCENARIO:K, replay:PATH or pipe:CMD",
         )),
         _ => Err(bad(
             "expected sim, sim:K, sim:SCENARIO[:K], replay:PATH, pipe:CMD or kinect",
@@ -259,7 +269,7 @@ mod tests {
         assert!(err.to_string().contains("0.6 m, 1.0 m"), "{err}");
         assert!(open("replay:", 3).is_err());
         assert!(open("replay:/nonexistent", 3).is_err());
-        assert!(open("pipe:cat", 3).is_err());
+        assert!(open("pipe:", 3).is_err());
     }
 
     fn nalgebra_centre() -> boothcap_geometry::math::Vector3<f64> {
