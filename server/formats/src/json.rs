@@ -4,12 +4,13 @@
 //! {"format": "boothcap-session", "version": 1, "session": {...}, "frame": "booth",
 //!  "samples": [{"t_s", "t_ns", "target", "position_m": [x, y, z],
 //!               "orientation_wxyz": [w, x, y, z] | null, "speed_mps", "views", "residual_m",
-//!               "predicted"}]}
+//!               "predicted"}],
+//!  "events": [{"t_s", "t_ns", "kind", "source"}]}
 //! ```
 
 use serde::Serialize;
 
-use crate::PathSample;
+use crate::{PathSample, SessionEvent};
 
 #[derive(Serialize)]
 struct Sample<'a> {
@@ -25,21 +26,31 @@ struct Sample<'a> {
 }
 
 #[derive(Serialize)]
+struct Event<'a> {
+    t_s: f64,
+    t_ns: i64,
+    kind: &'a str,
+    source: &'a str,
+}
+
+#[derive(Serialize)]
 struct Document<'a, M: Serialize> {
     format: &'static str,
     version: u32,
     session: &'a M,
     frame: &'a str,
     samples: Vec<Sample<'a>>,
+    events: Vec<Event<'a>>,
 }
 
-/// The document for a session's `metadata` (any serialisable value) and samples; `t_s` counts
-/// from `t0_ns`, `frame` names the frame of the positions (`booth` or `robot`).
+/// The document for a session's `metadata` (any serialisable value), samples and events; `t_s`
+/// counts from `t0_ns`, `frame` names the frame of the positions (`booth` or `robot`).
 pub fn session_json<M: Serialize>(
     metadata: &M,
     frame: &str,
     t0_ns: i64,
     samples: &[PathSample],
+    events: &[SessionEvent],
 ) -> serde_json::Result<Vec<u8>> {
     let doc = Document {
         format: "boothcap-session",
@@ -60,6 +71,15 @@ pub fn session_json<M: Serialize>(
                 predicted: s.predicted,
             })
             .collect(),
+        events: events
+            .iter()
+            .map(|e| Event {
+                t_s: (e.t_ns - t0_ns) as f64 * 1e-9,
+                t_ns: e.t_ns,
+                kind: &e.kind,
+                source: &e.source,
+            })
+            .collect(),
     };
     serde_json::to_vec(&doc)
 }
@@ -72,12 +92,19 @@ mod tests {
     fn writes_metadata_and_samples() {
         let meta = serde_json::json!({"id": 3, "name": "door"});
         let s = PathSample::at(1_500_000_000, "blue", [0.1, 0.2, 0.3]);
-        let bytes = session_json(&meta, "booth", 1_000_000_000, &[s]).expect("json");
+        let e = SessionEvent {
+            t_ns: 1_250_000_000,
+            kind: "spray_on".into(),
+            source: "api".into(),
+        };
+        let bytes = session_json(&meta, "booth", 1_000_000_000, &[s], &[e]).expect("json");
         let v: serde_json::Value = serde_json::from_slice(&bytes).expect("parses");
         assert_eq!(v["format"], "boothcap-session");
         assert_eq!(v["session"]["name"], "door");
         assert_eq!(v["samples"][0]["t_s"], 0.5);
         assert_eq!(v["samples"][0]["position_m"][2], 0.3);
         assert!(v["samples"][0]["orientation_wxyz"].is_null());
+        assert_eq!(v["events"][0]["t_s"], 0.25);
+        assert_eq!(v["events"][0]["kind"], "spray_on");
     }
 }

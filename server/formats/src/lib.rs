@@ -1,9 +1,10 @@
 //! Readers and writers of the file formats boothcap speaks: path CSV, JSON, the seed's Kinect log,
-//! TRC marker trajectories, TUM trajectories and ABB RAPID modules (PLY and PCD clouds to come),
+//! TRC marker trajectories, TUM trajectories, ABB RAPID modules and PLY and PCD point clouds,
 //! with format detection by content.
 //!
 //! Pure: functions take and return in-memory values or `std::io` writers.
 
+pub mod cloud;
 pub mod csv;
 pub mod json;
 pub mod kinectlog;
@@ -50,6 +51,16 @@ impl PathSample {
             predicted: false,
         }
     }
+}
+
+/// A timed event of a session (`spray_on`, `spray_off` or another named one).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SessionEvent {
+    /// Aggregator time, ns since the Unix epoch.
+    pub t_ns: i64,
+    pub kind: String,
+    /// Where it came from: `trigger` (the trigger marker) or `api` (posted by a client).
+    pub source: String,
 }
 
 /// Why a file could not be read.

@@ -1,5 +1,5 @@
-//! Pure geometry for boothcap: frames, rigid transforms, filters, path processing and path
-//! comparison.
+//! Pure geometry for boothcap: frames, rigid transforms, filters, path processing, path
+//! comparison and spray-trigger events.
 //!
 //! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
 
@@ -10,3 +10,4 @@ pub mod math;
 pub mod path;
 pub mod rigid;
 pub mod smoother;
+pub mod trigger;

@@ -384,6 +384,61 @@ pub fn speeds(points: &[PathPoint]) -> Vec<f64> {
     velocities(points).iter().map(|v| v.norm()).collect()
 }
 
+/// Summary figures of one target's path over a session.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PathStats {
+    /// Samples of the target.
+    pub samples: usize,
+    /// Fraction of the session's duration in which some camera saw the target: its samples that
+    /// were not predicted (nor bridged), times the sample period, over the duration (0 to 1).
+    pub tracked_fraction: f64,
+    /// Length of the path: the sum of the steps between successive samples, except across gaps
+    /// longer than [`STATS_MAX_STEP_S`].
+    pub path_length_m: f64,
+    /// Mean and largest of the samples' speeds, m/s.
+    pub mean_speed_mps: f64,
+    pub max_speed_mps: f64,
+}
+
+/// Steps between samples further apart than this are gaps and add nothing to a path's length.
+pub const STATS_MAX_STEP_S: f64 = 0.5;
+
+/// The [`PathStats`] of a time-ordered path (`bridged` meaning predicted) with the speed of each
+/// point, over a session of `duration_s`.
+pub fn statistics(points: &[PathPoint], speeds_mps: &[f64], duration_s: f64) -> PathStats {
+    if points.is_empty() {
+        return PathStats::default();
+    }
+    let max_step_ns = (STATS_MAX_STEP_S * 1e9) as i64;
+    let path_length_m = points
+        .windows(2)
+        .filter(|w| w[1].t_ns - w[0].t_ns <= max_step_ns)
+        .map(|w| (w[1].position_m - w[0].position_m).norm())
+        .sum();
+    let tracked = points.iter().filter(|p| !p.bridged).count();
+    let period_s = secs(typical_period_ns(points));
+    let tracked_fraction = if duration_s > 0.0 && period_s > 0.0 {
+        (tracked as f64 * period_s / duration_s).clamp(0.0, 1.0)
+    } else if tracked > 0 {
+        1.0
+    } else {
+        0.0
+    };
+    let speeds: Vec<f64> = speeds_mps.iter().copied().filter(|v| v.is_finite()).collect();
+    let mean_speed_mps = if speeds.is_empty() {
+        0.0
+    } else {
+        speeds.iter().sum::<f64>() / speeds.len() as f64
+    };
+    PathStats {
+        samples: points.len(),
+        tracked_fraction,
+        path_length_m,
+        mean_speed_mps,
+        max_speed_mps: speeds.iter().copied().fold(0.0, f64::max),
+    }
+}
+
 /// Accelerations by the three-point central second difference for uneven steps, m/s²
 /// (the neighbour's value at the ends of each piece).
 pub fn accelerations(points: &[PathPoint]) -> Vec<Vector3<f64>> {
@@ -898,5 +953,32 @@ mod tests {
             &process(&input, 0, &options),
             &[(0, 0.0), (200, 0.2), (400, 0.4), (600, 0.6)],
         );
+    }
+
+    #[test]
+    fn statistics_of_a_path_with_a_gap_and_predictions() {
+        // 0.5 m/s along x at 30 Hz for 2 s, a 1 s gap, then 1 s more; 10 predicted samples.
+        let mut points = Vec::new();
+        for k in 0..90 {
+            if (60..90).contains(&k) {
+                continue;
+            }
+            let t_s = k as f64 / 30.0;
+            let mut p = PathPoint::new((t_s * 1e9).round() as i64, Point3::new(0.5 * t_s, 0.0, 1.0));
+            p.bridged = (20..30).contains(&k);
+            points.push(p);
+        }
+        for k in 90..120 {
+            let t_s = k as f64 / 30.0;
+            points.push(PathPoint::new((t_s * 1e9).round() as i64, Point3::new(0.5 * t_s, 0.0, 1.0)));
+        }
+        let speeds = vec![0.5; points.len()];
+        let s = statistics(&points, &speeds, 4.0);
+        assert_eq!(s.samples, 90);
+        // 59 steps then 29 steps of 1/60 m; the 1 s gap adds nothing.
+        assert!((s.path_length_m - 88.0 / 60.0).abs() < 1e-9, "{s:?}");
+        assert!((s.tracked_fraction - 80.0 / 30.0 / 4.0).abs() < 1e-3, "{s:?}");
+        assert!((s.mean_speed_mps - 0.5).abs() < 1e-12 && (s.max_speed_mps - 0.5).abs() < 1e-12);
+        assert_eq!(statistics(&[], &[], 1.0), PathStats::default());
     }
 }
