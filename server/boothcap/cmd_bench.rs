@@ -1,6 +1,7 @@
 //! `boothcap bench tracker`: medians of the tracker's hot paths on fixed synthetic inputs, single
 //! thread (see `boothcap_vision::bench`); `--dump DIR` writes those inputs for the peer scripts in
-//! `bench/`.
+//! `bench/`. `boothcap bench ingest` and `bench export`: storage throughput through the real
+//! writer and a one-hour CSV export (see `boothcap_aggregator::bench`), in a scratch database.
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,46 @@ pub enum What {
     /// Full-frame detection and windowed tracking on 1920×1080 BGRA, and the cloud step on a
     /// 512×424 depth map (deproject, crop, 2 cm voxels).
     Tracker(TrackerArgs),
+    /// Sustained writes into SQLite through the batching writer: fused samples alone, then a
+    /// recording's mix of frames, observations, acks and fused samples.
+    Ingest(IngestArgs),
+    /// A one-hour session (108,000 fused samples at 30 Hz) exported as CSV.
+    Export(ExportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct IngestArgs {
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Fused samples of the first part.
+    #[arg(long, env = "BOOTHCAP_BENCH_SAMPLES", default_value_t = 108_000)]
+    pub samples: usize,
+    /// Simulated seconds of the recording mix.
+    #[arg(long, env = "BOOTHCAP_BENCH_SECONDS", default_value_t = 600.0)]
+    pub seconds: f64,
+    /// Cameras of the recording mix (two markers each).
+    #[arg(long, env = "BOOTHCAP_BENCH_CAMERAS", default_value_t = 3)]
+    pub cameras: usize,
+    /// Scratch folder for the database (emptied first; a temporary folder when missing).
+    #[arg(long, env = "BOOTHCAP_BENCH_DIR")]
+    pub dir: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Fused samples of the session (108,000 is one hour at 30 Hz).
+    #[arg(long, env = "BOOTHCAP_BENCH_SAMPLES", default_value_t = 108_000)]
+    pub samples: usize,
+    /// Timed exports (the median is reported).
+    #[arg(long, env = "BOOTHCAP_BENCH_REPS", default_value_t = 5)]
+    pub reps: usize,
+    /// Scratch folder for the database (emptied first; a temporary folder when missing).
+    #[arg(long, env = "BOOTHCAP_BENCH_DIR")]
+    pub dir: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -36,7 +77,82 @@ pub struct TrackerArgs {
 pub async fn run(args: Args) -> anyhow::Result<()> {
     match args.what {
         What::Tracker(a) => tracker(a),
+        What::Ingest(a) => ingest(a).await,
+        What::Export(a) => export(a).await,
     }
+}
+
+/// A fresh scratch folder: `dir` emptied, or a new one under the system's temporary folder.
+fn scratch(dir: Option<&Path>, what: &str) -> anyhow::Result<PathBuf> {
+    let dir = dir.map(Path::to_path_buf).unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("boothcap-bench-{what}-{}", std::process::id()))
+    });
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot empty {}", dir.display()))?;
+    }
+    Ok(dir)
+}
+
+async fn ingest(args: IngestArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.cameras > 0, "--cameras must be at least 1");
+    anyhow::ensure!(
+        args.seconds.is_finite() && args.seconds > 0.0,
+        "--seconds must be a positive number"
+    );
+    let dir = scratch(args.dir.as_deref(), "ingest")?;
+    if !args.json {
+        eprintln!(
+            "writing {} fused samples, then {} s of {} cameras into {}…",
+            args.samples,
+            args.seconds,
+            args.cameras,
+            dir.display()
+        );
+    }
+    let report =
+        boothcap_aggregator::bench::ingest(&dir, args.samples, args.seconds, args.cameras).await;
+    let _ = std::fs::remove_dir_all(&dir);
+    let r = report?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "fused samples alone    {:>9} in {:6.3} s  {:>10.0} samples/s",
+            r.fused_samples, r.fused_s, r.fused_samples_per_s
+        );
+        println!(
+            "recording mix          {:>9} observations + {} fused samples from {} frames in {:.3} s",
+            r.observations, r.mixed_fused_samples, r.frames, r.mixed_s
+        );
+        println!(
+            "                       {:>10.0} samples/s, {:.0} frames/s, {:.0}× real time",
+            r.mixed_samples_per_s, r.frames_per_s, r.realtime_factor
+        );
+    }
+    Ok(())
+}
+
+async fn export(args: ExportArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.samples > 0, "--samples must be at least 1");
+    let dir = scratch(args.dir.as_deref(), "export")?;
+    if !args.json {
+        eprintln!(
+            "storing a session of {} fused samples, then exporting it as CSV {} times…",
+            args.samples, args.reps
+        );
+    }
+    let report = boothcap_aggregator::bench::export(&dir, args.samples, args.reps).await;
+    let _ = std::fs::remove_dir_all(&dir);
+    let r = report?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "CSV export of {} samples ({} bytes): {:.1} ms (load {:.1} ms, render {:.1} ms), median of {}",
+            r.samples, r.csv_bytes, r.total_ms, r.load_ms, r.render_ms, r.runs
+        );
+    }
+    Ok(())
 }
 
 fn tracker(args: TrackerArgs) -> anyhow::Result<()> {

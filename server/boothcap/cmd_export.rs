@@ -15,7 +15,7 @@ pub struct Args {
     /// Session id (as listed by GET /api/sessions).
     #[arg(long, env = "BOOTHCAP_SESSION")]
     pub session: i64,
-    /// csv, json, kinectlog, trc, tum, rapid (ply and pcd need cloud keyframes: not yet).
+    /// csv, json, kinectlog, trc, tum, rapid, ply, pcd.
     #[arg(long, env = "BOOTHCAP_FORMAT")]
     pub format: String,
     /// Output file; standard output when missing.
@@ -57,6 +57,9 @@ pub struct Args {
     /// RAPID: fixed tool orientation w,x,y,z.
     #[arg(long, env = "BOOTHCAP_ORIENTATION", allow_hyphen_values = true)]
     pub orientation: Option<String>,
+    /// PLY and PCD: rgb (the cameras' colours) or camera (one colour per camera).
+    #[arg(long, env = "BOOTHCAP_COLOUR")]
+    pub colour: Option<String>,
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {
@@ -77,6 +80,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         ("wobj", args.wobj.as_ref()),
         ("signal", args.signal.as_ref()),
         ("orientation", args.orientation.as_ref()),
+        ("colour", args.colour.as_ref()),
     ];
     let options = ExportOptions::parse(
         named

@@ -33,13 +33,13 @@ enum Command {
     Node(cmd_node::Args),
     /// Run a simulated scenario through tracking and fusion and compare with ground truth.
     Eval(cmd_eval::Args),
-    /// Export a recorded session (csv, json, kinectlog, trc, tum, rapid) from the data dir.
+    /// Export a recorded session (csv, json, kinectlog, trc, tum, rapid, ply, pcd) from the data dir.
     Export(cmd_export::Args),
     /// Compare two trajectories (TUM, CSV, kinectlog, TRC): association, alignment, errors.
     Compare(cmd_compare::Args),
     /// Find markers in one colour (and depth) snapshot, for tuning marker specs.
     Track(cmd_track::Args),
-    /// Time the tracker's hot paths on fixed synthetic inputs.
+    /// Benchmarks: the tracker's hot paths, storage ingest, session export.
     Bench(cmd_bench::Args),
 }
 

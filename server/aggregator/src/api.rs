@@ -14,7 +14,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::pipeline::FusionInput;
 use crate::storage::{NewSession, Session, StorageError, WriteOp};
-use crate::{AppState, Recording, auth, export, ingest, live, now_ns, web};
+use crate::{AppState, Recording, auth, events, export, ingest, live, now_ns, web};
 
 /// Largest REST request body, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -110,6 +110,10 @@ pub fn router(state: AppState) -> Router {
         )
         .route("/api/sessions/{id}/stop", post(stop_session))
         .route("/api/sessions/{id}/refuse", post(refuse_session))
+        .route(
+            "/api/sessions/{id}/events",
+            get(events::list).post(events::post),
+        )
         .route("/api/sessions/{id}/path.csv", get(path_csv))
         .route("/api/sessions/{id}/export", get(export::export))
         .route("/api/sessions/{id}/compare", get(export::compare_sessions))
@@ -264,11 +268,10 @@ pub async fn stop_recording(
     }
     state.storage.stop_session(rec.session_id, stop_ns).await?;
     state.recording.send_replace(None);
-    // The stored path is the smoothed one: every sample uses the observations after it too.
-    match crate::pipeline::refuse(state, rec.session_id).await {
+    match finalise(state, rec.session_id).await {
         Ok(n) => tracing::info!("session {}: {n} smoothed samples", rec.session_id),
         Err(e) => tracing::error!(
-            "session {}: smoothing failed, keeping live samples: {e}",
+            "session {}: smoothing, events or statistics failed (live samples kept): {e}",
             rec.session_id
         ),
     }
@@ -291,6 +294,23 @@ async fn stop_session(
     }
 }
 
+/// Makes a stopped session's derived data final: the smoothed path (every sample uses the
+/// observations after it too), spray events from the trigger marker, and the statistics of the
+/// new path. Returns the number of smoothed samples (0 when the live ones were kept).
+pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> {
+    let samples = crate::pipeline::refuse(state, id).await?;
+    events::derive_trigger_events(&state.storage, id).await?;
+    if let Some(session) = state.storage.session(id).await? {
+        // Computed again and overwritten, so no read racing the re-fuse leaves stale figures.
+        let stats = state
+            .storage
+            .compute_stats(id, session.duration_s)
+            .await?;
+        state.storage.store_stats(id, &stats, true).await?;
+    }
+    Ok(samples)
+}
+
 /// `POST /api/sessions/{id}/refuse`: fuses a stopped session again from its raw observations
 /// (with the smoother and the poses it was recorded with).
 async fn refuse_session(
@@ -303,7 +323,7 @@ async fn refuse_session(
             "session {id} is recording; stop it first"
         )));
     }
-    let samples = crate::pipeline::refuse(&state, id).await?;
+    let samples = finalise(&state, id).await?;
     Ok(Json(serde_json::json!({"id": id, "samples": samples})))
 }
 

@@ -5,7 +5,9 @@
 //! Processing options shared by every format: `smooth=none|ma:N|sg:N:P`, `simplify_m=`,
 //! `resample_hz=`, `max_gap_s=`, `from_s=`, `to_s=` (seconds from the session start),
 //! `outliers=none|jump:V[:M]|hampel:H:K`, `target=` (one marker or rigid body). RAPID adds
-//! `tool=`, `wobj=`, `signal=`, `module=`, `orientation=w,x,y,z`, `inline=true|false`.
+//! `tool=`, `wobj=`, `signal=`, `module=`, `orientation=w,x,y,z`, `inline=true|false`. The cloud
+//! formats (`ply`, `pcd`: the session's cloud keyframes in the booth frame) take `colour=rgb|camera`
+//! and the trim options `from_s=`, `to_s=`.
 
 use std::collections::BTreeMap;
 
@@ -13,17 +15,29 @@ use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use boothcap_formats::cloud::{ColouredPoint, camera_colour};
 use boothcap_formats::rapid::{RapidOptions, RapidTarget};
-use boothcap_formats::{Format, PathSample};
+use boothcap_formats::{Format, PathSample, SessionEvent};
 use boothcap_geometry::compare::{Align, Assoc, CompareOptions, Stats, TimedPosition, compare};
-use boothcap_geometry::math::{Point3, UnitQuaternion};
+use boothcap_geometry::math::{Point3, UnitQuaternion, from_row_major};
 use boothcap_geometry::path::{self, Outliers, PathPoint, ProcessOptions, Smooth};
 use nalgebra::Quaternion;
 use serde::Serialize;
 
 use crate::AppState;
 use crate::api::{ApiError, ApiPath};
-use crate::storage::{Session, Storage};
+use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, Session, Storage};
+
+/// How the points of a cloud export are coloured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum CloudColour {
+    /// The colour each camera measured.
+    #[default]
+    Rgb,
+    /// One colour per camera (`boothcap_formats::cloud::camera_colour`, cameras by name), to see
+    /// how well the calibrated views overlap.
+    Camera,
+}
 
 /// Everything an export can be asked for.
 #[derive(Clone, Debug, PartialEq)]
@@ -33,6 +47,8 @@ pub struct ExportOptions {
     /// Only this target; the single-path formats (kinectlog, tum, rapid) take the first otherwise.
     pub target: Option<String>,
     pub rapid: RapidOptions,
+    /// Cloud formats only.
+    pub colour: CloudColour,
 }
 
 /// Why an export could not be made.
@@ -40,8 +56,6 @@ pub struct ExportOptions {
 pub enum ExportError {
     #[error("{0}")]
     BadOption(String),
-    #[error("{0}")]
-    NotImplemented(String),
     #[error("{0}")]
     NoData(String),
     #[error("writing the export: {0}")]
@@ -52,7 +66,6 @@ impl From<ExportError> for ApiError {
     fn from(e: ExportError) -> Self {
         let status = match e {
             ExportError::BadOption(_) => StatusCode::BAD_REQUEST,
-            ExportError::NotImplemented(_) => StatusCode::NOT_IMPLEMENTED,
             ExportError::NoData(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ExportError::Write(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
@@ -89,6 +102,7 @@ impl ExportOptions {
         let mut target = None;
         let mut rapid = RapidOptions::default();
         let mut simplify_given = false;
+        let mut colour = None;
         for (name, value) in pairs {
             match name {
                 "format" => {
@@ -125,6 +139,17 @@ impl ExportOptions {
                 "from_s" => process.from_s = Some(number(name, value, f64::MIN)?),
                 "to_s" => process.to_s = Some(number(name, value, f64::MIN)?),
                 "target" => target = Some(value.to_owned()),
+                "colour" => {
+                    colour = Some(match value {
+                        "rgb" => CloudColour::Rgb,
+                        "camera" => CloudColour::Camera,
+                        _ => {
+                            return Err(ExportError::BadOption(format!(
+                                "option `colour`: {value:?} is not rgb or camera"
+                            )));
+                        }
+                    })
+                }
                 "tool" => rapid.tool = value.to_owned(),
                 "wobj" => rapid.wobj = value.to_owned(),
                 "signal" => rapid.signal = value.to_owned(),
@@ -163,7 +188,7 @@ impl ExportOptions {
                     return Err(ExportError::BadOption(format!(
                         "unknown option `{other}`; options are format, smooth, simplify_m, \
                          resample_hz, max_gap_s, from_s, to_s, outliers, target, tool, wobj, \
-                         signal, module, orientation, inline"
+                         signal, module, orientation, inline, colour"
                     )));
                 }
             }
@@ -181,6 +206,12 @@ impl ExportOptions {
                 Format::names()
             ))
         })?;
+        let is_cloud = matches!(format, Format::Ply | Format::Pcd);
+        if colour.is_some() && !is_cloud {
+            return Err(ExportError::BadOption(
+                "option `colour` applies to ply and pcd only".into(),
+            ));
+        }
         if format == Format::Rapid && !simplify_given {
             // A robot needs the few targets that describe the path, not 30 per second.
             process.simplify_m = Some(0.002);
@@ -191,6 +222,7 @@ impl ExportOptions {
             process,
             target,
             rapid,
+            colour: colour.unwrap_or_default(),
         })
     }
 }
@@ -265,13 +297,13 @@ fn one_target(
 }
 
 /// Strokes for the robot program: spray events when the session has them, pauses otherwise.
-fn strokes(path: &[PathSample], events: &[(i64, String)]) -> Vec<std::ops::Range<usize>> {
+fn strokes(path: &[PathSample], events: &[SessionEvent]) -> Vec<std::ops::Range<usize>> {
     let points: Vec<PathPoint> = path.iter().map(to_point).collect();
     let triggers: Vec<(i64, bool)> = events
         .iter()
-        .filter_map(|(t, kind)| match kind.as_str() {
-            "spray_on" => Some((*t, true)),
-            "spray_off" => Some((*t, false)),
+        .filter_map(|e| match e.kind.as_str() {
+            "spray_on" => Some((e.t_ns, true)),
+            "spray_off" => Some((e.t_ns, false)),
             _ => None,
         })
         .collect();
@@ -287,15 +319,103 @@ fn strokes(path: &[PathSample], events: &[(i64, String)]) -> Vec<std::ops::Range
     }
 }
 
-/// Renders a session's export. `samples` are the stored fused samples, `events` its events.
+/// What a session's export is made from.
+#[derive(Clone, Debug, Default)]
+pub struct SessionData {
+    /// The stored fused samples, in time order.
+    pub samples: Vec<PathSample>,
+    /// Its events, in time order.
+    pub events: Vec<SessionEvent>,
+    /// Its cloud keyframes (loaded only for the cloud formats).
+    pub keyframes: Vec<Keyframe>,
+}
+
+/// The points of a session's cloud keyframes in the booth frame, coloured as asked, within the
+/// trim options; also the header comments that say what they are.
+pub fn cloud_points(
+    session: &Session,
+    keyframes: &[Keyframe],
+    options: &ExportOptions,
+) -> Result<(Vec<ColouredPoint>, Vec<String>), ExportError> {
+    let t0 = session.started_at_ns;
+    let in_range = |t_ns: i64| {
+        let t_s = (t_ns - t0) as f64 * 1e-9;
+        options.process.from_s.is_none_or(|f| t_s >= f)
+            && options.process.to_s.is_none_or(|t| t_s <= t)
+    };
+    let mut cameras: Vec<&str> = keyframes.iter().map(|k| k.node.as_str()).collect();
+    cameras.sort_unstable();
+    cameras.dedup();
+    let mut points = Vec::new();
+    let (mut used, mut unposed) = (0usize, 0usize);
+    for k in keyframes.iter().filter(|k| in_range(k.t_ns)) {
+        let Some(pose) = k.booth_from_camera.as_ref().and_then(from_row_major) else {
+            unposed += 1;
+            continue;
+        };
+        used += 1;
+        let camera = cameras.iter().position(|c| *c == k.node).unwrap_or(0);
+        let count = k.count.min(k.points.len() / KEYFRAME_POINT_BYTES);
+        for p in k.points.chunks_exact(KEYFRAME_POINT_BYTES).take(count) {
+            let q = |i: usize| f64::from(i16::from_le_bytes([p[i], p[i + 1]])) * k.quantum_m;
+            let booth = pose * Point3::new(q(0), q(2), q(4));
+            points.push(ColouredPoint {
+                position_m: [booth.x as f32, booth.y as f32, booth.z as f32],
+                rgb: match options.colour {
+                    CloudColour::Rgb => [p[6], p[7], p[8]],
+                    CloudColour::Camera => camera_colour(camera),
+                },
+            });
+        }
+    }
+    if used == 0 {
+        return Err(ExportError::NoData(if unposed > 0 {
+            format!(
+                "session {}: its {unposed} cloud keyframes are from cameras without a pose",
+                session.id
+            )
+        } else {
+            format!(
+                "session {} has no cloud keyframes in the asked time range (one per second per \
+                 camera is stored while recording)",
+                session.id
+            )
+        }));
+    }
+    let mut comments = vec![
+        format!(
+            "boothcap session {} {:?}, started {}",
+            session.id, session.name, session.started_at
+        ),
+        format!("booth frame, metres; {used} keyframes, {} points", points.len()),
+    ];
+    if options.colour == CloudColour::Camera {
+        for (i, c) in cameras.iter().enumerate() {
+            let [r, g, b] = camera_colour(i);
+            comments.push(format!("camera {c}: colour {r} {g} {b}"));
+        }
+    }
+    if unposed > 0 {
+        comments.push(format!("{unposed} keyframes of cameras without a pose left out"));
+    }
+    Ok((points, comments))
+}
+
+/// Renders a session's export from its data.
 pub fn render(
     session: &Session,
-    samples: Vec<PathSample>,
-    events: &[(i64, String)],
+    data: SessionData,
     options: &ExportOptions,
 ) -> Result<Vec<u8>, ExportError> {
+    let SessionData {
+        samples,
+        events,
+        keyframes,
+    } = data;
+    let events = &events[..];
     let t0 = session.started_at_ns;
     if let Some(t) = &options.target
+        && !matches!(options.format, Format::Ply | Format::Pcd)
         && !samples.iter().any(|s| &s.target == t)
     {
         return Err(ExportError::BadOption(format!(
@@ -307,10 +427,14 @@ pub fn render(
     let mut out = Vec::with_capacity(64 + samples.len() * 96);
     match options.format {
         Format::Ply | Format::Pcd => {
-            return Err(ExportError::NotImplemented(format!(
-                "format `{}` exports a session's cloud keyframes, which are not stored yet",
-                options.format
-            )));
+            let (points, comments) = cloud_points(session, &keyframes, options)?;
+            out = Vec::with_capacity(512 + points.len() * 16);
+            if options.format == Format::Ply {
+                boothcap_formats::cloud::write_ply(&mut out, &points, &comments)
+            } else {
+                boothcap_formats::cloud::write_pcd(&mut out, &points, &comments)
+            }
+            .map_err(write_err)?;
         }
         Format::Csv | Format::Json | Format::Trc => {
             let samples = match &options.target {
@@ -322,8 +446,10 @@ pub fn render(
                 Format::Csv => boothcap_formats::csv::write_path_csv(&mut out, t0, &processed)
                     .map_err(write_err)?,
                 Format::Json => {
-                    out = boothcap_formats::json::session_json(session, "booth", t0, &processed)
-                        .map_err(|e| ExportError::Write(e.to_string()))?
+                    out = boothcap_formats::json::session_json(
+                        session, "booth", t0, &processed, events,
+                    )
+                    .map_err(|e| ExportError::Write(e.to_string()))?
                 }
                 _ => {
                     let points: Vec<PathPoint> = processed.iter().map(to_point).collect();
@@ -415,9 +541,26 @@ pub async fn export_session(
     let Some(session) = storage.session(id).await? else {
         return Ok(None);
     };
-    let samples = storage.path(id).await?;
-    let events = storage.events(id).await?;
-    Ok(Some(render(&session, samples, &events, options)?))
+    let cloud = matches!(options.format, Format::Ply | Format::Pcd);
+    let data = SessionData {
+        samples: if cloud {
+            Vec::new()
+        } else {
+            storage.path(id).await?
+        },
+        events: storage
+            .events(id, session.started_at_ns)
+            .await?
+            .iter()
+            .map(|e| e.event())
+            .collect(),
+        keyframes: if cloud {
+            storage.keyframes(id).await?
+        } else {
+            Vec::new()
+        },
+    };
+    Ok(Some(render(&session, data, options)?))
 }
 
 fn query_pairs(
@@ -579,9 +722,14 @@ mod tests {
                 "option `to_s`",
             ),
             (
-                &[("format", "csv"), ("colour", "red")],
-                "unknown option `colour`",
+                &[("format", "csv"), ("palette", "red")],
+                "unknown option `palette`",
             ),
+            (
+                &[("format", "csv"), ("colour", "camera")],
+                "option `colour` applies to ply and pcd only",
+            ),
+            (&[("format", "ply"), ("colour", "red")], "option `colour`"),
             (
                 &[("format", "rapid"), ("orientation", "1,0,0")],
                 "option `orientation`",

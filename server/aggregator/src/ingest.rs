@@ -3,6 +3,7 @@
 //! The node says hello; the aggregator welcomes it with the node's durable sequence number, pings
 //! it for clock sync, maps every batch to aggregator time and the booth frame, hands it to fusion
 //! and (while recording) to storage, and acknowledges each batch once storage has committed it.
+//! While recording, about one cloud a second is also kept as the camera's keyframe.
 //! Anything malformed closes the connection with a reason; nothing a node sends can panic this.
 
 use std::sync::Arc;
@@ -20,7 +21,7 @@ use tokio::sync::watch;
 
 use crate::clock::ClockSync;
 use crate::pipeline::{FusionInput, to_booth};
-use crate::storage::WriteOp;
+use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, WriteOp};
 use crate::{AppState, now_ns};
 
 /// Close codes (RFC 6455 §7.4.1).
@@ -32,6 +33,8 @@ const CLOSE_POLICY: u16 = 1008;
 /// Data messages held back until the first clock-sync exchange completes.
 const MAX_UNSYNCED: usize = 4096;
 const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+/// At most one cloud keyframe per camera in this time (clouds arrive at about 1 Hz).
+const KEYFRAME_PERIOD_NS: i64 = 900_000_000;
 
 pub async fn handler(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
     ws.max_message_size(MAX_MESSAGE_BYTES)
@@ -210,6 +213,8 @@ struct Connection {
     acks: Arc<watch::Sender<u64>>,
     unsynced: Vec<Data>,
     rate: RateLimit,
+    /// Aggregator time of the last cloud kept as a keyframe.
+    last_keyframe_ns: Option<i64>,
 }
 
 impl Connection {
@@ -234,6 +239,7 @@ impl Connection {
             acks: Arc::new(watch::channel(durable_seq.unwrap_or(0)).0),
             unsynced: Vec::new(),
             rate,
+            last_keyframe_ns: None,
         }
     }
 
@@ -400,7 +406,13 @@ impl Connection {
                 self.ack(seq).await;
             }
             Data::Cloud(cloud) => {
-                let Some(pose) = state.booth_from_camera(&self.node) else {
+                let pose = state.booth_from_camera(&self.node);
+                let t_ns = self
+                    .clock
+                    .to_aggregator_ns(cloud.t_capture_ns)
+                    .unwrap_or(now);
+                self.keyframe(&cloud, t_ns, pose.as_ref());
+                let Some(pose) = pose else {
                     return;
                 };
                 let points: Vec<([f32; 3], [u8; 3])> = cloud
@@ -412,7 +424,7 @@ impl Connection {
                         ([b.x as f32, b.y as f32, b.z as f32], p.rgb)
                     })
                     .collect();
-                state.live.media(live_cloud(&self.node, &points));
+                self.state.live.media(live_cloud(&self.node, &points));
             }
             Data::Preview(preview) => {
                 state.live.media(live_preview(&self.node, &preview.jpeg));
@@ -421,6 +433,50 @@ impl Connection {
                     n.last_preview = Some(jpeg);
                 });
             }
+        }
+    }
+
+    /// Keeps a cloud as this camera's keyframe of the recording, at most one per
+    /// [`KEYFRAME_PERIOD_NS`]. Best effort: when the writer's queue is full the cloud is dropped,
+    /// so clouds never hold up marker data.
+    fn keyframe(
+        &mut self,
+        cloud: &boothcap_protocol::CloudMsg,
+        t_ns: i64,
+        pose: Option<&boothcap_geometry::math::Isometry3<f64>>,
+    ) {
+        let recording = *self.state.recording.borrow();
+        let Some(rec) = recording.filter(|r| r.covers(t_ns)) else {
+            return;
+        };
+        if self
+            .last_keyframe_ns
+            .is_some_and(|last| t_ns - last < KEYFRAME_PERIOD_NS)
+        {
+            return;
+        }
+        let mut points = Vec::with_capacity(cloud.points.len() * KEYFRAME_POINT_BYTES);
+        for p in &cloud.points {
+            for v in p.xyz {
+                points.extend_from_slice(&v.to_le_bytes());
+            }
+            points.extend_from_slice(&p.rgb);
+        }
+        let op = WriteOp::Cloud {
+            session_id: rec.session_id,
+            keyframe: Keyframe {
+                node: self.node.to_string(),
+                t_ns,
+                quantum_m: f64::from(cloud.quantum_m),
+                count: cloud.points.len(),
+                points,
+                booth_from_camera: pose.map(boothcap_geometry::math::to_row_major),
+            },
+            t_capture_ns: cloud.t_capture_ns,
+        };
+        match self.state.writer.try_send(op) {
+            Ok(()) => self.last_keyframe_ns = Some(t_ns),
+            Err(_) => tracing::debug!("node {}: writer busy, cloud keyframe dropped", self.node),
         }
     }
 

@@ -5,7 +5,9 @@
 
 pub mod api;
 pub mod auth;
+pub mod bench;
 pub mod clock;
+pub mod events;
 pub mod export;
 pub mod ingest;
 pub mod live;

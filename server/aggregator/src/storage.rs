@@ -1,7 +1,7 @@
 //! SQLite storage: the only module that writes SQL.
 //!
 //! One batching writer task owns all writes of live data (frames, observations, fused samples,
-//! acknowledgements), so a recording's rows go to disk in few transactions and the node's
+//! cloud keyframes, acknowledgements), so a recording's rows go to disk in few transactions and the node's
 //! acknowledgements follow their rows' commit. Reads and rare writes (sessions) use the pool.
 
 use std::path::Path;
@@ -9,10 +9,12 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use boothcap_formats::PathSample;
+use boothcap_formats::{PathSample, SessionEvent};
 use boothcap_geometry::fusion::FusedSample;
+use boothcap_geometry::path::{PathPoint, PathStats};
+use boothcap_geometry::trigger::TriggerFrame;
 use boothcap_protocol::MarkerSample;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{Row, SqlitePool};
 use thiserror::Error;
@@ -52,7 +54,60 @@ pub struct Session {
     pub samples: i64,
     pub duration_s: f64,
     pub calibration_id: Option<i64>,
+    /// Statistics of the session's main target (see [`SessionStats`]).
+    #[serde(flatten)]
+    pub stats: SessionStats,
 }
+
+/// Statistics of a session's path, of its main target: the one seen in the most samples (the
+/// trigger marker only when there is no other).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionStats {
+    /// The main target, `null` while the session has no samples.
+    pub target: Option<String>,
+    pub tracked_fraction: f64,
+    pub path_length_m: f64,
+    pub mean_speed_mps: f64,
+    pub max_speed_mps: f64,
+}
+
+/// A stored event as the REST API shows it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EventRow {
+    pub id: i64,
+    pub t_ns: i64,
+    /// Seconds from the session start.
+    pub t_s: f64,
+    pub kind: String,
+    /// `trigger` (derived from the trigger marker) or `api` (posted).
+    pub source: String,
+}
+
+impl EventRow {
+    pub fn event(&self) -> SessionEvent {
+        SessionEvent {
+            t_ns: self.t_ns,
+            kind: self.kind.clone(),
+            source: self.source.clone(),
+        }
+    }
+}
+
+/// A stored cloud keyframe: points in the camera frame (the wire's quantised layout) and the
+/// pose the camera had.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Keyframe {
+    pub node: String,
+    pub t_ns: i64,
+    pub quantum_m: f64,
+    pub count: usize,
+    /// `count` times i16 x, y, z (quanta, little-endian) and u8 r, g, b.
+    pub points: Vec<u8>,
+    pub booth_from_camera: Option<[[f64; 4]; 4]>,
+}
+
+/// Bytes of one point in a keyframe blob.
+pub const KEYFRAME_POINT_BYTES: usize = 9;
 
 /// What a new session says of itself.
 #[derive(Clone, Debug, Default)]
@@ -86,6 +141,12 @@ pub enum WriteOp {
         t_ns: i64,
         markers: Vec<MarkerSample>,
     },
+    /// A cloud keyframe of a recording (best effort: sent with `try_send`, never waited for).
+    Cloud {
+        session_id: i64,
+        keyframe: Keyframe,
+        t_capture_ns: i64,
+    },
     /// Fused samples of a recording.
     Samples {
         session_id: i64,
@@ -114,14 +175,19 @@ pub struct Storage {
 }
 
 const SESSION_COLUMNS: &str = "s.id, s.name, s.operator, s.part, s.notes, s.status, \
-     s.started_at_ns, s.stopped_at_ns, s.calibration_id, \
+     s.started_at_ns, s.stopped_at_ns, s.calibration_id, s.stats, \
      (SELECT COUNT(*) FROM samples x WHERE x.session_id = s.id) AS samples";
 
-fn session_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<Session, sqlx::Error> {
+/// A session row and its cached statistics (`None` when they are still to be computed).
+fn session_from_row(
+    row: &sqlx::sqlite::SqliteRow,
+) -> Result<(Session, Option<SessionStats>), sqlx::Error> {
     let started_at_ns: i64 = row.try_get("started_at_ns")?;
     let stopped_at_ns: Option<i64> = row.try_get("stopped_at_ns")?;
     let end = stopped_at_ns.unwrap_or_else(crate::now_ns);
-    Ok(Session {
+    let stats: Option<String> = row.try_get("stats")?;
+    let cached: Option<SessionStats> = stats.and_then(|j| serde_json::from_str(&j).ok());
+    let session = Session {
         id: row.try_get("id")?,
         name: row.try_get("name")?,
         operator: row.try_get("operator")?,
@@ -135,7 +201,9 @@ fn session_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<Session, sqlx::Erro
         samples: row.try_get("samples")?,
         duration_s: (end - started_at_ns).max(0) as f64 * 1e-9,
         calibration_id: row.try_get("calibration_id")?,
-    })
+        stats: cached.clone().unwrap_or_default(),
+    };
+    Ok((session, cached))
 }
 
 impl Storage {
@@ -221,7 +289,10 @@ impl Storage {
         .bind(id)
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.as_ref().map(session_from_row).transpose()?)
+        match row.as_ref().map(session_from_row).transpose()? {
+            Some(found) => Ok(Some(self.with_stats(found).await?)),
+            None => Ok(None),
+        }
     }
 
     pub async fn recording_session(&self) -> Result<Option<Session>, StorageError> {
@@ -230,7 +301,10 @@ impl Storage {
         ))
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.as_ref().map(session_from_row).transpose()?)
+        match row.as_ref().map(session_from_row).transpose()? {
+            Some(found) => Ok(Some(self.with_stats(found).await?)),
+            None => Ok(None),
+        }
     }
 
     /// All sessions, newest first.
@@ -240,10 +314,113 @@ impl Storage {
         ))
         .fetch_all(&self.pool)
         .await?;
-        Ok(rows
+        let mut out = Vec::with_capacity(rows.len());
+        for row in &rows {
+            out.push(self.with_stats(session_from_row(row)?).await?);
+        }
+        Ok(out)
+    }
+
+    /// Fills in a session's statistics: the cached ones, or computed from its samples (and
+    /// cached once the session no longer records, since its samples are then final).
+    async fn with_stats(
+        &self,
+        (mut session, cached): (Session, Option<SessionStats>),
+    ) -> Result<Session, StorageError> {
+        if let Some(stats) = cached {
+            session.stats = stats;
+            return Ok(session);
+        }
+        session.stats = self.compute_stats(session.id, session.duration_s).await?;
+        if session.status != "recording" {
+            self.store_stats(session.id, &session.stats, false).await?;
+        }
+        Ok(session)
+    }
+
+    /// The statistics of a session's stored samples over `duration_s`.
+    pub async fn compute_stats(
+        &self,
+        session_id: i64,
+        duration_s: f64,
+    ) -> Result<SessionStats, StorageError> {
+        let rows = sqlx::query(
+            "SELECT target, t_ns, x_m, y_m, z_m, speed_mps, predicted FROM samples \
+             WHERE session_id = ? ORDER BY target, t_ns",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        // Per target: points (bridged = predicted) and speeds.
+        let mut targets: Vec<(String, Vec<PathPoint>, Vec<f64>)> = Vec::new();
+        for r in &rows {
+            let target: String = r.try_get("target")?;
+            if targets.last().is_none_or(|t| t.0 != target) {
+                targets.push((target, Vec::new(), Vec::new()));
+            }
+            let Some((_, points, speeds)) = targets.last_mut() else {
+                continue;
+            };
+            let mut p = PathPoint::new(
+                r.try_get("t_ns")?,
+                boothcap_geometry::math::Point3::new(
+                    r.try_get("x_m")?,
+                    r.try_get("y_m")?,
+                    r.try_get("z_m")?,
+                ),
+            );
+            p.bridged = r.try_get::<i64, _>("predicted")? != 0;
+            points.push(p);
+            speeds.push(r.try_get("speed_mps")?);
+        }
+        let seen = |t: &(String, Vec<PathPoint>, Vec<f64>)| {
+            (
+                t.0 != crate::events::TRIGGER_MARKER,
+                t.1.iter().filter(|p| !p.bridged).count(),
+            )
+        };
+        // Most samples seen wins; on a tie the first name (they are in name order).
+        let main = targets
             .iter()
-            .map(session_from_row)
-            .collect::<Result<_, _>>()?)
+            .enumerate()
+            .max_by(|(i, a), (j, b)| seen(a).cmp(&seen(b)).then(j.cmp(i)))
+            .map(|(_, t)| t);
+        Ok(match main {
+            None => SessionStats::default(),
+            Some((name, points, speeds)) => {
+                let stats: PathStats =
+                    boothcap_geometry::path::statistics(points, speeds, duration_s);
+                SessionStats {
+                    target: Some(name.clone()),
+                    tracked_fraction: stats.tracked_fraction,
+                    path_length_m: stats.path_length_m,
+                    mean_speed_mps: stats.mean_speed_mps,
+                    max_speed_mps: stats.max_speed_mps,
+                }
+            }
+        })
+    }
+
+    /// Caches a session's statistics; `replace` overwrites what is there (after a re-fuse),
+    /// otherwise only missing statistics are filled in.
+    pub async fn store_stats(
+        &self,
+        session_id: i64,
+        stats: &SessionStats,
+        replace: bool,
+    ) -> Result<(), StorageError> {
+        let json = serde_json::to_string(stats).unwrap_or_default();
+        let sql = if replace {
+            "UPDATE sessions SET stats = ? WHERE id = ?"
+        } else {
+            "UPDATE sessions SET stats = ? WHERE id = ? AND stats IS NULL"
+        };
+        sqlx::query(sql)
+            .bind(json)
+            .bind(session_id)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
     }
 
     /// Deletes a session that is not recording; returns whether one was deleted.
@@ -295,15 +472,127 @@ impl Storage {
             .map_err(StorageError::from)
     }
 
-    /// The events of a session (`spray_on`, `spray_off`, ...), in time order: `(t_ns, kind)`.
-    pub async fn events(&self, session_id: i64) -> Result<Vec<(i64, String)>, StorageError> {
-        let rows =
-            sqlx::query("SELECT t_ns, kind FROM events WHERE session_id = ? ORDER BY t_ns, id")
-                .bind(session_id)
-                .fetch_all(&self.pool)
-                .await?;
+    /// The events of a session (`spray_on`, `spray_off`, ...), in time order; `t_s` counts from
+    /// `started_at_ns`.
+    pub async fn events(
+        &self,
+        session_id: i64,
+        started_at_ns: i64,
+    ) -> Result<Vec<EventRow>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT id, t_ns, kind, source FROM events WHERE session_id = ? ORDER BY t_ns, id",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
         rows.iter()
-            .map(|r| Ok((r.try_get("t_ns")?, r.try_get("kind")?)))
+            .map(|r| {
+                let t_ns: i64 = r.try_get("t_ns")?;
+                Ok(EventRow {
+                    id: r.try_get("id")?,
+                    t_ns,
+                    t_s: (t_ns - started_at_ns) as f64 * 1e-9,
+                    kind: r.try_get("kind")?,
+                    source: r.try_get("source")?,
+                })
+            })
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// Adds an event; returns its id.
+    pub async fn add_event(
+        &self,
+        session_id: i64,
+        t_ns: i64,
+        kind: &str,
+        source: &str,
+    ) -> Result<i64, StorageError> {
+        let done =
+            sqlx::query("INSERT INTO events (session_id, t_ns, kind, source) VALUES (?, ?, ?, ?)")
+                .bind(session_id)
+                .bind(t_ns)
+                .bind(kind)
+                .bind(source)
+                .execute(&self.pool)
+                .await?;
+        Ok(done.last_insert_rowid())
+    }
+
+    /// Replaces the events a session's trigger marker gave, `(t_ns, kind)`, in one transaction;
+    /// posted events stay.
+    pub async fn replace_trigger_events(
+        &self,
+        session_id: i64,
+        events: &[(i64, &str)],
+    ) -> Result<(), StorageError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM events WHERE session_id = ? AND source = 'trigger'")
+            .bind(session_id)
+            .execute(&mut *tx)
+            .await?;
+        for (t_ns, kind) in events {
+            sqlx::query(
+                "INSERT INTO events (session_id, t_ns, kind, source) VALUES (?, ?, ?, 'trigger')",
+            )
+            .bind(session_id)
+            .bind(t_ns)
+            .bind(kind)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Every stored camera frame of a session, in aggregator time, and whether it detected
+    /// `marker` (with or without depth).
+    pub async fn trigger_frames(
+        &self,
+        session_id: i64,
+        marker: &str,
+    ) -> Result<Vec<TriggerFrame>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT f.t_ns, EXISTS (SELECT 1 FROM observations o WHERE o.session_id = f.session_id \
+               AND o.node = f.node AND o.seq = f.seq AND o.marker = ?) AS seen \
+             FROM frames f WHERE f.session_id = ? ORDER BY f.t_ns",
+        )
+        .bind(marker)
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TriggerFrame {
+                    t_ns: r.try_get("t_ns")?,
+                    seen: r.try_get::<i64, _>("seen")? != 0,
+                })
+            })
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// The cloud keyframes of a session, in time order (then by node).
+    pub async fn keyframes(&self, session_id: i64) -> Result<Vec<Keyframe>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT node, t_ns, quantum_m, count, points, booth_from_camera FROM cloud_keyframes \
+             WHERE session_id = ? ORDER BY t_ns, node",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let pose: Option<String> = r.try_get("booth_from_camera")?;
+                Ok(Keyframe {
+                    node: r.try_get("node")?,
+                    t_ns: r.try_get("t_ns")?,
+                    quantum_m: r.try_get("quantum_m")?,
+                    count: r.try_get::<i64, _>("count")?.max(0) as usize,
+                    points: r.try_get("points")?,
+                    booth_from_camera: pose.and_then(|j| serde_json::from_str(&j).ok()),
+                })
+            })
             .collect::<Result<_, sqlx::Error>>()
             .map_err(StorageError::from)
     }
@@ -370,6 +659,11 @@ impl Storage {
     ) -> Result<(), StorageError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM samples WHERE session_id = ?")
+            .bind(session_id)
+            .execute(&mut *tx)
+            .await?;
+        // The statistics were of the old samples.
+        sqlx::query("UPDATE sessions SET stats = NULL WHERE id = ?")
             .bind(session_id)
             .execute(&mut *tx)
             .await?;
@@ -457,7 +751,7 @@ async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
             WriteOp::Flush(done) => {
                 let _ = done.send(());
             }
-            WriteOp::Frame { .. } | WriteOp::Samples { .. } => {}
+            WriteOp::Frame { .. } | WriteOp::Samples { .. } | WriteOp::Cloud { .. } => {}
         }
     }
 }
@@ -554,6 +848,29 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
                 session_id,
                 samples,
             } => insert_samples(&mut tx, *session_id, samples).await?,
+            WriteOp::Cloud {
+                session_id,
+                keyframe: k,
+                t_capture_ns,
+            } => {
+                let pose = k
+                    .booth_from_camera
+                    .map(|m| serde_json::to_string(&m).unwrap_or_default());
+                sqlx::query(
+                    "INSERT OR IGNORE INTO cloud_keyframes (session_id, node, t_ns, t_capture_ns, \
+                     quantum_m, count, points, booth_from_camera) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                )
+                .bind(session_id)
+                .bind(&k.node)
+                .bind(k.t_ns)
+                .bind(t_capture_ns)
+                .bind(k.quantum_m)
+                .bind(k.count as i64)
+                .bind(&k.points)
+                .bind(pose)
+                .execute(&mut *tx)
+                .await?;
+            }
             WriteOp::Ack { node, seq, .. } => {
                 sqlx::query(
                     "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \

@@ -1,0 +1,121 @@
+//! Session events: spray on/off derived from the trigger marker when a session's samples become
+//! final, and events posted to `POST /api/sessions/{id}/events`; `GET` lists both.
+//!
+//! Trigger events are derived from the stored raw frames (whether any camera's frame detected
+//! the marker named [`TRIGGER_MARKER`]) by `boothcap_geometry::trigger`, when a recording stops
+//! and whenever the session is fused again, replacing the earlier derived ones; posted events
+//! stay as they are.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::StatusCode;
+use boothcap_geometry::trigger::{TriggerConfig, trigger_events};
+use serde::Deserialize;
+
+use crate::api::{ApiError, ApiJson, ApiPath, session_or_404};
+use crate::storage::{EventRow, Storage, StorageError};
+use crate::{AppState, now_ns};
+
+/// The marker whose light means "spraying" (the simulator's green LED on the gun).
+pub const TRIGGER_MARKER: &str = "trigger";
+
+/// Derives a session's spray events from its trigger-marker frames and stores them in place of
+/// the derived ones before; returns how many there are.
+pub async fn derive_trigger_events(
+    storage: &Storage,
+    session_id: i64,
+) -> Result<usize, StorageError> {
+    let frames = storage.trigger_frames(session_id, TRIGGER_MARKER).await?;
+    let events = trigger_events(&frames, &TriggerConfig::default());
+    let rows: Vec<(i64, &str)> = events
+        .iter()
+        .map(|&(t_ns, on)| (t_ns, if on { "spray_on" } else { "spray_off" }))
+        .collect();
+    storage.replace_trigger_events(session_id, &rows).await?;
+    Ok(rows.len())
+}
+
+/// Body of `POST /api/sessions/{id}/events`: `t_ns` is aggregator time (ns since the epoch),
+/// `t_s` seconds from the session start; neither means now.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventBody {
+    pub kind: String,
+    pub t_ns: Option<i64>,
+    pub t_s: Option<f64>,
+}
+
+/// `GET /api/sessions/{id}/events`: the session's events in time order.
+pub async fn list(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Vec<EventRow>>, ApiError> {
+    let session = session_or_404(&state, id).await?;
+    Ok(Json(
+        state.storage.events(id, session.started_at_ns).await?,
+    ))
+}
+
+/// `POST /api/sessions/{id}/events`: records an event of the session that is recording.
+pub async fn post(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(body): ApiJson<EventBody>,
+) -> Result<(StatusCode, Json<EventRow>), ApiError> {
+    let now = now_ns();
+    let kind = body.kind.trim();
+    boothcap_protocol::check_name("field `kind`", kind).map_err(|e| {
+        ApiError::bad_request(format!(
+            "{e} (use spray_on, spray_off or another event name)"
+        ))
+    })?;
+    let session = session_or_404(&state, id).await?;
+    if session.status != "recording" {
+        return Err(ApiError::conflict(format!(
+            "session {id} is {}: events are added during a recording",
+            session.status
+        )));
+    }
+    let start = session.started_at_ns;
+    let t_ns = match (body.t_ns, body.t_s) {
+        (Some(_), Some(_)) => {
+            return Err(ApiError::bad_request(
+                "give field `t_ns` or field `t_s`, not both",
+            ));
+        }
+        (Some(t), None) => t,
+        (None, Some(t_s)) => {
+            if !t_s.is_finite() || t_s < 0.0 {
+                return Err(ApiError::bad_request(format!(
+                    "field `t_s`: {t_s} is not a number of seconds >= 0 from the session start"
+                )));
+            }
+            start.saturating_add((t_s * 1e9).round() as i64)
+        }
+        (None, None) => now,
+    };
+    if t_ns < start {
+        return Err(ApiError::bad_request(format!(
+            "the event time is {:.3} s before the session started",
+            (start - t_ns) as f64 * 1e-9
+        )));
+    }
+    if t_ns > now {
+        return Err(ApiError::bad_request(format!(
+            "the event time is {:.3} s in the future",
+            (t_ns - now) as f64 * 1e-9
+        )));
+    }
+    let event_id = state.storage.add_event(id, t_ns, kind, "api").await?;
+    tracing::info!("session {id}: event {kind} at {:.3} s", (t_ns - start) as f64 * 1e-9);
+    Ok((
+        StatusCode::CREATED,
+        Json(EventRow {
+            id: event_id,
+            t_ns,
+            t_s: (t_ns - start) as f64 * 1e-9,
+            kind: kind.to_owned(),
+            source: "api".to_owned(),
+        }),
+    ))
+}
