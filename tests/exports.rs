@@ -2,6 +2,8 @@
 //! and read back by boothcap's own readers (the importers people would use); the CLI export from
 //! the data dir; bad formats and options answered 400 with `{"error"}`; `boothcap compare` on the
 //! real TUM ground truth against a perturbed copy, checked against evo_ape when it is installed.
+//! The CSV is read by pandas and the PLY and PCD clouds by Open3D and plyfile when python3 has
+//! them (skipped with a message otherwise).
 
 mod common;
 
@@ -9,7 +11,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use boothcap_formats::{kinectlog, rapid, trc, tum};
+use boothcap_formats::{cloud, kinectlog, rapid, trc, tum};
 use common::{Aggregator, PATH_HEADER, json, parse_csv, start_node, wait_nodes};
 use tokio_util::sync::CancellationToken;
 
@@ -158,6 +160,72 @@ async fn a_recorded_session_exports_in_every_format() {
     let (_, trimmed) = parse_csv(&get(&export("format=csv&from_s=0.5&to_s=1.5")).await.1);
     assert!((trimmed.len() as i64 - 30).abs() <= 2, "{}", trimmed.len());
 
+    // PLY and PCD: the cloud keyframes (about one per second per camera) in the booth frame.
+    let ply = reqwest::get(export("format=ply"))
+        .await
+        .expect("GET ply")
+        .bytes()
+        .await
+        .expect("body");
+    assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\n"));
+    let ply_points = cloud::read_ply(&ply).expect("our reader reads the PLY");
+    let pcd = reqwest::get(export("format=pcd"))
+        .await
+        .expect("GET pcd")
+        .bytes()
+        .await
+        .expect("body");
+    let pcd_points = cloud::read_pcd(&pcd).expect("our reader reads the PCD");
+    assert_eq!(ply_points, pcd_points, "the same points in both formats");
+    let keyframes = String::from_utf8_lossy(&ply[..400])
+        .lines()
+        .find_map(|l| l.strip_prefix("comment booth frame, metres; "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse::<usize>().ok())
+        .expect("keyframe count in the header");
+    // Two cameras, clouds at 1 Hz, a 2 s recording: one to three keyframes each.
+    assert!((2..=6).contains(&keyframes), "{keyframes} keyframes");
+    assert!(ply_points.len() > 1000, "{} points", ply_points.len());
+    // The booth: floor at z = 0, walls and ceiling within a few metres of the work volume.
+    let inside = ply_points
+        .iter()
+        .filter(|p| p.position_m[2] > -0.05 && p.position_m.iter().all(|v| v.abs() < 6.0))
+        .count();
+    assert!(
+        inside * 100 >= ply_points.len() * 97,
+        "{inside} of {} in the booth",
+        ply_points.len()
+    );
+    let on_floor = ply_points
+        .iter()
+        .filter(|p| p.position_m[2].abs() < 0.02)
+        .count();
+    assert!(on_floor > 100, "{on_floor} points on the floor");
+    let per_camera = reqwest::get(export("format=pcd&colour=camera"))
+        .await
+        .expect("GET pcd")
+        .bytes()
+        .await
+        .expect("body");
+    let coloured = cloud::read_pcd(&per_camera).expect("reads");
+    let mut colours: Vec<[u8; 3]> = coloured.iter().map(|p| p.rgb).collect();
+    colours.sort_unstable();
+    colours.dedup();
+    assert_eq!(colours, [cloud::camera_colour(0), cloud::camera_colour(1)]);
+    let ply_path = dir.path().join("session.ply");
+    let pcd_path = dir.path().join("session.pcd");
+    let csv_path = dir.path().join("session.csv");
+    std::fs::write(&ply_path, &ply).expect("write");
+    std::fs::write(&pcd_path, &pcd).expect("write");
+    std::fs::write(&csv_path, &csv).expect("write");
+    python_readers(
+        &csv_path,
+        rows.len(),
+        &ply_path,
+        &pcd_path,
+        ply_points.len(),
+    );
+
     // Errors: unknown format (naming the allowed ones), bad options (naming the option), clouds.
     let cases: &[(&str, u16, &str)] = &[
         ("format=xls", 400, "csv, json, kinectlog, trc, tum, rapid"),
@@ -167,11 +235,16 @@ async fn a_recorded_session_exports_in_every_format() {
         ("format=csv&resample_hz=abc", 400, "option `resample_hz`"),
         ("format=csv&max_gap_s=x", 400, "option `max_gap_s`"),
         ("format=csv&from_s=2&to_s=1", 400, "option `to_s`"),
-        ("format=csv&colour=red", 400, "unknown option `colour`"),
+        ("format=csv&palette=red", 400, "unknown option `palette`"),
+        (
+            "format=csv&colour=camera",
+            400,
+            "applies to ply and pcd only",
+        ),
+        ("format=ply&colour=blue", 400, "option `colour`"),
         ("format=rapid&tool=1gun", 400, "not a RAPID identifier"),
         ("format=csv&target=nose", 400, "option `target`"),
-        ("format=ply", 501, "cloud keyframes"),
-        ("format=pcd", 501, "cloud keyframes"),
+        ("format=ply&from_s=100", 422, "no cloud keyframes"),
     ];
     for (q, want_status, want) in cases {
         let (status, body) = get(&export(q)).await;
@@ -399,6 +472,74 @@ fn compare_recovers_a_perturbation_of_real_motion_capture() {
         let b = evo_stats[theirs].as_f64().expect("evo's");
         println!("{ours}: boothcap {a:.9} evo {b:.9}");
         assert!((a - b).abs() < 1e-6, "{ours}: {a} vs evo {b}");
+    }
+}
+
+/// Runs a python3 snippet when python3 has `modules`; `None` (with a message) when it has not.
+fn python(modules: &str, script: &str, args: &[&Path]) -> Option<String> {
+    let probe = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        println!("skipping the {modules} check: python3 with {modules} is not available");
+        return None;
+    }
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "{modules}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(String::from_utf8_lossy(&out.stdout).trim().to_owned())
+}
+
+/// The exports in the readers people use: pandas (CSV), Open3D (PLY and PCD), plyfile (PLY).
+fn python_readers(csv: &Path, rows: usize, ply: &Path, pcd: &Path, points: usize) {
+    if let Some(out) = python(
+        "pandas",
+        "import sys, pandas; d = pandas.read_csv(sys.argv[1]); \
+         print(len(d), ','.join(d.columns), d['x_m'].dtype, d['target'].iloc[0], \
+         int(d['predicted'].isin([0, 1]).all()))",
+        &[csv],
+    ) {
+        assert_eq!(
+            out,
+            format!("{rows} {PATH_HEADER} float64 blue 1"),
+            "pandas reads the CSV"
+        );
+    }
+    if let Some(out) = python(
+        "open3d",
+        "import sys, open3d, numpy; \
+         a = open3d.io.read_point_cloud(sys.argv[1]); b = open3d.io.read_point_cloud(sys.argv[2]); \
+         pa, pb = numpy.asarray(a.points), numpy.asarray(b.points); \
+         print(len(pa), len(pb), int(a.has_colors() and b.has_colors()), \
+         float(numpy.abs(pa - pb).max()), float(numpy.abs(numpy.asarray(a.colors) - numpy.asarray(b.colors)).max()))",
+        &[ply, pcd],
+    ) {
+        let v: Vec<f64> = out.split(' ').map(|c| c.parse().expect("number")).collect();
+        assert_eq!(
+            (v[0] as usize, v[1] as usize, v[2]),
+            (points, points, 1.0),
+            "{out}"
+        );
+        assert!(
+            v[3] < 1e-6 && v[4] < 1e-6,
+            "Open3D reads the same PLY and PCD: {out}"
+        );
+    }
+    if let Some(out) = python(
+        "plyfile",
+        "import sys, plyfile; v = plyfile.PlyData.read(sys.argv[1])['vertex']; \
+         print(v.count, ' '.join(p.name for p in v.properties))",
+        &[ply],
+    ) {
+        assert_eq!(out, format!("{points} x y z red green blue"), "plyfile");
     }
 }
 

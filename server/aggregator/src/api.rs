@@ -302,10 +302,7 @@ pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> 
     events::derive_trigger_events(&state.storage, id).await?;
     if let Some(session) = state.storage.session(id).await? {
         // Computed again and overwritten, so no read racing the re-fuse leaves stale figures.
-        let stats = state
-            .storage
-            .compute_stats(id, session.duration_s)
-            .await?;
+        let stats = state.storage.compute_stats(id, session.duration_s).await?;
         state.storage.store_stats(id, &stats, true).await?;
     }
     Ok(samples)

@@ -173,7 +173,9 @@ pub async fn ingest(
     }
     flush(&writer).await?;
     let mixed_s = start.elapsed().as_secs_f64();
-    storage.stop_session(session.id, T0_NS + steps * PERIOD_NS).await?;
+    storage
+        .stop_session(session.id, T0_NS + steps * PERIOD_NS)
+        .await?;
     drop(writer);
     let _ = task.await;
 

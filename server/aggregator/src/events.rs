@@ -51,9 +51,7 @@ pub async fn list(
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Vec<EventRow>>, ApiError> {
     let session = session_or_404(&state, id).await?;
-    Ok(Json(
-        state.storage.events(id, session.started_at_ns).await?,
-    ))
+    Ok(Json(state.storage.events(id, session.started_at_ns).await?))
 }
 
 /// `POST /api/sessions/{id}/events`: records an event of the session that is recording.
@@ -107,7 +105,10 @@ pub async fn post(
         )));
     }
     let event_id = state.storage.add_event(id, t_ns, kind, "api").await?;
-    tracing::info!("session {id}: event {kind} at {:.3} s", (t_ns - start) as f64 * 1e-9);
+    tracing::info!(
+        "session {id}: event {kind} at {:.3} s",
+        (t_ns - start) as f64 * 1e-9
+    );
     Ok((
         StatusCode::CREATED,
         Json(EventRow {

@@ -387,7 +387,10 @@ pub fn cloud_points(
             "boothcap session {} {:?}, started {}",
             session.id, session.name, session.started_at
         ),
-        format!("booth frame, metres; {used} keyframes, {} points", points.len()),
+        format!(
+            "booth frame, metres; {used} keyframes, {} points",
+            points.len()
+        ),
     ];
     if options.colour == CloudColour::Camera {
         for (i, c) in cameras.iter().enumerate() {
@@ -396,7 +399,9 @@ pub fn cloud_points(
         }
     }
     if unposed > 0 {
-        comments.push(format!("{unposed} keyframes of cameras without a pose left out"));
+        comments.push(format!(
+            "{unposed} keyframes of cameras without a pose left out"
+        ));
     }
     Ok((points, comments))
 }

@@ -432,44 +432,45 @@ impl Storage {
         Ok(done.rows_affected() > 0)
     }
 
-    /// The fused path of a session, in time order.
+    /// The fused path of a session, in time order (then by target).
     pub async fn path(&self, id: i64) -> Result<Vec<PathSample>, StorageError> {
+        // In primary-key order (no sort in SQLite), then merged into time order here.
         let rows = sqlx::query(
             "SELECT target, t_ns, x_m, y_m, z_m, qw, qx, qy, qz, speed_mps, views, residual_m, \
-             predicted FROM samples WHERE session_id = ? ORDER BY t_ns, target",
+             predicted FROM samples WHERE session_id = ? ORDER BY target, t_ns",
         )
         .bind(id)
         .fetch_all(&self.pool)
         .await?;
-        rows.iter()
+        let mut out = rows
+            .iter()
             .map(|r| {
-                let q: [Option<f64>; 4] = [
-                    r.try_get("qw")?,
-                    r.try_get("qx")?,
-                    r.try_get("qy")?,
-                    r.try_get("qz")?,
-                ];
-                let views: String = r.try_get("views")?;
+                // By column index: the names are looked up per row otherwise.
+                let q: [Option<f64>; 4] =
+                    [r.try_get(5)?, r.try_get(6)?, r.try_get(7)?, r.try_get(8)?];
+                let views: &str = r.try_get(10)?;
                 Ok(PathSample {
-                    t_ns: r.try_get("t_ns")?,
-                    target: r.try_get("target")?,
-                    position_m: [r.try_get("x_m")?, r.try_get("y_m")?, r.try_get("z_m")?],
+                    t_ns: r.try_get(1)?,
+                    target: r.try_get(0)?,
+                    position_m: [r.try_get(2)?, r.try_get(3)?, r.try_get(4)?],
                     orientation: match q {
                         [Some(w), Some(x), Some(y), Some(z)] => Some([w, x, y, z]),
                         _ => None,
                     },
-                    speed_mps: r.try_get("speed_mps")?,
+                    speed_mps: r.try_get(9)?,
                     views: views
                         .split(';')
                         .filter(|v| !v.is_empty())
                         .map(str::to_owned)
                         .collect(),
-                    residual_m: r.try_get("residual_m")?,
-                    predicted: r.try_get::<i64, _>("predicted")? != 0,
+                    residual_m: r.try_get(11)?,
+                    predicted: r.try_get::<i64, _>(12)? != 0,
                 })
             })
-            .collect::<Result<_, sqlx::Error>>()
-            .map_err(StorageError::from)
+            .collect::<Result<Vec<_>, sqlx::Error>>()?;
+        // Stable, and each target's run is already in time order.
+        out.sort_by_key(|s| s.t_ns);
+        Ok(out)
     }
 
     /// The events of a session (`spray_on`, `spray_off`, ...), in time order; `t_s` counts from
@@ -756,40 +757,61 @@ async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
     }
 }
 
+/// Rows per multi-row INSERT: 64 rows of at most 15 values stay under SQLite's oldest limit of
+/// 999 bound parameters.
+const ROWS_PER_INSERT: usize = 64;
+
 async fn insert_samples(
     tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
     session_id: i64,
     samples: &[FusedSample],
 ) -> Result<(), sqlx::Error> {
-    for s in samples {
-        let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
-        sqlx::query(
+    let rows: Vec<(i64, &FusedSample)> = samples.iter().map(|s| (session_id, s)).collect();
+    insert_sample_rows(tx, &rows).await
+}
+
+/// Inserts fused samples, many rows per statement (one statement per row costs a round trip to
+/// SQLite's thread each, which bounded ingest at a few tens of thousands of rows a second).
+async fn insert_sample_rows(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    rows: &[(i64, &FusedSample)],
+) -> Result<(), sqlx::Error> {
+    for chunk in rows.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
             "INSERT OR REPLACE INTO samples (session_id, target, t_ns, x_m, y_m, z_m, \
-             qw, qx, qy, qz, speed_mps, views, residual_m, predicted) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(session_id)
-        .bind(&s.target)
-        .bind(s.t_ns)
-        .bind(s.position_m.x)
-        .bind(s.position_m.y)
-        .bind(s.position_m.z)
-        .bind(q.map(|q| q[0]))
-        .bind(q.map(|q| q[1]))
-        .bind(q.map(|q| q[2]))
-        .bind(q.map(|q| q[3]))
-        .bind(s.speed_mps())
-        .bind(s.views.join(";"))
-        .bind(s.residual_m)
-        .bind(i64::from(s.predicted))
-        .execute(&mut **tx)
-        .await?;
+             qw, qx, qy, qz, speed_mps, views, residual_m, predicted) ",
+        );
+        qb.push_values(chunk, |mut b, (session_id, s)| {
+            let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
+            b.push_bind(*session_id)
+                .push_bind(s.target.as_str())
+                .push_bind(s.t_ns)
+                .push_bind(s.position_m.x)
+                .push_bind(s.position_m.y)
+                .push_bind(s.position_m.z)
+                .push_bind(q.map(|q| q[0]))
+                .push_bind(q.map(|q| q[1]))
+                .push_bind(q.map(|q| q[2]))
+                .push_bind(q.map(|q| q[3]))
+                .push_bind(s.speed_mps())
+                .push_bind(s.views.join(";"))
+                .push_bind(s.residual_m)
+                .push_bind(i64::from(s.predicted));
+        });
+        qb.build().execute(&mut **tx).await?;
     }
     Ok(())
 }
 
+/// One raw observation row: session, node, seq, index in its batch, the sample.
+type ObservationRow<'a> = (i64, &'a str, u64, usize, &'a MarkerSample);
+
 async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error> {
-    let mut tx = pool.begin().await?;
+    let mut frames: Vec<(i64, &str, u64, i64, i64, usize)> = Vec::new();
+    let mut observations: Vec<ObservationRow<'_>> = Vec::new();
+    let mut samples: Vec<(i64, &FusedSample)> = Vec::new();
+    let mut acks: Vec<(&str, u64)> = Vec::new();
+    let mut clouds = Vec::new();
     for op in batch {
         match op {
             WriteOp::Frame {
@@ -800,89 +822,99 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
                 t_ns,
                 markers,
             } => {
-                let fresh = sqlx::query(
-                    "INSERT OR IGNORE INTO frames (session_id, node, seq, t_capture_ns, t_ns, markers) \
-                     VALUES (?, ?, ?, ?, ?, ?)",
-                )
-                .bind(session_id)
-                .bind(node.as_ref())
-                .bind(*seq as i64)
-                .bind(t_capture_ns)
-                .bind(t_ns)
-                .bind(markers.len() as i64)
-                .execute(&mut *tx)
-                .await?
-                .rows_affected()
-                    > 0;
-                if !fresh {
-                    continue;
-                }
+                frames.push((*session_id, node, *seq, *t_capture_ns, *t_ns, markers.len()));
+                // A resent frame's rows have the keys of the stored ones and are ignored.
                 for (idx, m) in markers.iter().enumerate() {
-                    let pos = m.has_position();
-                    let opt = |v: f32| pos.then_some(f64::from(v));
-                    sqlx::query(
-                        "INSERT OR IGNORE INTO observations (session_id, node, seq, idx, marker, flags, \
-                         u_px, v_px, area_px, x_m, y_m, z_m, sx_m, sy_m, sz_m) \
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(session_id)
-                    .bind(node.as_ref())
-                    .bind(*seq as i64)
-                    .bind(idx as i64)
-                    .bind(&m.name)
-                    .bind(i64::from(m.flags))
-                    .bind(f64::from(m.u_px))
-                    .bind(f64::from(m.v_px))
-                    .bind(i64::from(m.area_px))
-                    .bind(opt(m.position_m[0]))
-                    .bind(opt(m.position_m[1]))
-                    .bind(opt(m.position_m[2]))
-                    .bind(opt(m.sigma_m[0]))
-                    .bind(opt(m.sigma_m[1]))
-                    .bind(opt(m.sigma_m[2]))
-                    .execute(&mut *tx)
-                    .await?;
+                    observations.push((*session_id, node, *seq, idx, m));
                 }
             }
             WriteOp::Samples {
                 session_id,
-                samples,
-            } => insert_samples(&mut tx, *session_id, samples).await?,
+                samples: s,
+            } => samples.extend(s.iter().map(|s| (*session_id, s))),
             WriteOp::Cloud {
                 session_id,
-                keyframe: k,
+                keyframe,
                 t_capture_ns,
-            } => {
-                let pose = k
-                    .booth_from_camera
-                    .map(|m| serde_json::to_string(&m).unwrap_or_default());
-                sqlx::query(
-                    "INSERT OR IGNORE INTO cloud_keyframes (session_id, node, t_ns, t_capture_ns, \
-                     quantum_m, count, points, booth_from_camera) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                )
-                .bind(session_id)
-                .bind(&k.node)
-                .bind(k.t_ns)
-                .bind(t_capture_ns)
-                .bind(k.quantum_m)
-                .bind(k.count as i64)
-                .bind(&k.points)
-                .bind(pose)
-                .execute(&mut *tx)
-                .await?;
-            }
-            WriteOp::Ack { node, seq, .. } => {
-                sqlx::query(
-                    "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \
-                     ON CONFLICT(node) DO UPDATE SET durable_seq = MAX(durable_seq, excluded.durable_seq)",
-                )
-                .bind(node.as_ref())
-                .bind(*seq as i64)
-                .execute(&mut *tx)
-                .await?;
-            }
+            } => clouds.push((*session_id, keyframe, *t_capture_ns)),
+            // Only a node's highest sequence number in the batch matters.
+            WriteOp::Ack { node, seq, .. } => match acks.iter_mut().find(|(n, _)| *n == &**node) {
+                Some(a) => a.1 = a.1.max(*seq),
+                None => acks.push((node, *seq)),
+            },
             WriteOp::Flush(_) => {}
         }
+    }
+    let mut tx = pool.begin().await?;
+    for chunk in frames.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT OR IGNORE INTO frames (session_id, node, seq, t_capture_ns, t_ns, markers) ",
+        );
+        qb.push_values(chunk, |mut b, f| {
+            b.push_bind(f.0)
+                .push_bind(f.1)
+                .push_bind(f.2 as i64)
+                .push_bind(f.3)
+                .push_bind(f.4)
+                .push_bind(f.5 as i64);
+        });
+        qb.build().execute(&mut *tx).await?;
+    }
+    for chunk in observations.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT OR IGNORE INTO observations (session_id, node, seq, idx, marker, flags, \
+             u_px, v_px, area_px, x_m, y_m, z_m, sx_m, sy_m, sz_m) ",
+        );
+        qb.push_values(chunk, |mut b, (session_id, node, seq, idx, m)| {
+            let pos = m.has_position();
+            let opt = |v: f32| pos.then_some(f64::from(v));
+            b.push_bind(*session_id)
+                .push_bind(*node)
+                .push_bind(*seq as i64)
+                .push_bind(*idx as i64)
+                .push_bind(m.name.as_str())
+                .push_bind(i64::from(m.flags))
+                .push_bind(f64::from(m.u_px))
+                .push_bind(f64::from(m.v_px))
+                .push_bind(i64::from(m.area_px))
+                .push_bind(opt(m.position_m[0]))
+                .push_bind(opt(m.position_m[1]))
+                .push_bind(opt(m.position_m[2]))
+                .push_bind(opt(m.sigma_m[0]))
+                .push_bind(opt(m.sigma_m[1]))
+                .push_bind(opt(m.sigma_m[2]));
+        });
+        qb.build().execute(&mut *tx).await?;
+    }
+    insert_sample_rows(&mut tx, &samples).await?;
+    for (session_id, k, t_capture_ns) in clouds {
+        let pose = k
+            .booth_from_camera
+            .map(|m| serde_json::to_string(&m).unwrap_or_default());
+        sqlx::query(
+            "INSERT OR IGNORE INTO cloud_keyframes (session_id, node, t_ns, t_capture_ns, \
+             quantum_m, count, points, booth_from_camera) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(session_id)
+        .bind(&k.node)
+        .bind(k.t_ns)
+        .bind(t_capture_ns)
+        .bind(k.quantum_m)
+        .bind(k.count as i64)
+        .bind(&k.points)
+        .bind(pose)
+        .execute(&mut *tx)
+        .await?;
+    }
+    for (node, seq) in acks {
+        sqlx::query(
+            "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \
+             ON CONFLICT(node) DO UPDATE SET durable_seq = MAX(durable_seq, excluded.durable_seq)",
+        )
+        .bind(node)
+        .bind(seq as i64)
+        .execute(&mut *tx)
+        .await?;
     }
     tx.commit().await
 }

@@ -307,7 +307,9 @@ impl Layout {
 /// Reads the vertices of a PLY file (binary little-endian or ASCII).
 pub fn read_ply(bytes: &[u8]) -> Result<Vec<ColouredPoint>, FormatError> {
     if !bytes.starts_with(b"ply") {
-        return Err(FormatError::Invalid("not a PLY file: no `ply` magic".into()));
+        return Err(FormatError::Invalid(
+            "not a PLY file: no `ply` magic".into(),
+        ));
     }
     let (lines, data) = split_header(bytes, |l| l == "end_header", "PLY")?;
     let mut binary = None;
@@ -475,7 +477,9 @@ mod tests {
         write_pcd(&mut out, &cloud(), &["boothcap".into()]).expect("writes");
         let text = String::from_utf8_lossy(&out[..400]);
         assert!(text.contains("FIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"));
-        assert!(text.contains("WIDTH 50\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 50\nDATA binary\n"));
+        assert!(
+            text.contains("WIDTH 50\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 50\nDATA binary\n")
+        );
         assert_eq!(read_pcd(&out).expect("reads"), cloud());
         // PCL's packing: 0x00RRGGBB as the float's bits.
         assert_eq!(pack_rgb([1, 2, 3]).to_bits(), 0x0001_0203);
@@ -502,7 +506,10 @@ mod tests {
     fn bad_files_say_what_is_wrong() {
         let cases: &[(&[u8], &str)] = &[
             (b"hello", "no `ply` magic"),
-            (b"ply\nformat binary_big_endian 1.0\nend_header\n", "binary_big_endian"),
+            (
+                b"ply\nformat binary_big_endian 1.0\nend_header\n",
+                "binary_big_endian",
+            ),
             (
                 b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n\
                   property float y\nproperty float z\nend_header\n\0\0\0\0",
@@ -522,11 +529,10 @@ mod tests {
             .expect_err("sizes")
             .to_string();
         assert!(e.contains("same length"), "{e}");
-        let e = read_pcd(
-            b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 2\nDATA binary_compressed\n",
-        )
-        .expect_err("compressed")
-        .to_string();
+        let e =
+            read_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 2\nDATA binary_compressed\n")
+                .expect_err("compressed")
+                .to_string();
         assert!(e.contains("binary_compressed"), "{e}");
     }
 }

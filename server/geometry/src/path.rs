@@ -424,7 +424,11 @@ pub fn statistics(points: &[PathPoint], speeds_mps: &[f64], duration_s: f64) -> 
     } else {
         0.0
     };
-    let speeds: Vec<f64> = speeds_mps.iter().copied().filter(|v| v.is_finite()).collect();
+    let speeds: Vec<f64> = speeds_mps
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
     let mean_speed_mps = if speeds.is_empty() {
         0.0
     } else {
@@ -964,20 +968,27 @@ mod tests {
                 continue;
             }
             let t_s = k as f64 / 30.0;
-            let mut p = PathPoint::new((t_s * 1e9).round() as i64, Point3::new(0.5 * t_s, 0.0, 1.0));
+            let mut p =
+                PathPoint::new((t_s * 1e9).round() as i64, Point3::new(0.5 * t_s, 0.0, 1.0));
             p.bridged = (20..30).contains(&k);
             points.push(p);
         }
         for k in 90..120 {
             let t_s = k as f64 / 30.0;
-            points.push(PathPoint::new((t_s * 1e9).round() as i64, Point3::new(0.5 * t_s, 0.0, 1.0)));
+            points.push(PathPoint::new(
+                (t_s * 1e9).round() as i64,
+                Point3::new(0.5 * t_s, 0.0, 1.0),
+            ));
         }
         let speeds = vec![0.5; points.len()];
         let s = statistics(&points, &speeds, 4.0);
         assert_eq!(s.samples, 90);
         // 59 steps then 29 steps of 1/60 m; the 1 s gap adds nothing.
         assert!((s.path_length_m - 88.0 / 60.0).abs() < 1e-9, "{s:?}");
-        assert!((s.tracked_fraction - 80.0 / 30.0 / 4.0).abs() < 1e-3, "{s:?}");
+        assert!(
+            (s.tracked_fraction - 80.0 / 30.0 / 4.0).abs() < 1e-3,
+            "{s:?}"
+        );
         assert!((s.mean_speed_mps - 0.5).abs() < 1e-12 && (s.max_speed_mps - 0.5).abs() < 1e-12);
         assert_eq!(statistics(&[], &[], 1.0), PathStats::default());
     }

@@ -122,7 +122,10 @@ mod tests {
         assert_eq!(events.len(), want.len(), "{events:?} vs {want:?}");
         for (got, want) in events.iter().zip(&want) {
             assert_eq!(got.1, want.1, "{events:?}");
-            assert!((got.0 - want.0).abs() <= 11_000_000, "{events:?} vs {want:?}");
+            assert!(
+                (got.0 - want.0).abs() <= 11_000_000,
+                "{events:?} vs {want:?}"
+            );
         }
     }
 
@@ -132,7 +135,10 @@ mod tests {
         let lit = |k: i64| (10..60).contains(&k) || (70..120).contains(&k);
         check(|_, k| lit(k), &[(10, true), (60, false), (70, true)]);
         // One camera alone is enough.
-        check(|cam, k| cam == 1 && lit(k), &[(10, true), (60, false), (70, true)]);
+        check(
+            |cam, k| cam == 1 && lit(k),
+            &[(10, true), (60, false), (70, true)],
+        );
     }
 
     #[test]
