@@ -1,7 +1,7 @@
 //! SQLite storage: the only module that writes SQL.
 //!
 //! One batching writer task owns all writes of live data (frames, observations, fused samples,
-//! acknowledgements), so a recording's rows go to disk in few transactions and the node's
+//! cloud keyframes, acknowledgements), so a recording's rows go to disk in few transactions and the node's
 //! acknowledgements follow their rows' commit. Reads and rare writes (sessions) use the pool.
 
 use std::path::Path;
@@ -9,10 +9,12 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use boothcap_formats::PathSample;
+use boothcap_formats::{PathSample, SessionEvent};
 use boothcap_geometry::fusion::FusedSample;
+use boothcap_geometry::path::{PathPoint, PathStats};
+use boothcap_geometry::trigger::TriggerFrame;
 use boothcap_protocol::MarkerSample;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{Row, SqlitePool};
 use thiserror::Error;
@@ -52,7 +54,60 @@ pub struct Session {
     pub samples: i64,
     pub duration_s: f64,
     pub calibration_id: Option<i64>,
+    /// Statistics of the session's main target (see [`SessionStats`]).
+    #[serde(flatten)]
+    pub stats: SessionStats,
 }
+
+/// Statistics of a session's path, of its main target: the one seen in the most samples (the
+/// trigger marker only when there is no other).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionStats {
+    /// The main target, `null` while the session has no samples.
+    pub target: Option<String>,
+    pub tracked_fraction: f64,
+    pub path_length_m: f64,
+    pub mean_speed_mps: f64,
+    pub max_speed_mps: f64,
+}
+
+/// A stored event as the REST API shows it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EventRow {
+    pub id: i64,
+    pub t_ns: i64,
+    /// Seconds from the session start.
+    pub t_s: f64,
+    pub kind: String,
+    /// `trigger` (derived from the trigger marker) or `api` (posted).
+    pub source: String,
+}
+
+impl EventRow {
+    pub fn event(&self) -> SessionEvent {
+        SessionEvent {
+            t_ns: self.t_ns,
+            kind: self.kind.clone(),
+            source: self.source.clone(),
+        }
+    }
+}
+
+/// A stored cloud keyframe: points in the camera frame (the wire's quantised layout) and the
+/// pose the camera had.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Keyframe {
+    pub node: String,
+    pub t_ns: i64,
+    pub quantum_m: f64,
+    pub count: usize,
+    /// `count` times i16 x, y, z (quanta, little-endian) and u8 r, g, b.
+    pub points: Vec<u8>,
+    pub booth_from_camera: Option<[[f64; 4]; 4]>,
+}
+
+/// Bytes of one point in a keyframe blob.
+pub const KEYFRAME_POINT_BYTES: usize = 9;
 
 /// What a new session says of itself.
 #[derive(Clone, Debug, Default)]
@@ -86,6 +141,12 @@ pub enum WriteOp {
         t_ns: i64,
         markers: Vec<MarkerSample>,
     },
+    /// A cloud keyframe of a recording (best effort: sent with `try_send`, never waited for).
+    Cloud {
+        session_id: i64,
+        keyframe: Keyframe,
+        t_capture_ns: i64,
+    },
     /// Fused samples of a recording.
     Samples {
         session_id: i64,
@@ -114,14 +175,19 @@ pub struct Storage {
 }
 
 const SESSION_COLUMNS: &str = "s.id, s.name, s.operator, s.part, s.notes, s.status, \
-     s.started_at_ns, s.stopped_at_ns, s.calibration_id, \
+     s.started_at_ns, s.stopped_at_ns, s.calibration_id, s.stats, \
      (SELECT COUNT(*) FROM samples x WHERE x.session_id = s.id) AS samples";
 
-fn session_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<Session, sqlx::Error> {
+/// A session row and its cached statistics (`None` when they are still to be computed).
+fn session_from_row(
+    row: &sqlx::sqlite::SqliteRow,
+) -> Result<(Session, Option<SessionStats>), sqlx::Error> {
     let started_at_ns: i64 = row.try_get("started_at_ns")?;
     let stopped_at_ns: Option<i64> = row.try_get("stopped_at_ns")?;
     let end = stopped_at_ns.unwrap_or_else(crate::now_ns);
-    Ok(Session {
+    let stats: Option<String> = row.try_get("stats")?;
+    let cached: Option<SessionStats> = stats.and_then(|j| serde_json::from_str(&j).ok());
+    let session = Session {
         id: row.try_get("id")?,
         name: row.try_get("name")?,
         operator: row.try_get("operator")?,
@@ -135,7 +201,9 @@ fn session_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<Session, sqlx::Erro
         samples: row.try_get("samples")?,
         duration_s: (end - started_at_ns).max(0) as f64 * 1e-9,
         calibration_id: row.try_get("calibration_id")?,
-    })
+        stats: cached.clone().unwrap_or_default(),
+    };
+    Ok((session, cached))
 }
 
 impl Storage {
@@ -221,7 +289,10 @@ impl Storage {
         .bind(id)
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.as_ref().map(session_from_row).transpose()?)
+        match row.as_ref().map(session_from_row).transpose()? {
+            Some(found) => Ok(Some(self.with_stats(found).await?)),
+            None => Ok(None),
+        }
     }
 
     pub async fn recording_session(&self) -> Result<Option<Session>, StorageError> {
@@ -230,7 +301,10 @@ impl Storage {
         ))
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.as_ref().map(session_from_row).transpose()?)
+        match row.as_ref().map(session_from_row).transpose()? {
+            Some(found) => Ok(Some(self.with_stats(found).await?)),
+            None => Ok(None),
+        }
     }
 
     /// All sessions, newest first.
@@ -240,10 +314,113 @@ impl Storage {
         ))
         .fetch_all(&self.pool)
         .await?;
-        Ok(rows
+        let mut out = Vec::with_capacity(rows.len());
+        for row in &rows {
+            out.push(self.with_stats(session_from_row(row)?).await?);
+        }
+        Ok(out)
+    }
+
+    /// Fills in a session's statistics: the cached ones, or computed from its samples (and
+    /// cached once the session no longer records, since its samples are then final).
+    async fn with_stats(
+        &self,
+        (mut session, cached): (Session, Option<SessionStats>),
+    ) -> Result<Session, StorageError> {
+        if let Some(stats) = cached {
+            session.stats = stats;
+            return Ok(session);
+        }
+        session.stats = self.compute_stats(session.id, session.duration_s).await?;
+        if session.status != "recording" {
+            self.store_stats(session.id, &session.stats, false).await?;
+        }
+        Ok(session)
+    }
+
+    /// The statistics of a session's stored samples over `duration_s`.
+    pub async fn compute_stats(
+        &self,
+        session_id: i64,
+        duration_s: f64,
+    ) -> Result<SessionStats, StorageError> {
+        let rows = sqlx::query(
+            "SELECT target, t_ns, x_m, y_m, z_m, speed_mps, predicted FROM samples \
+             WHERE session_id = ? ORDER BY target, t_ns",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        // Per target: points (bridged = predicted) and speeds.
+        let mut targets: Vec<(String, Vec<PathPoint>, Vec<f64>)> = Vec::new();
+        for r in &rows {
+            let target: String = r.try_get("target")?;
+            if targets.last().is_none_or(|t| t.0 != target) {
+                targets.push((target, Vec::new(), Vec::new()));
+            }
+            let Some((_, points, speeds)) = targets.last_mut() else {
+                continue;
+            };
+            let mut p = PathPoint::new(
+                r.try_get("t_ns")?,
+                boothcap_geometry::math::Point3::new(
+                    r.try_get("x_m")?,
+                    r.try_get("y_m")?,
+                    r.try_get("z_m")?,
+                ),
+            );
+            p.bridged = r.try_get::<i64, _>("predicted")? != 0;
+            points.push(p);
+            speeds.push(r.try_get("speed_mps")?);
+        }
+        let seen = |t: &(String, Vec<PathPoint>, Vec<f64>)| {
+            (
+                t.0 != crate::events::TRIGGER_MARKER,
+                t.1.iter().filter(|p| !p.bridged).count(),
+            )
+        };
+        // Most samples seen wins; on a tie the first name (they are in name order).
+        let main = targets
             .iter()
-            .map(session_from_row)
-            .collect::<Result<_, _>>()?)
+            .enumerate()
+            .max_by(|(i, a), (j, b)| seen(a).cmp(&seen(b)).then(j.cmp(i)))
+            .map(|(_, t)| t);
+        Ok(match main {
+            None => SessionStats::default(),
+            Some((name, points, speeds)) => {
+                let stats: PathStats =
+                    boothcap_geometry::path::statistics(points, speeds, duration_s);
+                SessionStats {
+                    target: Some(name.clone()),
+                    tracked_fraction: stats.tracked_fraction,
+                    path_length_m: stats.path_length_m,
+                    mean_speed_mps: stats.mean_speed_mps,
+                    max_speed_mps: stats.max_speed_mps,
+                }
+            }
+        })
+    }
+
+    /// Caches a session's statistics; `replace` overwrites what is there (after a re-fuse),
+    /// otherwise only missing statistics are filled in.
+    pub async fn store_stats(
+        &self,
+        session_id: i64,
+        stats: &SessionStats,
+        replace: bool,
+    ) -> Result<(), StorageError> {
+        let json = serde_json::to_string(stats).unwrap_or_default();
+        let sql = if replace {
+            "UPDATE sessions SET stats = ? WHERE id = ?"
+        } else {
+            "UPDATE sessions SET stats = ? WHERE id = ? AND stats IS NULL"
+        };
+        sqlx::query(sql)
+            .bind(json)
+            .bind(session_id)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
     }
 
     /// Deletes a session that is not recording; returns whether one was deleted.
@@ -255,55 +432,168 @@ impl Storage {
         Ok(done.rows_affected() > 0)
     }
 
-    /// The fused path of a session, in time order.
+    /// The fused path of a session, in time order (then by target).
     pub async fn path(&self, id: i64) -> Result<Vec<PathSample>, StorageError> {
+        // In primary-key order (no sort in SQLite), then merged into time order here.
         let rows = sqlx::query(
             "SELECT target, t_ns, x_m, y_m, z_m, qw, qx, qy, qz, speed_mps, views, residual_m, \
-             predicted FROM samples WHERE session_id = ? ORDER BY t_ns, target",
+             predicted FROM samples WHERE session_id = ? ORDER BY target, t_ns",
         )
         .bind(id)
         .fetch_all(&self.pool)
         .await?;
-        rows.iter()
+        let mut out = rows
+            .iter()
             .map(|r| {
-                let q: [Option<f64>; 4] = [
-                    r.try_get("qw")?,
-                    r.try_get("qx")?,
-                    r.try_get("qy")?,
-                    r.try_get("qz")?,
-                ];
-                let views: String = r.try_get("views")?;
+                // By column index: the names are looked up per row otherwise.
+                let q: [Option<f64>; 4] =
+                    [r.try_get(5)?, r.try_get(6)?, r.try_get(7)?, r.try_get(8)?];
+                let views: &str = r.try_get(10)?;
                 Ok(PathSample {
-                    t_ns: r.try_get("t_ns")?,
-                    target: r.try_get("target")?,
-                    position_m: [r.try_get("x_m")?, r.try_get("y_m")?, r.try_get("z_m")?],
+                    t_ns: r.try_get(1)?,
+                    target: r.try_get(0)?,
+                    position_m: [r.try_get(2)?, r.try_get(3)?, r.try_get(4)?],
                     orientation: match q {
                         [Some(w), Some(x), Some(y), Some(z)] => Some([w, x, y, z]),
                         _ => None,
                     },
-                    speed_mps: r.try_get("speed_mps")?,
+                    speed_mps: r.try_get(9)?,
                     views: views
                         .split(';')
                         .filter(|v| !v.is_empty())
                         .map(str::to_owned)
                         .collect(),
-                    residual_m: r.try_get("residual_m")?,
-                    predicted: r.try_get::<i64, _>("predicted")? != 0,
+                    residual_m: r.try_get(11)?,
+                    predicted: r.try_get::<i64, _>(12)? != 0,
+                })
+            })
+            .collect::<Result<Vec<_>, sqlx::Error>>()?;
+        // Stable, and each target's run is already in time order.
+        out.sort_by_key(|s| s.t_ns);
+        Ok(out)
+    }
+
+    /// The events of a session (`spray_on`, `spray_off`, ...), in time order; `t_s` counts from
+    /// `started_at_ns`.
+    pub async fn events(
+        &self,
+        session_id: i64,
+        started_at_ns: i64,
+    ) -> Result<Vec<EventRow>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT id, t_ns, kind, source FROM events WHERE session_id = ? ORDER BY t_ns, id",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let t_ns: i64 = r.try_get("t_ns")?;
+                Ok(EventRow {
+                    id: r.try_get("id")?,
+                    t_ns,
+                    t_s: (t_ns - started_at_ns) as f64 * 1e-9,
+                    kind: r.try_get("kind")?,
+                    source: r.try_get("source")?,
                 })
             })
             .collect::<Result<_, sqlx::Error>>()
             .map_err(StorageError::from)
     }
 
-    /// The events of a session (`spray_on`, `spray_off`, ...), in time order: `(t_ns, kind)`.
-    pub async fn events(&self, session_id: i64) -> Result<Vec<(i64, String)>, StorageError> {
-        let rows =
-            sqlx::query("SELECT t_ns, kind FROM events WHERE session_id = ? ORDER BY t_ns, id")
+    /// Adds an event; returns its id.
+    pub async fn add_event(
+        &self,
+        session_id: i64,
+        t_ns: i64,
+        kind: &str,
+        source: &str,
+    ) -> Result<i64, StorageError> {
+        let done =
+            sqlx::query("INSERT INTO events (session_id, t_ns, kind, source) VALUES (?, ?, ?, ?)")
                 .bind(session_id)
-                .fetch_all(&self.pool)
+                .bind(t_ns)
+                .bind(kind)
+                .bind(source)
+                .execute(&self.pool)
                 .await?;
+        Ok(done.last_insert_rowid())
+    }
+
+    /// Replaces the events a session's trigger marker gave, `(t_ns, kind)`, in one transaction;
+    /// posted events stay.
+    pub async fn replace_trigger_events(
+        &self,
+        session_id: i64,
+        events: &[(i64, &str)],
+    ) -> Result<(), StorageError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM events WHERE session_id = ? AND source = 'trigger'")
+            .bind(session_id)
+            .execute(&mut *tx)
+            .await?;
+        for (t_ns, kind) in events {
+            sqlx::query(
+                "INSERT INTO events (session_id, t_ns, kind, source) VALUES (?, ?, ?, 'trigger')",
+            )
+            .bind(session_id)
+            .bind(t_ns)
+            .bind(kind)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Every stored camera frame of a session, in aggregator time, and whether it detected
+    /// `marker` (with or without depth).
+    pub async fn trigger_frames(
+        &self,
+        session_id: i64,
+        marker: &str,
+    ) -> Result<Vec<TriggerFrame>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT f.t_ns, EXISTS (SELECT 1 FROM observations o WHERE o.session_id = f.session_id \
+               AND o.node = f.node AND o.seq = f.seq AND o.marker = ?) AS seen \
+             FROM frames f WHERE f.session_id = ? ORDER BY f.t_ns",
+        )
+        .bind(marker)
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
         rows.iter()
-            .map(|r| Ok((r.try_get("t_ns")?, r.try_get("kind")?)))
+            .map(|r| {
+                Ok(TriggerFrame {
+                    t_ns: r.try_get("t_ns")?,
+                    seen: r.try_get::<i64, _>("seen")? != 0,
+                })
+            })
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// The cloud keyframes of a session, in time order (then by node).
+    pub async fn keyframes(&self, session_id: i64) -> Result<Vec<Keyframe>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT node, t_ns, quantum_m, count, points, booth_from_camera FROM cloud_keyframes \
+             WHERE session_id = ? ORDER BY t_ns, node",
+        )
+        .bind(session_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let pose: Option<String> = r.try_get("booth_from_camera")?;
+                Ok(Keyframe {
+                    node: r.try_get("node")?,
+                    t_ns: r.try_get("t_ns")?,
+                    quantum_m: r.try_get("quantum_m")?,
+                    count: r.try_get::<i64, _>("count")?.max(0) as usize,
+                    points: r.try_get("points")?,
+                    booth_from_camera: pose.and_then(|j| serde_json::from_str(&j).ok()),
+                })
+            })
             .collect::<Result<_, sqlx::Error>>()
             .map_err(StorageError::from)
     }
@@ -370,6 +660,11 @@ impl Storage {
     ) -> Result<(), StorageError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM samples WHERE session_id = ?")
+            .bind(session_id)
+            .execute(&mut *tx)
+            .await?;
+        // The statistics were of the old samples.
+        sqlx::query("UPDATE sessions SET stats = NULL WHERE id = ?")
             .bind(session_id)
             .execute(&mut *tx)
             .await?;
@@ -457,45 +752,66 @@ async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
             WriteOp::Flush(done) => {
                 let _ = done.send(());
             }
-            WriteOp::Frame { .. } | WriteOp::Samples { .. } => {}
+            WriteOp::Frame { .. } | WriteOp::Samples { .. } | WriteOp::Cloud { .. } => {}
         }
     }
 }
+
+/// Rows per multi-row INSERT: 64 rows of at most 15 values stay under SQLite's oldest limit of
+/// 999 bound parameters.
+const ROWS_PER_INSERT: usize = 64;
 
 async fn insert_samples(
     tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
     session_id: i64,
     samples: &[FusedSample],
 ) -> Result<(), sqlx::Error> {
-    for s in samples {
-        let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
-        sqlx::query(
+    let rows: Vec<(i64, &FusedSample)> = samples.iter().map(|s| (session_id, s)).collect();
+    insert_sample_rows(tx, &rows).await
+}
+
+/// Inserts fused samples, many rows per statement (one statement per row costs a round trip to
+/// SQLite's thread each, which bounded ingest at a few tens of thousands of rows a second).
+async fn insert_sample_rows(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    rows: &[(i64, &FusedSample)],
+) -> Result<(), sqlx::Error> {
+    for chunk in rows.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
             "INSERT OR REPLACE INTO samples (session_id, target, t_ns, x_m, y_m, z_m, \
-             qw, qx, qy, qz, speed_mps, views, residual_m, predicted) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(session_id)
-        .bind(&s.target)
-        .bind(s.t_ns)
-        .bind(s.position_m.x)
-        .bind(s.position_m.y)
-        .bind(s.position_m.z)
-        .bind(q.map(|q| q[0]))
-        .bind(q.map(|q| q[1]))
-        .bind(q.map(|q| q[2]))
-        .bind(q.map(|q| q[3]))
-        .bind(s.speed_mps())
-        .bind(s.views.join(";"))
-        .bind(s.residual_m)
-        .bind(i64::from(s.predicted))
-        .execute(&mut **tx)
-        .await?;
+             qw, qx, qy, qz, speed_mps, views, residual_m, predicted) ",
+        );
+        qb.push_values(chunk, |mut b, (session_id, s)| {
+            let q = s.orientation.map(|q| [q.w, q.i, q.j, q.k]);
+            b.push_bind(*session_id)
+                .push_bind(s.target.as_str())
+                .push_bind(s.t_ns)
+                .push_bind(s.position_m.x)
+                .push_bind(s.position_m.y)
+                .push_bind(s.position_m.z)
+                .push_bind(q.map(|q| q[0]))
+                .push_bind(q.map(|q| q[1]))
+                .push_bind(q.map(|q| q[2]))
+                .push_bind(q.map(|q| q[3]))
+                .push_bind(s.speed_mps())
+                .push_bind(s.views.join(";"))
+                .push_bind(s.residual_m)
+                .push_bind(i64::from(s.predicted));
+        });
+        qb.build().execute(&mut **tx).await?;
     }
     Ok(())
 }
 
+/// One raw observation row: session, node, seq, index in its batch, the sample.
+type ObservationRow<'a> = (i64, &'a str, u64, usize, &'a MarkerSample);
+
 async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error> {
-    let mut tx = pool.begin().await?;
+    let mut frames: Vec<(i64, &str, u64, i64, i64, usize)> = Vec::new();
+    let mut observations: Vec<ObservationRow<'_>> = Vec::new();
+    let mut samples: Vec<(i64, &FusedSample)> = Vec::new();
+    let mut acks: Vec<(&str, u64)> = Vec::new();
+    let mut clouds = Vec::new();
     for op in batch {
         match op {
             WriteOp::Frame {
@@ -506,66 +822,99 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
                 t_ns,
                 markers,
             } => {
-                let fresh = sqlx::query(
-                    "INSERT OR IGNORE INTO frames (session_id, node, seq, t_capture_ns, t_ns, markers) \
-                     VALUES (?, ?, ?, ?, ?, ?)",
-                )
-                .bind(session_id)
-                .bind(node.as_ref())
-                .bind(*seq as i64)
-                .bind(t_capture_ns)
-                .bind(t_ns)
-                .bind(markers.len() as i64)
-                .execute(&mut *tx)
-                .await?
-                .rows_affected()
-                    > 0;
-                if !fresh {
-                    continue;
-                }
+                frames.push((*session_id, node, *seq, *t_capture_ns, *t_ns, markers.len()));
+                // A resent frame's rows have the keys of the stored ones and are ignored.
                 for (idx, m) in markers.iter().enumerate() {
-                    let pos = m.has_position();
-                    let opt = |v: f32| pos.then_some(f64::from(v));
-                    sqlx::query(
-                        "INSERT OR IGNORE INTO observations (session_id, node, seq, idx, marker, flags, \
-                         u_px, v_px, area_px, x_m, y_m, z_m, sx_m, sy_m, sz_m) \
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(session_id)
-                    .bind(node.as_ref())
-                    .bind(*seq as i64)
-                    .bind(idx as i64)
-                    .bind(&m.name)
-                    .bind(i64::from(m.flags))
-                    .bind(f64::from(m.u_px))
-                    .bind(f64::from(m.v_px))
-                    .bind(i64::from(m.area_px))
-                    .bind(opt(m.position_m[0]))
-                    .bind(opt(m.position_m[1]))
-                    .bind(opt(m.position_m[2]))
-                    .bind(opt(m.sigma_m[0]))
-                    .bind(opt(m.sigma_m[1]))
-                    .bind(opt(m.sigma_m[2]))
-                    .execute(&mut *tx)
-                    .await?;
+                    observations.push((*session_id, node, *seq, idx, m));
                 }
             }
             WriteOp::Samples {
                 session_id,
-                samples,
-            } => insert_samples(&mut tx, *session_id, samples).await?,
-            WriteOp::Ack { node, seq, .. } => {
-                sqlx::query(
-                    "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \
-                     ON CONFLICT(node) DO UPDATE SET durable_seq = MAX(durable_seq, excluded.durable_seq)",
-                )
-                .bind(node.as_ref())
-                .bind(*seq as i64)
-                .execute(&mut *tx)
-                .await?;
-            }
+                samples: s,
+            } => samples.extend(s.iter().map(|s| (*session_id, s))),
+            WriteOp::Cloud {
+                session_id,
+                keyframe,
+                t_capture_ns,
+            } => clouds.push((*session_id, keyframe, *t_capture_ns)),
+            // Only a node's highest sequence number in the batch matters.
+            WriteOp::Ack { node, seq, .. } => match acks.iter_mut().find(|(n, _)| *n == &**node) {
+                Some(a) => a.1 = a.1.max(*seq),
+                None => acks.push((node, *seq)),
+            },
             WriteOp::Flush(_) => {}
         }
+    }
+    let mut tx = pool.begin().await?;
+    for chunk in frames.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT OR IGNORE INTO frames (session_id, node, seq, t_capture_ns, t_ns, markers) ",
+        );
+        qb.push_values(chunk, |mut b, f| {
+            b.push_bind(f.0)
+                .push_bind(f.1)
+                .push_bind(f.2 as i64)
+                .push_bind(f.3)
+                .push_bind(f.4)
+                .push_bind(f.5 as i64);
+        });
+        qb.build().execute(&mut *tx).await?;
+    }
+    for chunk in observations.chunks(ROWS_PER_INSERT) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT OR IGNORE INTO observations (session_id, node, seq, idx, marker, flags, \
+             u_px, v_px, area_px, x_m, y_m, z_m, sx_m, sy_m, sz_m) ",
+        );
+        qb.push_values(chunk, |mut b, (session_id, node, seq, idx, m)| {
+            let pos = m.has_position();
+            let opt = |v: f32| pos.then_some(f64::from(v));
+            b.push_bind(*session_id)
+                .push_bind(*node)
+                .push_bind(*seq as i64)
+                .push_bind(*idx as i64)
+                .push_bind(m.name.as_str())
+                .push_bind(i64::from(m.flags))
+                .push_bind(f64::from(m.u_px))
+                .push_bind(f64::from(m.v_px))
+                .push_bind(i64::from(m.area_px))
+                .push_bind(opt(m.position_m[0]))
+                .push_bind(opt(m.position_m[1]))
+                .push_bind(opt(m.position_m[2]))
+                .push_bind(opt(m.sigma_m[0]))
+                .push_bind(opt(m.sigma_m[1]))
+                .push_bind(opt(m.sigma_m[2]));
+        });
+        qb.build().execute(&mut *tx).await?;
+    }
+    insert_sample_rows(&mut tx, &samples).await?;
+    for (session_id, k, t_capture_ns) in clouds {
+        let pose = k
+            .booth_from_camera
+            .map(|m| serde_json::to_string(&m).unwrap_or_default());
+        sqlx::query(
+            "INSERT OR IGNORE INTO cloud_keyframes (session_id, node, t_ns, t_capture_ns, \
+             quantum_m, count, points, booth_from_camera) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(session_id)
+        .bind(&k.node)
+        .bind(k.t_ns)
+        .bind(t_capture_ns)
+        .bind(k.quantum_m)
+        .bind(k.count as i64)
+        .bind(&k.points)
+        .bind(pose)
+        .execute(&mut *tx)
+        .await?;
+    }
+    for (node, seq) in acks {
+        sqlx::query(
+            "INSERT INTO node_seqs (node, durable_seq) VALUES (?, ?) \
+             ON CONFLICT(node) DO UPDATE SET durable_seq = MAX(durable_seq, excluded.durable_seq)",
+        )
+        .bind(node)
+        .bind(seq as i64)
+        .execute(&mut *tx)
+        .await?;
     }
     tx.commit().await
 }

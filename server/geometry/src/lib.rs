@@ -1,5 +1,5 @@
-//! Pure geometry for boothcap: frames, rigid transforms, filters, path processing and path
-//! comparison.
+//! Pure geometry for boothcap: frames, rigid transforms, filters, path processing, path
+//! comparison and spray-trigger events.
 //!
 //! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
 
@@ -14,4 +14,5 @@ pub mod plane;
 pub mod ransac;
 pub mod rigid;
 pub mod smoother;
+pub mod trigger;
 pub mod wand;
