@@ -22,6 +22,15 @@ pub struct Args {
     /// Camera poses: JSON {"cameras": {"<node>": [[4x4 row-major booth_from_camera]]}}.
     #[arg(long, env = "BOOTHCAP_CALIBRATION")]
     pub calibration: Option<PathBuf>,
+    /// Delete stopped and interrupted sessions that ended more than N days ago (checked hourly).
+    #[arg(long, env = "BOOTHCAP_RETENTION_DAYS")]
+    pub retention_days: Option<f64>,
+    /// Warn (log and /healthz) when the data dir's disk has less free space than this, MB.
+    #[arg(long, env = "BOOTHCAP_LOW_DISK_MB", default_value_t = 1024)]
+    pub low_disk_mb: u64,
+    /// TOML settings file ([aggregator] table; flags and env override it).
+    #[arg(long, env = "BOOTHCAP_CONFIG")]
+    pub config: Option<PathBuf>,
 }
 
 impl Args {
@@ -30,11 +39,19 @@ impl Args {
         config.token = self.token.clone().filter(|t| !t.is_empty());
         config.web_dir = self.web_dir.clone();
         config.calibration_file = self.calibration.clone();
+        config.retention_days = self.retention_days;
+        config.low_disk_mb = self.low_disk_mb;
         config
     }
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(days) = args.retention_days {
+        anyhow::ensure!(
+            days.is_finite() && days > 0.0,
+            "--retention-days must be a positive number of days, got {days}"
+        );
+    }
     let listener = tokio::net::TcpListener::bind(args.listen)
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;

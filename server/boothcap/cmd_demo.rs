@@ -24,6 +24,9 @@ pub struct Args {
     /// Bearer token (needed only off loopback).
     #[arg(long, env = "BOOTHCAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// TOML settings file ([demo] table; flags and env override it).
+    #[arg(long, env = "BOOTHCAP_CONFIG")]
+    pub config: Option<PathBuf>,
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {

@@ -22,6 +22,15 @@ pub struct Args {
     /// Bearer token of the aggregator.
     #[arg(long, env = "BOOTHCAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Keep unacknowledged marker batches in this folder too, so a restart resends them.
+    #[arg(long, env = "BOOTHCAP_BACKLOG_DIR")]
+    pub backlog_dir: Option<std::path::PathBuf>,
+    /// Most unacknowledged marker batches kept (the oldest are dropped past it).
+    #[arg(long, env = "BOOTHCAP_MAX_BACKLOG", default_value_t = 18_000)]
+    pub max_backlog: usize,
+    /// TOML settings file ([node] table; flags and env override it).
+    #[arg(long, env = "BOOTHCAP_CONFIG")]
+    pub config: Option<std::path::PathBuf>,
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {
@@ -29,6 +38,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     options.sim_cameras = args.sim_cameras;
     options.markers = args.markers;
     options.token = args.token.filter(|t| !t.is_empty());
+    options.backlog_dir = args.backlog_dir;
+    anyhow::ensure!(args.max_backlog >= 1, "--max-backlog must be at least 1");
+    options.max_backlog = args.max_backlog;
     let shutdown = crate::shutdown::on_signal();
     boothcap_node::run(options, shutdown).await?;
     Ok(())

@@ -7,11 +7,13 @@ mod cmd_compare;
 mod cmd_demo;
 mod cmd_eval;
 mod cmd_export;
+mod cmd_loadtest;
 mod cmd_node;
 mod cmd_track;
+mod config_file;
 mod shutdown;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 /// Open motion capture from cheap RGB-D cameras, for teaching paint robots by demonstration.
 #[derive(Debug, Parser)]
@@ -41,10 +43,23 @@ enum Command {
     Track(cmd_track::Args),
     /// Time the tracker's hot paths on fixed synthetic inputs.
     Bench(cmd_bench::Args),
+    /// Load an aggregator with simulated nodes during a recording; report loss and latency.
+    Loadtest(cmd_loadtest::Args),
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
+    let argv: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    let command = match config_file::apply(Cli::command(), &argv) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    let cli = match Cli::from_arg_matches(&command.get_matches_from(argv)) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("BOOTHCAP_LOG").unwrap_or_else(|_| {
@@ -73,6 +88,7 @@ fn main() -> std::process::ExitCode {
             Command::Compare(args) => cmd_compare::run(args).await,
             Command::Track(args) => cmd_track::run(args).await,
             Command::Bench(args) => cmd_bench::run(args).await,
+            Command::Loadtest(args) => cmd_loadtest::run(args).await,
         }
     });
     match result {

@@ -137,8 +137,18 @@ async fn no_route(uri: axum::http::Uri) -> ApiError {
     ApiError::not_found(format!("no API route {}", uri.path()))
 }
 
-async fn healthz() -> Json<serde_json::Value> {
-    Json(serde_json::json!({"status": "ok"}))
+/// `{"status": "ok"}`, or `"degraded"` while storage fails or the disk is nearly full, with
+/// the details (still 200: the process is alive and serving).
+async fn healthz(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let view = state.health.view();
+    let status = if state.health.ok() { "ok" } else { "degraded" };
+    let mut body = serde_json::json!({"status": status});
+    if let (Some(map), Ok(serde_json::Value::Object(extra))) =
+        (body.as_object_mut(), serde_json::to_value(view))
+    {
+        map.extend(extra);
+    }
+    Json(body)
 }
 
 async fn nodes(State(state): State<AppState>) -> Json<Vec<crate::registry::NodeView>> {

@@ -375,8 +375,7 @@ impl Connection {
                     .frame(&self.node, self.conn_id, seq, Some(t_ns), saw_marker, now);
                 let pose = state.booth_from_camera(&self.node);
                 let observations = to_booth(&self.node, t_ns, &batch.markers, pose.as_ref());
-                let recording = *state.recording.borrow();
-                if let Some(rec) = recording.filter(|r| r.covers(t_ns)) {
+                if let Some(rec) = state.session_for(t_ns) {
                     let _ = state
                         .writer
                         .send(WriteOp::Frame {

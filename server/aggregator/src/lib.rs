@@ -9,6 +9,7 @@ pub mod clock;
 pub mod export;
 pub mod ingest;
 pub mod live;
+pub mod maintenance;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
@@ -63,6 +64,10 @@ pub struct Config {
     pub fusion: FusionConfig,
     /// Maximum data messages per second per node before its connection is closed.
     pub max_node_rate_hz: f64,
+    /// Delete stopped and interrupted sessions that ended more than this many days ago.
+    pub retention_days: Option<f64>,
+    /// Warn (log and `/healthz`) when the data dir's disk has less free space than this, MB.
+    pub low_disk_mb: u64,
 }
 
 impl Config {
@@ -74,6 +79,8 @@ impl Config {
             calibration_file: None,
             fusion: FusionConfig::default(),
             max_node_rate_hz: 400.0,
+            retention_days: None,
+            low_disk_mb: 1024,
         }
     }
 }
@@ -112,6 +119,10 @@ pub struct Inner {
     pub shutdown: CancellationToken,
     /// Serialises session starts and stops.
     pub session_lock: tokio::sync::Mutex<()>,
+    pub health: Arc<maintenance::Health>,
+    /// Sessions a crash interrupted, found at this start-up, each covering the time up to the
+    /// start-up: marker batches captured then that nodes resend are stored into them.
+    pub backfill: Vec<Recording>,
 }
 
 impl std::ops::Deref for AppState {
@@ -122,6 +133,15 @@ impl std::ops::Deref for AppState {
 }
 
 impl AppState {
+    /// The session a marker batch captured at `t_ns` (aggregator time) belongs to, if any: the
+    /// running recording, or a session a crash interrupted before this start-up.
+    pub fn session_for(&self, t_ns: i64) -> Option<Recording> {
+        let recording = *self.recording.borrow();
+        recording
+            .filter(|r| r.covers(t_ns))
+            .or_else(|| self.backfill.iter().find(|r| r.covers(t_ns)).copied())
+    }
+
     /// The pose used for a node: a calibration first, the node's own hint second.
     pub fn booth_from_camera(&self, node: &str) -> Option<Isometry3<f64>> {
         let from_calibration = self
@@ -178,6 +198,7 @@ pub struct Tasks {
     fusion: tokio::task::JoinHandle<()>,
     writer: tokio::task::JoinHandle<()>,
     ticker: tokio::task::JoinHandle<()>,
+    maintenance: tokio::task::JoinHandle<()>,
 }
 
 /// Opens storage, recovers interrupted sessions and starts the background tasks.
@@ -191,10 +212,25 @@ pub async fn start(
     };
     let storage = Storage::open(&config.data_dir).await?;
     let recovered = storage.recover_interrupted().await?;
-    if recovered > 0 {
-        tracing::warn!("marked {recovered} session(s) interrupted by a crash as 'interrupted'");
+    let started_ns = now_ns();
+    if !recovered.is_empty() {
+        tracing::warn!(
+            "marked {} session(s) interrupted by a crash as 'interrupted': {:?}; data the nodes \
+             still hold from before now joins them",
+            recovered.len(),
+            recovered.iter().map(|(id, _)| id).collect::<Vec<_>>()
+        );
     }
-    let (writer, writer_task) = storage.spawn_writer(8192);
+    let backfill = recovered
+        .iter()
+        .map(|&(session_id, start_ns)| Recording {
+            session_id,
+            start_ns,
+            stop_ns: Some(started_ns),
+        })
+        .collect();
+    let health = Arc::new(maintenance::Health::default());
+    let (writer, writer_task) = storage.spawn_writer(8192, health.clone());
     let (fusion_tx, fusion_rx) = mpsc::channel(4096);
     let (recording, _) = watch::channel(None);
     let state = AppState(Arc::new(Inner {
@@ -208,15 +244,22 @@ pub async fn start(
         live: live::LiveHub::new(),
         shutdown: shutdown.clone(),
         session_lock: tokio::sync::Mutex::new(()),
+        health,
+        backfill,
     }));
     let fusion = tokio::spawn(pipeline::fusion_task(state.clone(), fusion_rx));
     let ticker = tokio::spawn(live::node_ticker(state.clone()));
+    if let Some(days) = config.retention_days {
+        maintenance::retention(&state, days).await;
+    }
+    let maintenance = tokio::spawn(maintenance::run(state.clone()));
     Ok((
         state,
         Tasks {
             fusion,
             writer: writer_task,
             ticker,
+            maintenance,
         },
     ))
 }
@@ -264,6 +307,7 @@ pub async fn close(state: AppState, tasks: Tasks) {
         tracing::error!("stopping the recording at shutdown: {e}");
     }
     tasks.ticker.abort();
+    tasks.maintenance.abort();
     tasks.fusion.abort();
     let (done, wait) = tokio::sync::oneshot::channel();
     if state

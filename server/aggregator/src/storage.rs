@@ -161,16 +161,39 @@ impl Storage {
         Ok(Self { pool })
     }
 
-    /// Marks sessions left `recording` by a crash as `interrupted`; returns how many.
-    pub async fn recover_interrupted(&self) -> Result<u64, StorageError> {
-        let done = sqlx::query(
+    /// Marks sessions left `recording` by a crash as `interrupted`; returns their ids and start
+    /// times, so data captured before the crash that nodes resend can still join them.
+    pub async fn recover_interrupted(&self) -> Result<Vec<(i64, i64)>, StorageError> {
+        let rows = sqlx::query(
             "UPDATE sessions SET status = 'interrupted', stopped_at_ns = COALESCE( \
                (SELECT MAX(t_ns) FROM samples x WHERE x.session_id = sessions.id), started_at_ns) \
-             WHERE status = 'recording'",
+             WHERE status = 'recording' RETURNING id, started_at_ns",
         )
-        .execute(&self.pool)
+        .fetch_all(&self.pool)
         .await?;
-        Ok(done.rows_affected())
+        rows.iter()
+            .map(|r| Ok((r.try_get("id")?, r.try_get("started_at_ns")?)))
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// Deletes every stopped or interrupted session that ended before `before_ns`; returns their
+    /// ids (data retention).
+    pub async fn delete_sessions_ended_before(
+        &self,
+        before_ns: i64,
+    ) -> Result<Vec<i64>, StorageError> {
+        let rows = sqlx::query(
+            "DELETE FROM sessions WHERE status != 'recording' \
+             AND COALESCE(stopped_at_ns, started_at_ns) < ? RETURNING id",
+        )
+        .bind(before_ns)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| r.try_get("id"))
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
     }
 
     pub async fn create_session(
@@ -322,6 +345,25 @@ impl Storage {
             .map_err(StorageError::from)
     }
 
+    /// `(seq, t_ns)` of the frames a node delivered during a session (aggregator time), by seq.
+    pub async fn frames(
+        &self,
+        session_id: i64,
+        node: &str,
+    ) -> Result<Vec<(u64, i64)>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT seq, t_ns FROM frames WHERE session_id = ? AND node = ? ORDER BY seq",
+        )
+        .bind(session_id)
+        .bind(node)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("t_ns")?)))
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
     /// Raw observations of a session with depth, in aggregator time order, for re-fusing.
     pub async fn raw_observations(
         &self,
@@ -394,10 +436,11 @@ impl Storage {
     pub fn spawn_writer(
         &self,
         capacity: usize,
+        health: Arc<crate::maintenance::Health>,
     ) -> (mpsc::Sender<WriteOp>, tokio::task::JoinHandle<()>) {
         let (tx, rx) = mpsc::channel(capacity);
         let pool = self.pool.clone();
-        let handle = tokio::spawn(writer(pool, rx));
+        let handle = tokio::spawn(writer(pool, rx, health));
         (tx, handle)
     }
 }
@@ -406,7 +449,11 @@ impl Storage {
 const BATCH_WINDOW: Duration = Duration::from_millis(50);
 const BATCH_OPS: usize = 2048;
 
-async fn writer(pool: SqlitePool, mut rx: mpsc::Receiver<WriteOp>) {
+async fn writer(
+    pool: SqlitePool,
+    mut rx: mpsc::Receiver<WriteOp>,
+    health: Arc<crate::maintenance::Health>,
+) {
     let mut batch: Vec<WriteOp> = Vec::new();
     loop {
         let Some(first) = rx.recv().await else { break };
@@ -418,27 +465,96 @@ async fn writer(pool: SqlitePool, mut rx: mpsc::Receiver<WriteOp>) {
                 Ok(None) | Err(_) => break,
             }
         }
-        commit_with_retry(&pool, &mut batch).await;
+        commit_with_retry(&pool, &mut batch, &health).await;
     }
     if !batch.is_empty() {
-        commit_with_retry(&pool, &mut batch).await;
+        commit_with_retry(&pool, &mut batch, &health).await;
     }
 }
 
-async fn commit_with_retry(pool: &SqlitePool, batch: &mut Vec<WriteOp>) {
+/// Whether a failed commit may succeed later as it is (a busy or locked database, a full disk,
+/// an I/O error), as opposed to an operation the database rejects (a constraint, a type).
+fn is_transient(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Database(d) => {
+            let code = d.code().and_then(|c| c.parse::<i32>().ok()).unwrap_or(0) & 0xff;
+            // SQLITE_BUSY, LOCKED, IOERR, FULL, CANTOPEN, PROTOCOL.
+            matches!(code, 5 | 6 | 10 | 13 | 14 | 15)
+        }
+        sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut | sqlx::Error::WorkerCrashed => true,
+        _ => false,
+    }
+}
+
+/// What an operation is, for an error message.
+fn describe(op: &WriteOp) -> String {
+    match op {
+        WriteOp::Frame {
+            session_id,
+            node,
+            seq,
+            ..
+        } => format!("frame {seq} of node {node} in session {session_id}"),
+        WriteOp::Samples {
+            session_id,
+            samples,
+        } => format!("{} fused samples of session {session_id}", samples.len()),
+        WriteOp::Ack { node, seq, .. } => format!("durable seq {seq} of node {node}"),
+        _ => "a write".to_owned(),
+    }
+}
+
+/// Commits a batch. A transient failure is retried (with backoff) until it succeeds, and is
+/// reported on `/healthz` meanwhile: nothing is acknowledged, so nodes keep their backlogs and
+/// the queue's bound makes ingest wait. A rejected operation is isolated by committing the batch
+/// one operation at a time; what the database still rejects is logged, counted and skipped, so
+/// one bad row (e.g. for a session deleted meanwhile) cannot stall every node forever.
+async fn commit_with_retry(
+    pool: &SqlitePool,
+    batch: &mut Vec<WriteOp>,
+    health: &crate::maintenance::Health,
+) {
     let mut delay = Duration::from_millis(100);
     loop {
         match commit(pool, batch).await {
-            Ok(()) => break,
-            Err(e) => {
-                // Nothing is acknowledged until it is committed, so the nodes keep their backlog
-                // while this retries; a full disk or a locked file shows here.
-                tracing::error!(
+            Ok(()) => {
+                health.storage_ok();
+                break;
+            }
+            Err(e) if is_transient(&e) => {
+                health.storage_failing(&format!(
                     "storage commit of {} ops failed, retrying: {e}",
                     batch.len()
-                );
+                ));
                 tokio::time::sleep(delay).await;
                 delay = (delay * 2).min(Duration::from_secs(5));
+            }
+            Err(e) => {
+                tracing::error!(
+                    "storage commit of {} ops rejected ({e}); committing them one by one",
+                    batch.len()
+                );
+                for op in batch.iter() {
+                    let mut delay = Duration::from_millis(100);
+                    loop {
+                        match commit(pool, std::slice::from_ref(op)).await {
+                            Ok(()) => break,
+                            Err(e) if is_transient(&e) => {
+                                health.storage_failing(&format!(
+                                    "storage commit failed, retrying: {e}"
+                                ));
+                                tokio::time::sleep(delay).await;
+                                delay = (delay * 2).min(Duration::from_secs(5));
+                            }
+                            Err(e) => {
+                                health.storage_rejected(&format!("{}: {e}", describe(op)));
+                                break;
+                            }
+                        }
+                    }
+                }
+                health.storage_ok();
+                break;
             }
         }
     }

@@ -1,6 +1,7 @@
 //! The boothcap capture node: a frame source, the tracker pipeline and the uplink to the
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
+pub mod backlog;
 pub mod capture;
 pub mod replay;
 pub mod source;
@@ -45,6 +46,8 @@ pub struct NodeOptions {
     pub markers: Vec<MarkerSpec>,
     pub capture: CaptureConfig,
     pub max_backlog: usize,
+    /// Keep the backlog of unacknowledged marker batches on disk here too.
+    pub backlog_dir: Option<std::path::PathBuf>,
 }
 
 impl NodeOptions {
@@ -59,6 +62,7 @@ impl NodeOptions {
             capture: CaptureConfig::default(),
             // Ten minutes of 30 fps frames.
             max_backlog: 18_000,
+            backlog_dir: None,
         }
     }
 }
@@ -145,11 +149,10 @@ pub async fn run_with_source(
             })
         })?;
     let stats = stats.unwrap_or_else(|| watch::channel(UplinkStats::default()).0);
-    let config = UplinkConfig {
-        url: options.aggregator_url.clone(),
-        token: options.token.clone(),
-        max_backlog: options.max_backlog,
-    };
+    let mut config = UplinkConfig::new(&options.aggregator_url);
+    config.token = options.token.clone();
+    config.max_backlog = options.max_backlog;
+    config.backlog_dir = options.backlog_dir.clone();
     uplink::run(config, hello, clock, rx, shutdown.clone(), stats).await;
     shutdown.cancel();
     let _ = tokio::task::spawn_blocking(move || capture_thread.join()).await;

@@ -1,8 +1,10 @@
 //! The uplink: a WebSocket client to the aggregator that reconnects with backoff, answers clock
-//! pings, and keeps every marker batch in a bounded backlog until the aggregator acknowledges it,
-//! resending the backlog after each reconnect. Clouds and previews are best effort.
+//! pings, and keeps every marker batch in a bounded backlog (in memory, and on disk when
+//! configured) until the aggregator acknowledges it, resending the backlog after each reconnect.
+//! Marker batches go out in sequence order at a bounded rate, so a long backlog is resent without
+//! tripping the aggregator's rate limit. Clouds and previews are best effort.
 
-use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use boothcap_protocol::{Control, Data, Hello};
@@ -14,6 +16,8 @@ use tokio_tungstenite::tungstenite::http::HeaderValue;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_util::sync::CancellationToken;
 
+use crate::backlog::Backlog;
+
 /// Uplink settings.
 #[derive(Clone, Debug)]
 pub struct UplinkConfig {
@@ -22,6 +26,24 @@ pub struct UplinkConfig {
     pub token: Option<String>,
     /// Most unacknowledged marker batches kept; past it the oldest are dropped (and counted).
     pub max_backlog: usize,
+    /// Mirror the backlog to `DIR/backlog.bin`, so a restarted node resends it.
+    pub backlog_dir: Option<PathBuf>,
+    /// Most marker batches sent per second (live and resent together); keep it under the
+    /// aggregator's per-node limit (400 by default).
+    pub max_send_rate_hz: f64,
+}
+
+impl UplinkConfig {
+    pub fn new(url: &str) -> Self {
+        Self {
+            url: url.to_owned(),
+            token: None,
+            // Ten minutes of 30 fps frames.
+            max_backlog: 18_000,
+            backlog_dir: None,
+            max_send_rate_hz: 300.0,
+        }
+    }
 }
 
 /// Counters of the uplink, for tests and logs.
@@ -60,7 +82,30 @@ pub async fn run(
     shutdown: CancellationToken,
     stats: tokio::sync::watch::Sender<UplinkStats>,
 ) {
-    let mut backlog: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+    let mut backlog = match &config.backlog_dir {
+        Some(dir) => match Backlog::on_disk(dir, config.max_backlog) {
+            Ok(b) => {
+                if !b.is_empty() {
+                    tracing::info!(
+                        "node {}: {} unacknowledged batches from a previous run in {}",
+                        hello.node,
+                        b.len(),
+                        dir.display()
+                    );
+                }
+                b
+            }
+            Err(e) => {
+                tracing::error!(
+                    "node {}: backlog dir {}: {e}; keeping the backlog in memory only",
+                    hello.node,
+                    dir.display()
+                );
+                Backlog::in_memory(config.max_backlog)
+            }
+        },
+        None => Backlog::in_memory(config.max_backlog),
+    };
     let mut backoff = Duration::from_millis(200);
     let mut input_done = false;
     loop {
@@ -102,7 +147,7 @@ pub async fn run(
                 _ = shutdown.cancelled() => return,
                 data = rx.recv(), if !input_done => match data {
                     Some(d) => {
-                        hold(&mut backlog, d, config.max_backlog, &stats);
+                        hold(&mut backlog, d, &stats);
                     }
                     None => input_done = true,
                 },
@@ -112,26 +157,23 @@ pub async fn run(
     }
 }
 
+/// Keeps a marker batch in the backlog; returns the encoded message of anything else.
 fn hold(
-    backlog: &mut VecDeque<(u64, Vec<u8>)>,
+    backlog: &mut Backlog,
     data: Data,
-    max: usize,
     stats: &tokio::sync::watch::Sender<UplinkStats>,
-) -> Vec<u8> {
+) -> Option<Vec<u8>> {
     let bytes = data.encode();
-    if let Data::Markers(b) = &data {
-        backlog.push_back((b.seq, bytes.clone()));
-        while backlog.len() > max {
-            backlog.pop_front();
-            stats.send_modify(|s| s.backlog_dropped += 1);
+    match &data {
+        Data::Markers(b) => {
+            let before = backlog.dropped;
+            backlog.push(b.seq, bytes);
+            if backlog.dropped > before {
+                stats.send_modify(|s| s.backlog_dropped = backlog.dropped);
+            }
+            None
         }
-    }
-    bytes
-}
-
-fn prune(backlog: &mut VecDeque<(u64, Vec<u8>)>, acked: u64) {
-    while backlog.front().is_some_and(|(s, _)| *s <= acked) {
-        backlog.pop_front();
+        _ => Some(bytes),
     }
 }
 
@@ -141,7 +183,7 @@ async fn session(
     hello: &Hello,
     clock: &Clock,
     rx: &mut mpsc::Receiver<Data>,
-    backlog: &mut VecDeque<(u64, Vec<u8>)>,
+    backlog: &mut Backlog,
     input_done: &mut bool,
     shutdown: &CancellationToken,
     stats: &tokio::sync::watch::Sender<UplinkStats>,
@@ -172,7 +214,7 @@ async fn session(
         Some(Ok(Message::Text(t))) => match Control::from_json(&t) {
             Ok(Control::Welcome(w)) => {
                 if let Some(d) = w.durable_seq {
-                    prune(backlog, d);
+                    backlog.prune(d);
                 }
             }
             other => return Err(format!("expected a welcome, got {other:?}")),
@@ -191,16 +233,43 @@ async fn session(
         hello.node,
         backlog.len()
     );
-    let mut resent = 0u64;
-    for (_, bytes) in backlog.iter() {
-        ws.send(Message::binary(bytes.clone()))
-            .await
-            .map_err(|e| e.to_string())?;
-        resent += 1;
-    }
-    stats.send_modify(|s| s.resent += resent);
+    // Marker batches go out in sequence order from the backlog: the aggregator treats a batch
+    // at or below the highest it accepted as a duplicate, so a live batch must never overtake a
+    // resent one. A token bucket bounds the rate.
+    let resend_until = backlog.after(None).last().map(|(s, _)| *s);
+    let mut sent_upto: Option<u64> = None;
+    let rate = config.max_send_rate_hz.max(1.0);
+    let burst = (rate / 4.0).max(1.0);
+    let mut tokens = burst;
+    let mut refilled = tokio::time::Instant::now();
     let mut drain_deadline: Option<tokio::time::Instant> = None;
     loop {
+        let now = tokio::time::Instant::now();
+        tokens = (tokens + now.duration_since(refilled).as_secs_f64() * rate).min(burst);
+        refilled = now;
+        let mut sent = 0u64;
+        let mut resent = 0u64;
+        for (seq, bytes) in backlog.after(sent_upto) {
+            if tokens < 1.0 {
+                break;
+            }
+            tokens -= 1.0;
+            ws.feed(Message::binary(bytes.clone()))
+                .await
+                .map_err(|e| e.to_string())?;
+            sent_upto = Some(*seq);
+            sent += 1;
+            if resend_until.is_some_and(|r| *seq <= r) {
+                resent += 1;
+            }
+        }
+        if sent > 0 {
+            ws.flush().await.map_err(|e| e.to_string())?;
+        }
+        if resent > 0 {
+            stats.send_modify(|s| s.resent += resent);
+        }
+        let behind = backlog.after(sent_upto).next().is_some();
         if *input_done && backlog.is_empty() {
             let _ = ws.close(None).await;
             return Ok(Ended::Shutdown);
@@ -219,10 +288,13 @@ async fn session(
                 let _ = ws.close(None).await;
                 return Ok(Ended::Shutdown);
             }
+            // Out of tokens with batches waiting: come back when the next one is due.
+            _ = tokio::time::sleep(Duration::from_secs_f64(1.0 / rate)), if behind => {}
             data = rx.recv(), if !*input_done => match data {
                 Some(d) => {
-                    let bytes = hold(backlog, d, config.max_backlog, stats);
-                    ws.send(Message::binary(bytes)).await.map_err(|e| e.to_string())?;
+                    if let Some(bytes) = hold(backlog, d, stats) {
+                        ws.send(Message::binary(bytes)).await.map_err(|e| e.to_string())?;
+                    }
                 }
                 None => *input_done = true,
             },
@@ -233,7 +305,7 @@ async fn session(
                         ws.send(Message::text(pong.to_json())).await.map_err(|e| e.to_string())?;
                     }
                     Ok(Control::Ack { seq }) => {
-                        prune(backlog, seq);
+                        backlog.prune(seq);
                         stats.send_modify(|s| s.acked_seq = Some(seq));
                     }
                     Ok(Control::Config(_)) => {
