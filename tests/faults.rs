@@ -175,7 +175,9 @@ async fn a_proxy_that_delays_and_cuts_loses_nothing() {
     let nodes: Vec<SyntheticNode> = names
         .iter()
         .enumerate()
-        .map(|(i, n)| SyntheticNode::start(SyntheticOptions::new(n, &proxy.ws(), i, 3), stop.clone()))
+        .map(|(i, n)| {
+            SyntheticNode::start(SyntheticOptions::new(n, &proxy.ws(), i, 3), stop.clone())
+        })
         .collect();
     wait_connected(&format!("http://{}", agg.addr), &names).await;
     let session = post(&agg.url("/api/sessions")).await;
@@ -213,7 +215,10 @@ async fn a_proxy_that_delays_and_cuts_loses_nothing() {
         .expect("stop");
     assert_eq!(stopped.status(), 200);
     for (name, p, connects) in &produced {
-        assert!(*connects >= 5, "{name}: {connects} connects, the cuts reconnect");
+        assert!(
+            *connects >= 5,
+            "{name}: {connects} connects, the cuts reconnect"
+        );
         assert!(p.len() > 150, "{name} produced {} batches", p.len());
         let got = stored(dir.path(), id, name).await;
         assert_eq!(
@@ -361,7 +366,11 @@ async fn aggregator_killed_mid_recording_loses_nothing_acknowledged() {
         }
         // The interrupted session holds exactly what was captured before the restart: a prefix
         // of what the node produced, filled in by its resend through the downtime.
-        assert_eq!(seqs(&got1), seqs(&p[..got1.len()]), "{name}: session 1 is a prefix");
+        assert_eq!(
+            seqs(&got1),
+            seqs(&p[..got1.len()]),
+            "{name}: session 1 is a prefix"
+        );
         let last1 = got1.last().expect("frames in session 1").1;
         assert!(
             last1 >= killed_ns + 1_000_000_000 && last1 <= restarted_ns + 100_000_000,

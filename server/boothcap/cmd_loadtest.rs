@@ -43,7 +43,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         args.rate,
         args.seconds,
         args.cloud_points,
-        args.target.as_deref().unwrap_or("an aggregator in this process")
+        args.target
+            .as_deref()
+            .unwrap_or("an aggregator in this process")
     );
     let report = boothcap_loadtest::run(config, |p| {
         eprintln!(

@@ -81,7 +81,9 @@ pub fn apply(command: clap::Command, argv: &[OsString]) -> Result<clap::Command,
     };
     let at = |why: String| format!("config file {}: {why}", path.display());
     let text = std::fs::read_to_string(&path).map_err(|e| at(e.to_string()))?;
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| at(e.to_string()))?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| at(e.to_string()))?;
     for (name, value) in &table {
         if !WITH_CONFIG.contains(&name.as_str()) {
             return Err(at(format!(

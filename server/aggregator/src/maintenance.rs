@@ -62,7 +62,10 @@ impl Health {
         if log {
             tracing::error!("{message}");
         }
-        self.view.lock().unwrap_or_else(|e| e.into_inner()).storage_error = Some(message.into());
+        self.view
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .storage_error = Some(message.into());
     }
 
     /// The database refused one operation; it was skipped.
@@ -82,7 +85,10 @@ impl Health {
                 "storage works again after {:.1} s of failed commits",
                 (now_ns() - start) as f64 * 1e-9
             );
-            self.view.lock().unwrap_or_else(|e| e.into_inner()).storage_error = None;
+            self.view
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .storage_error = None;
         }
     }
 

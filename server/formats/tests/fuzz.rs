@@ -80,8 +80,8 @@ enum Edit {
 
 fn edit() -> impl Strategy<Value = Edit> {
     let c = prop::sample::select(vec![
-        '0', '9', '-', '.', ',', '\t', ' ', '\n', '\r', 'e', 'E', 'N', 'a', 'n', 'i', 'f', ';', '"',
-        ':', '#', 'x', 'é', '\u{0}',
+        '0', '9', '-', '.', ',', '\t', ' ', '\n', '\r', 'e', 'E', 'N', 'a', 'n', 'i', 'f', ';',
+        '"', ':', '#', 'x', 'é', '\u{0}',
     ]);
     prop_oneof![
         (any::<usize>(), c.clone()).prop_map(|(i, c)| Edit::Replace(i, c)),

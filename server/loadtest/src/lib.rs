@@ -137,8 +137,8 @@ impl LocalAggregator {
             .name(format!("{AGG_THREADS}-main"))
             .spawn(move || {
                 runtime.block_on(async move {
-                    let listener = tokio::net::TcpListener::from_std(listener)
-                        .map_err(|e| e.to_string())?;
+                    let listener =
+                        tokio::net::TcpListener::from_std(listener).map_err(|e| e.to_string())?;
                     boothcap_aggregator::run(config, listener, stop)
                         .await
                         .map_err(|e| e.to_string())
@@ -231,6 +231,7 @@ async fn subscribe(
     stop: CancellationToken,
     latencies: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
     from_ns: std::sync::Arc<std::sync::atomic::AtomicI64>,
+    to_ns: std::sync::Arc<std::sync::atomic::AtomicI64>,
 ) -> Result<tokio::task::JoinHandle<()>, LoadtestError> {
     let mut request = format!("{ws_base}/ws/live")
         .into_client_request()
@@ -264,7 +265,11 @@ async fn subscribe(
             let Some(t_ns) = v["t_ns"].as_i64() else {
                 continue;
             };
-            if t_ns >= from_ns.load(std::sync::atomic::Ordering::Relaxed) {
+            // From a second into the recording (the filter settles) to shortly before capture
+            // ends (the last grid times wait out the fusion timeout once nodes stop).
+            if t_ns >= from_ns.load(std::sync::atomic::Ordering::Relaxed)
+                && t_ns <= to_ns.load(std::sync::atomic::Ordering::Relaxed)
+            {
                 latencies
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
@@ -304,7 +309,10 @@ pub async fn run(
         )));
     }
     let local = match &config.target {
-        None => Some(LocalAggregator::start(config.token.clone(), config.rate_hz)?),
+        None => Some(LocalAggregator::start(
+            config.token.clone(),
+            config.rate_hz,
+        )?),
         Some(_) => None,
     };
     let target = match (&config.target, &local) {
@@ -338,12 +346,14 @@ pub async fn run(
     let stop_live = CancellationToken::new();
     let latencies = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
     let from_ns = std::sync::Arc::new(std::sync::atomic::AtomicI64::new(i64::MAX));
+    let to_ns = std::sync::Arc::new(std::sync::atomic::AtomicI64::new(i64::MAX));
     let live = subscribe(
         &ws_base,
         config.token.as_deref(),
         stop_live.clone(),
         latencies.clone(),
         from_ns.clone(),
+        to_ns.clone(),
     )
     .await?;
 
@@ -351,12 +361,8 @@ pub async fn run(
     let nodes_shutdown = CancellationToken::new();
     let nodes: Vec<SyntheticNode> = (0..config.nodes)
         .map(|i| {
-            let mut o = SyntheticOptions::new(
-                &format!("load{run_id}-{i:03}"),
-                &ws_base,
-                i,
-                config.nodes,
-            );
+            let mut o =
+                SyntheticOptions::new(&format!("load{run_id}-{i:03}"), &ws_base, i, config.nodes);
             o.token = config.token.clone();
             o.rate_hz = config.rate_hz;
             o.cloud_points = config.cloud_points;
@@ -373,7 +379,9 @@ pub async fn run(
                 .filter(|n| {
                     n["connected"].as_bool() == Some(true)
                         && !n["clock_offset_ms"].is_null()
-                        && n["name"].as_str().is_some_and(|s| names.iter().any(|m| m == s))
+                        && n["name"]
+                            .as_str()
+                            .is_some_and(|s| names.iter().any(|m| m == s))
                 })
                 .count()
         });
@@ -407,7 +415,10 @@ pub async fn run(
     tokio::time::sleep(Duration::from_millis(50)).await;
     let cpu_before = local.as_ref().map(|_| proc::thread_cpu_ns(AGG_THREADS));
     let t0 = Instant::now();
-    from_ns.store(started_at_ns + 1_000_000_000, std::sync::atomic::Ordering::Relaxed);
+    from_ns.store(
+        started_at_ns + 1_000_000_000,
+        std::sync::atomic::Ordering::Relaxed,
+    );
     for n in &nodes {
         n.begin();
     }
@@ -432,6 +443,7 @@ pub async fn run(
             p99_ms: percentile(&l, 0.99),
         });
     }
+    to_ns.store(now_ns() - 100_000_000, std::sync::atomic::Ordering::Relaxed);
     for n in &nodes {
         n.end_capture();
     }
@@ -514,10 +526,7 @@ fn counts(nodes: &[SyntheticNode]) -> (u64, u64) {
         let p = n.produced();
         let a = n.stats().acked_seq;
         sent += p.len() as u64;
-        acked += p
-            .iter()
-            .filter(|(s, _)| a.is_some_and(|a| *s <= a))
-            .count() as u64;
+        acked += p.iter().filter(|(s, _)| a.is_some_and(|a| *s <= a)).count() as u64;
     }
     (sent, acked)
 }
