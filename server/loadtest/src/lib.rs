@@ -329,11 +329,11 @@ pub async fn run(
     // Wait for the aggregator to answer.
     let mut healthy = false;
     for _ in 0..100 {
-        if let Ok(r) = http.request(reqwest::Method::GET, "/healthz").send().await {
-            if r.status().is_success() {
-                healthy = true;
-                break;
-            }
+        if let Ok(r) = http.request(reqwest::Method::GET, "/healthz").send().await
+            && r.status().is_success()
+        {
+            healthy = true;
+            break;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

@@ -158,8 +158,7 @@ impl SyntheticNode {
         let produced = self.produced.clone();
         let _ = self.generator.await;
         let _ = self.uplink.await;
-        let p = produced.lock().unwrap_or_else(|e| e.into_inner()).clone();
-        p
+        produced.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     /// Ends the node abruptly, as a crash would (nothing is drained).
