@@ -77,9 +77,41 @@ pub fn sample_json(s: &FusedSample) -> String {
     v.to_string()
 }
 
+/// Each camera's frame period, estimated from its frame times, to say how far past its latest
+/// frame it has certainly delivered everything: the next frame cannot be captured before about
+/// one period later. Telling the fuser so lets a grid time go out as soon as no camera can still
+/// send something before it, instead of waiting for every camera's first frame after it (up to a
+/// whole period, 33 ms at 30 fps, with unsynchronised cameras). A frame that comes much earlier
+/// than its period says is late for live fusion only; it is stored raw like every frame and
+/// used when the session is re-fused at its stop.
+#[derive(Debug, Default)]
+struct FramePeriods {
+    by_node: std::collections::HashMap<Arc<str>, (i64, f64)>,
+}
+
+impl FramePeriods {
+    /// How far past `t_ns` the node's watermark may go.
+    fn lead_ns(&mut self, node: &Arc<str>, t_ns: i64) -> i64 {
+        let entry = self.by_node.entry(node.clone()).or_insert((t_ns, 0.0));
+        let dt = (t_ns - entry.0) as f64;
+        if dt > 0.0 && dt < 1e9 {
+            // Follow faster rates at once, slower ones gently.
+            entry.1 = if entry.1 == 0.0 || dt < entry.1 {
+                dt
+            } else {
+                0.95 * entry.1 + 0.05 * dt
+            };
+        }
+        entry.0 = entry.0.max(t_ns);
+        // Three quarters of a period leaves room for capture jitter; never more than 50 ms.
+        (0.75 * entry.1).min(50e6) as i64
+    }
+}
+
 /// Runs until the input channel closes.
 pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
     let mut fuser = Fuser::new(state.config.fusion.clone());
+    let mut periods = FramePeriods::default();
     let max_wait_ns = state.config.fusion.max_wait_ns;
     let mut drains: Vec<(i64, i64, oneshot::Sender<()>)> = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_millis(5));
@@ -92,7 +124,8 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
                     for o in observations {
                         fuser.push(o);
                     }
-                    fuser.watermark(&node, t_ns, now);
+                    let lead_ns = periods.lead_ns(&node, t_ns);
+                    fuser.watermark(&node, t_ns + lead_ns, now);
                     let out = fuser.advance(now);
                     route(&state, out).await;
                 }
