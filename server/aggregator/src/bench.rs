@@ -96,7 +96,8 @@ pub async fn ingest(
     cameras: usize,
 ) -> Result<IngestReport, StorageError> {
     let storage = Storage::open(dir).await?;
-    let (writer, task) = storage.spawn_writer(8192);
+    let health = std::sync::Arc::new(crate::maintenance::Health::default());
+    let (writer, task) = storage.spawn_writer(8192, health);
 
     let session = storage
         .create_session(

@@ -1,6 +1,7 @@
 //! The boothcap capture node: a frame source, the tracker pipeline and the uplink to the
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
+pub mod backlog;
 pub mod capture;
 pub mod pipe;
 pub mod record;
@@ -49,6 +50,8 @@ pub struct NodeOptions {
     pub max_backlog: usize,
     /// Write every frame the source delivers to this (new or empty) folder, for `replay:`.
     pub record_frames: Option<std::path::PathBuf>,
+    /// Keep the backlog of unacknowledged marker batches on disk here too.
+    pub backlog_dir: Option<std::path::PathBuf>,
 }
 
 impl NodeOptions {
@@ -64,6 +67,7 @@ impl NodeOptions {
             // Ten minutes of 30 fps frames.
             max_backlog: 18_000,
             record_frames: None,
+            backlog_dir: None,
         }
     }
 }
@@ -165,11 +169,10 @@ pub async fn run_with_source(
             })
         })?;
     let stats = stats.unwrap_or_else(|| watch::channel(UplinkStats::default()).0);
-    let config = UplinkConfig {
-        url: options.aggregator_url.clone(),
-        token: options.token.clone(),
-        max_backlog: options.max_backlog,
-    };
+    let mut config = UplinkConfig::new(&options.aggregator_url);
+    config.token = options.token.clone();
+    config.max_backlog = options.max_backlog;
+    config.backlog_dir = options.backlog_dir.clone();
     uplink::run(config, hello, clock, rx, shutdown.clone(), stats).await;
     shutdown.cancel();
     let _ = tokio::task::spawn_blocking(move || capture_thread.join()).await;
