@@ -15,6 +15,11 @@ pub struct Args {
     /// Simulated camera nodes.
     #[arg(long, env = "BOOTHCAP_NODES", default_value_t = 3)]
     pub nodes: usize,
+    /// Camera model of the simulated cameras: vga (registered 640×480, the default),
+    /// kinect2-registered or kinect2 (1920×1080 colour, 512×424 depth, at what the machine
+    /// sustains).
+    #[arg(long, env = "BOOTHCAP_CAMERA_MODEL")]
+    pub camera_model: Option<boothcap_sim::CameraModel>,
     /// Folder for the SQLite database (created when missing).
     #[arg(long, env = "BOOTHCAP_DATA_DIR", default_value = "./boothcap-data")]
     pub data_dir: PathBuf,
@@ -50,6 +55,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             &format!("sim:{i}"),
         );
         options.sim_cameras = args.nodes;
+        options.sim_camera_model = args.camera_model;
         options.token = args.token.clone().filter(|t| !t.is_empty());
         nodes.push(tokio::spawn(boothcap_node::run(
             options,

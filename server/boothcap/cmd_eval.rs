@@ -9,9 +9,20 @@ pub struct Args {
     /// Built-in scenario: static, dynamic, occlusion or booth.
     #[arg(long, env = "BOOTHCAP_SCENARIO", default_value = "booth")]
     pub scenario: String,
+    /// A TOML scenario file instead of a built-in (see scenarios/*.toml); its own cameras.
+    #[arg(long, env = "BOOTHCAP_SCENARIO_FILE", conflicts_with_all = ["scenario", "cameras"])]
+    pub scenario_file: Option<std::path::PathBuf>,
+    /// Write PNG figures here: σ against distance (static), error against speed (dynamic).
+    #[arg(long, env = "BOOTHCAP_PLOTS")]
+    pub plots: Option<std::path::PathBuf>,
     /// Cameras of the built-in scenario.
     #[arg(long, env = "BOOTHCAP_CAMERAS", default_value_t = 3)]
     pub cameras: usize,
+    /// Camera model: vga (registered 640×480), kinect2-registered (512×424, colour registered)
+    /// or kinect2 (1920×1080 colour and 512×424 depth as separate cameras); default each
+    /// scenario's own.
+    #[arg(long, env = "BOOTHCAP_CAMERA_MODEL")]
+    pub camera_model: Option<boothcap_sim::CameraModel>,
     /// Simulated seconds per phase, instead of the scenario's own duration (quick looks).
     #[arg(long, env = "BOOTHCAP_SECONDS")]
     pub seconds: Option<f64>,
@@ -37,7 +48,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         options.fusion.accel_psd = q;
     }
-    let mut phases = boothcap_eval::builtin(&args.scenario, args.cameras)?;
+    let (name, mut phases) = match &args.scenario_file {
+        Some(path) => boothcap_eval::from_file(path)?,
+        None => (
+            args.scenario.clone(),
+            boothcap_eval::builtin(&args.scenario, args.cameras)?,
+        ),
+    };
+    if let Some(model) = args.camera_model {
+        boothcap_eval::with_camera_model(&mut phases, model);
+    }
     if let Some(seconds) = args.seconds {
         anyhow::ensure!(
             seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0,
@@ -48,13 +68,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let show = !args.json && std::io::stderr().is_terminal();
-    let report = boothcap_eval::evaluate(&args.scenario, &phases, &options, |done, total| {
+    let report = boothcap_eval::evaluate(&name, &phases, &options, |done, total| {
         if show {
-            eprint!("\reval {}: phase {done}/{total}", args.scenario);
+            eprint!("\reval {name}: phase {done}/{total}");
         }
     })?;
     if show {
         eprintln!();
+    }
+    if let Some(dir) = &args.plots {
+        for path in boothcap_eval::write_plots(&report, dir)? {
+            eprintln!("wrote {}", path.display());
+        }
     }
     if args.json {
         println!(

@@ -16,6 +16,10 @@ pub struct Args {
     /// Cameras in the simulated booth (for sim:K).
     #[arg(long, env = "BOOTHCAP_SIM_CAMERAS", default_value_t = 3)]
     pub sim_cameras: usize,
+    /// Camera model of a sim source: vga (registered 640×480), kinect2-registered (512×424)
+    /// or kinect2 (1920×1080 colour and 512×424 depth, 5.2 cm apart); default the scenario's own.
+    #[arg(long, env = "BOOTHCAP_CAMERA_MODEL")]
+    pub camera_model: Option<boothcap_sim::CameraModel>,
     /// Marker to track, e.g. name=blue,h=100..130,s=100..255,v=80..255,radius_m=0.02 (repeatable).
     #[arg(long = "marker", env = "BOOTHCAP_MARKERS", value_delimiter = ';')]
     pub markers: Vec<MarkerSpec>,
@@ -27,6 +31,7 @@ pub struct Args {
 pub async fn run(args: Args) -> anyhow::Result<()> {
     let mut options = boothcap_node::NodeOptions::new(&args.name, &args.aggregator, &args.source);
     options.sim_cameras = args.sim_cameras;
+    options.sim_camera_model = args.camera_model;
     options.markers = args.markers;
     options.token = args.token.filter(|t| !t.is_empty());
     let shutdown = crate::shutdown::on_signal();

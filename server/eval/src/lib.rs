@@ -5,6 +5,10 @@
 //! Deterministic: the same scenario gives the same numbers on every run. Cameras render and track
 //! in parallel (each camera's frames are independent); fusion then runs in capture-time order.
 
+pub mod plots;
+
+pub use plots::{PlotError, write_plots};
+
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
 use boothcap_geometry::math::{Point3, Vector3};
 use boothcap_node::capture::{Capture, CaptureConfig};
@@ -23,6 +27,16 @@ pub enum EvalError {
     UnknownScenario(String, String),
     #[error("wire round trip failed: {0}")]
     Wire(#[from] boothcap_protocol::DecodeError),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    ScenarioFile {
+        path: std::path::PathBuf,
+        source: boothcap_sim::SimError,
+    },
 }
 
 /// How to evaluate.
@@ -134,17 +148,23 @@ fn camera_frames(
         preview_hz: 0.0,
         ..CaptureConfig::default()
     };
-    let mut capture = Capture::new(specs, cam.intrinsics, config, 1);
-    let period = cam.frame_period_ns();
-    let first_capture = cam.camera_time_ns(start_ns);
-    let first_capture = (first_capture.div_euclid(period) + 1) * period;
+    let mut capture = Capture::new(specs, cam.colour_intrinsics(), config, 1);
+    if let Some(depth_camera) = cam.tracker_depth_camera() {
+        capture = capture.with_depth_camera(depth_camera);
+    }
     let mut out = Vec::new();
-    let mut t_capture_ns = first_capture;
     let camera_from_booth = cam.booth_from_camera.inverse();
+    // The camera's own frame grid (exposure phase, jitter) in its clock.
+    let mut k = cam.first_frame_at_or_after(cam.camera_time_ns(start_ns));
     loop {
+        let t_capture_ns = cam.frame_capture_ns(k);
+        k += 1;
         let t_true_ns = cam.true_time_ns(t_capture_ns);
         if t_true_ns >= start_ns + duration_ns {
             break;
+        }
+        if t_true_ns < start_ns {
+            continue;
         }
         let (color, depth) = renderer.render(t_true_ns);
         let truth = renderer.ground_truth(t_true_ns);
@@ -174,7 +194,6 @@ fn camera_frames(
                 });
             }
         }
-        t_capture_ns += period;
     }
     Ok(out)
 }
@@ -453,6 +472,48 @@ pub fn evaluate(
     })
 }
 
+/// Rebuilds every camera of every phase as `model` (`boothcap eval --camera-model`).
+pub fn with_camera_model(phases: &mut [EvalPhase], model: boothcap_sim::CameraModel) {
+    for p in phases {
+        for c in &mut p.scenario.cameras {
+            model.apply(c);
+        }
+    }
+}
+
+/// The phases of a TOML scenario file (see `scenarios/` and `server/sim/README.md`) and its
+/// name; motion files it names are read relative to the file's folder.
+pub fn from_file(path: &std::path::Path) -> Result<(String, Vec<EvalPhase>), EvalError> {
+    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let scenarios = boothcap_node::source::load_scenario_file(path, &text).map_err(|source| {
+        EvalError::ScenarioFile {
+            path: path.to_owned(),
+            source,
+        }
+    })?;
+    let name = scenarios
+        .first()
+        .map(|s| s.name.clone())
+        .unwrap_or_default();
+    Ok((name, phases_of(scenarios)))
+}
+
+fn phases_of(scenarios: Vec<Scenario>) -> Vec<EvalPhase> {
+    scenarios
+        .into_iter()
+        .map(|scenario| EvalPhase {
+            distance_m: scenario.phase.distance_m,
+            speed_mps: scenario.phase.speed_mps,
+            start_ns: scenario.start_ns,
+            duration_ns: scenario.duration_ns,
+            scenario,
+        })
+        .collect()
+}
+
 /// Names of the built-in scenarios.
 pub const SCENARIOS: &[&str] = boothcap_sim::BUILTIN;
 
@@ -464,16 +525,7 @@ pub fn builtin(name: &str, cameras: usize) -> Result<Vec<EvalPhase>, EvalError> 
         }
         other => EvalError::Sim(other),
     })?;
-    Ok(scenarios
-        .into_iter()
-        .map(|scenario| EvalPhase {
-            distance_m: scenario.phase.distance_m,
-            speed_mps: scenario.phase.speed_mps,
-            start_ns: scenario.start_ns,
-            duration_ns: scenario.duration_ns,
-            scenario,
-        })
-        .collect())
+    Ok(phases_of(scenarios))
 }
 
 #[cfg(test)]

@@ -41,6 +41,8 @@ pub struct NodeOptions {
     pub source: String,
     /// Cameras of the simulated booth for `sim:K` sources.
     pub sim_cameras: usize,
+    /// Camera model of `sim` sources (`--camera-model`); `None` keeps the scenario's own.
+    pub sim_camera_model: Option<boothcap_sim::CameraModel>,
     /// Markers to track; empty means the source's suggestion.
     pub markers: Vec<MarkerSpec>,
     pub capture: CaptureConfig,
@@ -55,6 +57,7 @@ impl NodeOptions {
             token: None,
             source: source.to_owned(),
             sim_cameras: 3,
+            sim_camera_model: None,
             markers: Vec::new(),
             capture: CaptureConfig::default(),
             // Ten minutes of 30 fps frames.
@@ -71,7 +74,11 @@ pub struct NodeHandle {
 
 /// Opens the source and runs capture and uplink until `shutdown` (or a finite source ends).
 pub async fn run(options: NodeOptions, shutdown: CancellationToken) -> Result<(), NodeError> {
-    let source = source::open(&options.source, options.sim_cameras)?;
+    let source = source::open_with_model(
+        &options.source,
+        options.sim_cameras,
+        options.sim_camera_model,
+    )?;
     run_with_source(options, source, shutdown, None).await
 }
 
@@ -96,6 +103,9 @@ pub async fn run_with_source(
     // restarts of the node and the aggregator's duplicate check stays sound.
     let first_seq = (source::system_now_ns() / 1_000).max(1) as u64;
     let mut capture = Capture::new(markers, info.intrinsics, options.capture.clone(), first_seq);
+    if let Some(depth_camera) = info.depth_camera {
+        capture = capture.with_depth_camera(depth_camera);
+    }
     let hello = Hello {
         protocol: protocol_version(),
         node: options.name.clone(),

@@ -164,6 +164,7 @@ impl FrameSource for ReplaySource {
             intrinsics: self.intrinsics,
             // Both formats store depth registered to colour (OpenNI registration).
             depth_registered: true,
+            depth_camera: None,
             booth_from_camera: None,
             markers: Vec::new(),
         }

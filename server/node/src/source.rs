@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use boothcap_geometry::math::Isometry3;
-use boothcap_sim::{Renderer, Scenario};
-use boothcap_vision::{ColorImage, DepthImage, Intrinsics, MarkerSpec};
+use boothcap_sim::{CameraModel, Renderer, Scenario};
+use boothcap_vision::{ColorImage, DepthCamera, DepthImage, Intrinsics, MarkerSpec};
 use thiserror::Error;
 
 /// Why a source could not deliver.
@@ -39,8 +39,12 @@ pub struct Frame {
 #[derive(Clone, Debug)]
 pub struct SourceInfo {
     pub model: String,
+    /// The colour camera's intrinsics (and the depth camera's when registered).
     pub intrinsics: Intrinsics,
     pub depth_registered: bool,
+    /// The depth camera when depth is not registered to colour (Kinect v2); marker positions
+    /// are then in its frame.
+    pub depth_camera: Option<DepthCamera>,
     /// A known `booth_from_camera` (the simulator's ground truth).
     pub booth_from_camera: Option<Isometry3<f64>>,
     /// Markers the source suggests tracking (the simulator knows its balls' colours).
@@ -64,25 +68,25 @@ pub fn system_now_ns() -> i64 {
         .unwrap_or(0)
 }
 
-/// One camera of a simulated scenario, in real time: frames at the camera's rate on its own
-/// clock (system clock plus the camera's simulated offset).
+/// One camera of a simulated scenario, in real time: frames on the camera's own grid (its rate,
+/// exposure phase and jitter) on its own clock (system clock plus the camera's simulated offset).
 pub struct SimSource {
     scenario: Scenario,
     renderer: Renderer,
     camera_index: usize,
-    next_t_ns: i64,
+    /// Grid index of the next frame.
+    next_k: i64,
 }
 
 impl SimSource {
     pub fn new(scenario: Scenario, camera_index: usize) -> Result<Self, SourceError> {
         let renderer = Renderer::new(&scenario, camera_index)?;
-        let period = renderer.camera().frame_period_ns();
         let now = system_now_ns() + renderer.camera().clock_offset_ns;
         Ok(Self {
+            next_k: renderer.camera().first_frame_at_or_after(now),
             scenario,
             renderer,
             camera_index,
-            next_t_ns: (now / period + 1) * period,
         })
     }
 
@@ -98,10 +102,15 @@ impl SimSource {
 impl FrameSource for SimSource {
     fn info(&self) -> SourceInfo {
         let cam = self.renderer.camera();
+        let depth_camera = cam.tracker_depth_camera();
         SourceInfo {
-            model: format!("sim-{}x{}", cam.intrinsics.width, cam.intrinsics.height),
-            intrinsics: cam.intrinsics,
-            depth_registered: true,
+            model: match depth_camera {
+                Some(_) => "sim-kinect2".to_owned(),
+                None => format!("sim-{}x{}", cam.intrinsics.width, cam.intrinsics.height),
+            },
+            intrinsics: cam.colour_intrinsics(),
+            depth_registered: depth_camera.is_none(),
+            depth_camera,
             booth_from_camera: Some(cam.booth_from_camera),
             markers: self
                 .scenario
@@ -117,16 +126,18 @@ impl FrameSource for SimSource {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        let period = self.renderer.camera().frame_period_ns();
+        let cam = self.renderer.camera();
+        let period = cam.frame_period_ns();
         let now = self.now_ns();
-        if now < self.next_t_ns {
-            std::thread::sleep(Duration::from_nanos((self.next_t_ns - now) as u64));
-        } else if now - self.next_t_ns > 2 * period {
+        let mut t_capture_ns = cam.frame_capture_ns(self.next_k);
+        if now < t_capture_ns {
+            std::thread::sleep(Duration::from_nanos((t_capture_ns - now) as u64));
+        } else if now - t_capture_ns > 2 * period {
             // Fell behind (a loaded machine): skip frames rather than build a queue.
-            self.next_t_ns = (now / period) * period;
+            self.next_k = cam.first_frame_at_or_after(now) - 1;
+            t_capture_ns = cam.frame_capture_ns(self.next_k);
         }
-        let t_capture_ns = self.next_t_ns;
-        self.next_t_ns += period;
+        self.next_k += 1;
         let t_true_ns = self.renderer.camera().true_time_ns(t_capture_ns);
         let (color, depth) = self.renderer.render(t_true_ns);
         Ok(Some(Frame {
@@ -142,8 +153,19 @@ impl FrameSource for SimSource {
 /// - `sim:SCENARIO` or `sim:SCENARIO:K`: camera K of a built-in scenario (`static`, `dynamic`,
 ///   `occlusion`, `booth`) with `cameras` cameras, its first phase (`SCENARIO@LABEL` picks
 ///   another, e.g. `sim:static@2.0 m:1`), played in real time;
+/// - `sim-file:PATH` or `sim-file:PATH:K`: camera K of a TOML scenario file's first phase;
 /// - `replay:PATH`: a TUM RGB-D folder or a PCL TIFF sequence, in real time, looping.
 pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceError> {
+    open_with_model(spec, cameras, None)
+}
+
+/// [`open`] with the simulated cameras rebuilt as `camera_model` (`--camera-model`; `None`
+/// keeps each scenario's own: registered 640×480 for the demo booth).
+pub fn open_with_model(
+    spec: &str,
+    cameras: usize,
+    camera_model: Option<CameraModel>,
+) -> Result<Box<dyn FrameSource>, SourceError> {
     let bad = |why: &str| SourceError::Spec {
         spec: spec.to_owned(),
         why: why.to_owned(),
@@ -170,6 +192,39 @@ pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceEr
                     })?
                 }
             };
+            let mut scenario = scenario;
+            if let Some(model) = camera_model {
+                model.apply_all(std::slice::from_mut(&mut scenario));
+            }
+            Ok(Box::new(SimSource::new(scenario, index)?))
+        }
+        "sim-file" => {
+            // PATH or PATH:K; a trailing `:K` is a camera index only when it parses as one.
+            let (path, index) = match arg.rsplit_once(':') {
+                Some((p, k)) if k.parse::<usize>().is_ok() => (p, k.parse().unwrap_or(0)),
+                _ => (arg, 0),
+            };
+            if path.is_empty() {
+                return Err(bad("sim-file:PATH[:K] needs a scenario file"));
+            }
+            let path = std::path::Path::new(path);
+            let text = std::fs::read_to_string(path).map_err(|source| SourceError::Io {
+                path: path.to_owned(),
+                source,
+            })?;
+            let mut scenario = load_scenario_file(path, &text)?
+                .into_iter()
+                .next()
+                .ok_or_else(|| bad("the scenario file has no phases"))?;
+            if let Some(model) = camera_model {
+                model.apply_all(std::slice::from_mut(&mut scenario));
+            }
+            if index >= scenario.cameras.len() {
+                return Err(bad(&format!(
+                    "camera {index} out of range: the file has {} cameras",
+                    scenario.cameras.len()
+                )));
+            }
             Ok(Box::new(SimSource::new(scenario, index)?))
         }
         "replay" => {
@@ -184,9 +239,22 @@ pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceEr
             "this source is not built yet; use sim, sim:K, sim:SCENARIO:K or replay:PATH",
         )),
         _ => Err(bad(
-            "expected sim, sim:K, sim:SCENARIO[:K], replay:PATH, pipe:CMD or kinect",
+            "expected sim, sim:K, sim:SCENARIO[:K], sim-file:PATH[:K], replay:PATH, pipe:CMD or kinect",
         )),
     }
+}
+
+/// Parses and builds a TOML scenario file whose text is `text`, reading the motion files it
+/// names relative to `path`'s folder.
+pub fn load_scenario_file(
+    path: &std::path::Path,
+    text: &str,
+) -> Result<Vec<Scenario>, boothcap_sim::SimError> {
+    let dir = path.parent().unwrap_or(std::path::Path::new("."));
+    boothcap_sim::ScenarioFile::parse(text)?.build(|p| {
+        let full = dir.join(p);
+        std::fs::read_to_string(&full).map_err(|e| format!("{}: {e}", full.display()))
+    })
 }
 
 /// A built-in scenario name with an optional phase label.

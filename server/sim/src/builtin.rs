@@ -10,7 +10,8 @@ use crate::SimError;
 use crate::motion::Motion;
 use crate::noise::NoiseModel;
 use crate::scenario::{
-    Anchor, CLOCK_OFFSETS_MS, DEFAULT_START_NS, Phase, Scenario, SimCamera, SimCapsule, SimMarker,
+    Anchor, CLOCK_OFFSETS_MS, DEFAULT_START_NS, FRAME_JITTER_NS, Phase, Scenario, SimCamera,
+    SimCapsule, SimMarker, exposure_phase_ns,
 };
 use crate::scene::Scene;
 use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
@@ -65,11 +66,14 @@ fn camera(i: usize, eye: Point3<f64>, target: Point3<f64>, intrinsics: Intrinsic
     let clock_offset_ms =
         CLOCK_OFFSETS_MS[i % CLOCK_OFFSETS_MS.len()] + 13 * (i / CLOCK_OFFSETS_MS.len()) as i64;
     SimCamera {
-        name: format!("cam{i}"),
-        intrinsics,
-        booth_from_camera: look_at(&eye, &target, &Vector3::z()),
         clock_offset_ns: clock_offset_ms * 1_000_000,
-        fps: 30.0,
+        exposure_phase_ns: exposure_phase_ns(i),
+        frame_jitter_ns: FRAME_JITTER_NS,
+        ..SimCamera::new(
+            format!("cam{i}"),
+            intrinsics,
+            look_at(&eye, &target, &Vector3::z()),
+        )
     }
 }
 

@@ -3,11 +3,13 @@
 //!
 //! The pieces: [`scene`] holds the static primitives and lighting, [`motion`] the marker paths,
 //! [`noise`] the sensor model (DESIGN.md §4), [`scenario`] ties cameras, markers, motion and noise
-//! together (with the [`booth`] demo scene), [`builtin`] holds the named scenarios (`static`,
+//! together (with the [`booth`] demo scene), [`file`] reads TOML scenario files, [`builtin`]
+//! holds the named scenarios (`static`,
 //! `dynamic`, `occlusion`, `booth`), [`recorded`] turns real motion files into paths, and
 //! [`render`] ray-casts frames.
 
 pub mod builtin;
+pub mod file;
 pub mod motion;
 pub mod noise;
 pub mod recorded;
@@ -16,11 +18,14 @@ pub mod scenario;
 pub mod scene;
 
 pub use builtin::{BUILTIN, builtin};
+pub use file::ScenarioFile;
 pub use motion::Motion;
 pub use noise::NoiseModel;
 pub use recorded::{looped_samples, parse_trc_marker, parse_tum_positions};
 pub use render::{GroundTruth, Renderer};
-pub use scenario::{Anchor, Phase, Scenario, SimCamera, SimCapsule, SimMarker, booth};
+pub use scenario::{
+    Anchor, CameraModel, Phase, Scenario, SimCamera, SimCapsule, SimColourCamera, SimMarker, booth,
+};
 pub use scene::{Capsule, Lighting, Material, Scene, SceneBox, ScenePlane};
 
 /// Everything that can go wrong when setting up a simulation; each variant names the bad input.
@@ -41,6 +46,12 @@ pub enum SimError {
     /// A built-in scenario name that does not exist.
     #[error("no built-in scenario {name:?}; the built-in scenarios are: {known}")]
     UnknownScenario { name: String, known: String },
+    /// A camera model name that does not exist.
+    #[error("no camera model {name:?}; the camera models are: {known}")]
+    CameraModel { name: String, known: String },
+    /// A scenario file with a bad field.
+    #[error("scenario file: {field}: {reason}")]
+    File { field: String, reason: String },
     /// A camera count a scenario cannot use.
     #[error("cameras: {reason}")]
     Cameras { reason: String },

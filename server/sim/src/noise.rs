@@ -1,5 +1,6 @@
 //! The depth sensor model: Kinect v2 axial noise against distance and incidence angle
-//! (DESIGN.md §4), its spatially correlated share, the valid range, and colour sensor noise.
+//! (DESIGN.md §4), its spatially correlated share, the valid range, flying pixels, and colour
+//! sensor noise.
 
 use crate::SimError;
 use serde::{Deserialize, Serialize};
@@ -14,6 +15,7 @@ use std::f64::consts::FRAC_PI_2;
 /// is one everywhere), and `n` independent per-pixel unit normals. The correlated share is what
 /// a real sensor shows as low-frequency wobble: averaging over a marker's pixels cannot remove it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct NoiseModel {
     /// Multiplies the Kinect v2 axial σ; 1 is the model, 0 turns depth noise off.
     pub depth_sigma_scale: f64,
@@ -30,6 +32,11 @@ pub struct NoiseModel {
     /// Surfaces seen at a larger incidence angle (between the ray and the surface normal) read as
     /// invalid, as a time-of-flight sensor loses them at grazing angles.
     pub max_incidence_rad: f64,
+    /// Flying pixels: a depth pixel whose footprint straddles a depth edge (a marker ball's rim
+    /// in front of the scene, an edge of the scene itself) reads the footprint's mean depth, a
+    /// point in mid-air between foreground and background, as a time-of-flight sensor mixes
+    /// the two returns.
+    pub flying_pixels: bool,
 }
 
 impl NoiseModel {
@@ -44,15 +51,18 @@ impl NoiseModel {
             min_depth_m: 0.5,
             max_depth_m: 4.5,
             max_incidence_rad: 80f64.to_radians(),
+            flying_pixels: true,
         }
     }
 
-    /// No depth or colour noise, for tests; the valid range and grazing cut-off stay those of
-    /// [`NoiseModel::kinect_v2`], since they are deterministic properties of the sensor.
+    /// No depth or colour noise and no flying pixels, for tests; the valid range and grazing
+    /// cut-off stay those of [`NoiseModel::kinect_v2`], since they are deterministic properties
+    /// of the sensor.
     pub fn none() -> Self {
         Self {
             depth_sigma_scale: 0.0,
             colour_sigma_levels: 0.0,
+            flying_pixels: false,
             ..Self::kinect_v2()
         }
     }

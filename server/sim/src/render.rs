@@ -22,6 +22,11 @@ const COLOUR_NOISE_PAD: usize = 3 * 4096;
 const PIXEL_NOISE_PAD: usize = 65_536;
 /// Largest image the renderer accepts, pixels.
 const MAX_PIXELS: u64 = 8192 * 8192;
+/// Sub-exposures a blurred marker is drawn at (colour motion blur).
+const BLUR_STEPS: usize = 8;
+/// Neighbouring background depths further apart than this mark a depth edge, where the static
+/// scene gets flying pixels, metres.
+const DEPTH_EDGE_M: f32 = 0.02;
 
 /// What was true at one instant: the markers' centres, what this camera saw of them, the
 /// trigger and the camera's pose.
@@ -45,8 +50,17 @@ pub struct GroundTruth {
 /// Frames are deterministic: the same scenario (seed included), camera index and `t_true_ns`
 /// give bit-identical images, on any platform (the noise comes from SplitMix64 streams and
 /// tables built from them, not from a library generator whose algorithm may change).
+///
+/// A camera with a colour camera of its own (Kinect v2) is two views: this one draws depth from
+/// the depth camera's viewpoint, `colour_view` draws colour from the colour camera's.
 pub struct Renderer {
     camera: SimCamera,
+    /// The colour camera's view when colour is not registered to depth.
+    colour_view: Option<Box<Renderer>>,
+    /// Whether this view draws colour (false for the depth view of a split camera).
+    draws_colour: bool,
+    /// Whether this view draws depth (false for the colour view of a split camera).
+    draws_depth: bool,
     camera_index: usize,
     camera_from_booth: Isometry3<f64>,
     markers: Vec<SimMarker>,
@@ -91,7 +105,8 @@ pub struct Renderer {
 }
 
 impl Renderer {
-    /// Prepares camera `camera_index` of `scenario`: ray-casts the static scene once.
+    /// Prepares camera `camera_index` of `scenario`: ray-casts the static scene once (from
+    /// both viewpoints for a camera whose colour is not registered to depth).
     pub fn new(scenario: &Scenario, camera_index: usize) -> Result<Self, SimError> {
         let camera = scenario
             .cameras
@@ -101,8 +116,58 @@ impl Renderer {
                 count: scenario.cameras.len(),
             })?
             .clone();
+        let Some(colour) = camera.colour else {
+            let noise = scenario.noise.clone();
+            return Self::view(scenario, camera_index, camera, noise, true, true);
+        };
+        let colour_camera = SimCamera {
+            intrinsics: colour.intrinsics,
+            booth_from_camera: camera.booth_from_colour(),
+            colour: None,
+            ..camera.clone()
+        };
+        // Each view draws what it is for; the other output's noise is switched off so no work
+        // is spent on it.
+        let colour_noise = NoiseModel {
+            depth_sigma_scale: 0.0,
+            flying_pixels: false,
+            ..scenario.noise.clone()
+        };
+        let depth_noise = NoiseModel {
+            colour_sigma_levels: 0.0,
+            ..scenario.noise.clone()
+        };
+        let colour_view = Self::view(
+            scenario,
+            camera_index,
+            colour_camera,
+            colour_noise,
+            true,
+            false,
+        )?;
+        let mut depth_view = Self::view(scenario, camera_index, camera, depth_noise, false, true)?;
+        depth_view.colour_view = Some(Box::new(colour_view));
+        Ok(depth_view)
+    }
+
+    /// One viewpoint: `camera` (registered), drawing colour and/or depth.
+    fn view(
+        scenario: &Scenario,
+        camera_index: usize,
+        camera: SimCamera,
+        noise: NoiseModel,
+        draws_colour: bool,
+        draws_depth: bool,
+    ) -> Result<Self, SimError> {
         validate_camera(&camera)?;
-        scenario.noise.validate()?;
+        if let Some(c) = &camera.colour {
+            validate_camera(&SimCamera {
+                intrinsics: c.intrinsics,
+                colour: None,
+                ..camera.clone()
+            })?;
+        }
+        noise.validate()?;
         for m in &scenario.markers {
             if !(m.radius_m > 0.0 && m.radius_m.is_finite()) {
                 return Err(SimError::Marker {
@@ -125,7 +190,6 @@ impl Renderer {
         let k = camera.intrinsics;
         let (width, height) = (k.width as usize, k.height as usize);
         let n = width * height;
-        let noise = scenario.noise.clone();
         let lighting = scenario.scene.lighting.clone();
         let camera_from_booth = camera.booth_from_camera.inverse();
         let eye_booth = Point3::from(camera.booth_from_camera.translation.vector);
@@ -163,17 +227,39 @@ impl Renderer {
             }
         }
 
+        if draws_depth && noise.flying_pixels {
+            flying_background(
+                scenario,
+                &camera,
+                &noise,
+                &bg_z_m,
+                &mut bg_depth_mm,
+                &mut bg_sigma_mm,
+                &mut bg_depth_clean,
+            );
+        }
+
         let camera_seed = mix64(scenario.seed ^ mix64(camera_index as u64 ^ 0xCA3E_7A00));
         let mut stream = SplitMix64(mix64(camera_seed ^ 0x7AB1E));
         let gauss = unit_normal_table(&mut stream, GAUSS_TABLE_LEN);
-        let colour_noise = (0..3 * n + COLOUR_NOISE_PAD)
+        let colour_len = if draws_colour && noise.colour_sigma_levels > 0.0 {
+            3 * n + COLOUR_NOISE_PAD
+        } else {
+            0
+        };
+        let colour_noise = (0..colour_len)
             .map(|_| {
                 let g = f64::from(gauss[stream.next_index(GAUSS_TABLE_LEN)]);
                 (g * noise.colour_sigma_levels).round().clamp(-127.0, 127.0) as i8
             })
             .collect();
 
-        let pixel_noise_pool = unit_normal_table(&mut stream, n + PIXEL_NOISE_PAD);
+        let has_depth_noise = draws_depth && noise.depth_sigma_scale > 0.0;
+        let pixel_noise_pool = if has_depth_noise {
+            unit_normal_table(&mut stream, n + PIXEL_NOISE_PAD)
+        } else {
+            Vec::new()
+        };
         let cell = noise.correlated_cell_px as usize;
         let lut = |len: usize| -> Vec<(usize, f32, f32)> {
             (0..len)
@@ -209,7 +295,11 @@ impl Renderer {
             gauss,
             colour_noise,
             pixel_noise_pool,
-            unit_noise: vec![0.0; n],
+            unit_noise: if has_depth_noise {
+                vec![0.0; n]
+            } else {
+                Vec::new()
+            },
             z_buffer: Vec::new(),
             coarse: vec![0.0; coarse_cols * coarse_rows],
             coarse_row: vec![0.0; coarse_cols],
@@ -217,6 +307,9 @@ impl Renderer {
             col_lut: lut(width),
             row_lut: lut(height),
             camera,
+            colour_view: None,
+            draws_colour,
+            draws_depth,
         })
     }
 
@@ -230,13 +323,14 @@ impl Renderer {
         self.camera_index
     }
 
-    /// Renders the frame captured at true time `t_true_ns`: colour RGB8 and depth in millimetres
-    /// (0 = no reading).
+    /// Renders the frame captured at true time `t_true_ns`: colour RGB8 (the colour camera's
+    /// size) and depth in millimetres (0 = no reading).
     pub fn render(&mut self, t_true_ns: i64) -> (ColorImage, DepthImage) {
         let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
+        let kc = self.camera.colour_intrinsics();
         let mut colour = ColorImage {
-            width: w,
-            height: h,
+            width: kc.width,
+            height: kc.height,
             data: Vec::new(),
         };
         let mut depth = DepthImage {
@@ -249,39 +343,71 @@ impl Renderer {
         (colour, depth)
     }
 
-    /// [`Renderer::render`] into existing images, reusing their buffers.
+    /// [`Renderer::render`] into existing images, reusing their buffers. For a camera with a
+    /// colour camera of its own, `colour` has the colour camera's size and viewpoint and `depth`
+    /// the depth camera's.
     pub fn render_into(&mut self, t_true_ns: i64, colour: &mut ColorImage, depth: &mut DepthImage) {
+        match self.colour_view.take() {
+            Some(mut view) => {
+                self.render_view(t_true_ns, None, Some(depth));
+                view.render_view(t_true_ns, Some(colour), None);
+                self.colour_view = Some(view);
+            }
+            None => self.render_view(t_true_ns, Some(colour), Some(depth)),
+        }
+    }
+
+    /// Renders this viewpoint's colour and/or depth.
+    fn render_view(
+        &mut self,
+        t_true_ns: i64,
+        colour: Option<&mut ColorImage>,
+        depth: Option<&mut DepthImage>,
+    ) {
         let n = self.width * self.height;
         let mut stream = SplitMix64(mix64(self.camera_seed ^ mix64(t_true_ns as u64)));
-
-        colour.width = self.camera.intrinsics.width;
-        colour.height = self.camera.intrinsics.height;
-        colour.data.clear();
-        colour.data.extend_from_slice(&self.bg_rgb);
-        depth.width = colour.width;
-        depth.height = colour.height;
-        depth.metres_per_unit = METRES_PER_UNIT;
-        depth.data.resize(n, 0);
-
-        let depth_noise = self.noise.depth_sigma_scale > 0.0;
-        if depth_noise {
-            self.fill_unit_noise(&mut stream);
-            for (((out, &mm), &sigma), &g) in depth
-                .data
-                .iter_mut()
-                .zip(&self.bg_depth_mm)
-                .zip(&self.bg_sigma_mm)
-                .zip(&self.unit_noise)
-            {
-                *out = if sigma >= 0.0 {
-                    quantise_mm(mm + sigma * g)
-                } else {
-                    0
-                };
+        let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
+        let mut no_colour: Vec<u8> = Vec::new();
+        let mut no_depth: Vec<u16> = Vec::new();
+        let colour_data = match colour.filter(|_| self.draws_colour) {
+            Some(c) => {
+                c.width = w;
+                c.height = h;
+                c.data.clear();
+                c.data.extend_from_slice(&self.bg_rgb);
+                &mut c.data
             }
-        } else {
-            depth.data.copy_from_slice(&self.bg_depth_clean);
-        }
+            None => &mut no_colour,
+        };
+        let depth_noise = self.draws_depth && self.noise.depth_sigma_scale > 0.0;
+        let depth_data = match depth.filter(|_| self.draws_depth) {
+            Some(d) => {
+                d.width = w;
+                d.height = h;
+                d.metres_per_unit = METRES_PER_UNIT;
+                d.data.resize(n, 0);
+                if depth_noise {
+                    self.fill_unit_noise(&mut stream);
+                    for (((out, &mm), &sigma), &g) in d
+                        .data
+                        .iter_mut()
+                        .zip(&self.bg_depth_mm)
+                        .zip(&self.bg_sigma_mm)
+                        .zip(&self.unit_noise)
+                    {
+                        *out = if sigma >= 0.0 {
+                            quantise_mm(mm + sigma * g)
+                        } else {
+                            0
+                        };
+                    }
+                } else {
+                    d.data.copy_from_slice(&self.bg_depth_clean);
+                }
+                &mut d.data
+            }
+            None => &mut no_depth,
+        };
 
         // The body first, into a z-buffer over the static scene, so it hides what is behind it.
         let mut z_buffer = std::mem::take(&mut self.z_buffer);
@@ -294,8 +420,8 @@ impl Renderer {
                     capsule,
                     sim.rgb,
                     &mut z_buffer,
-                    &mut colour.data,
-                    &mut depth.data,
+                    colour_data,
+                    depth_data,
                     depth_noise,
                 );
             }
@@ -307,35 +433,44 @@ impl Renderer {
         };
 
         // Painter's order, far to near, so nearer balls cover farther ones; an unlit trigger
-        // LED is not drawn.
+        // LED is not drawn. With motion blur, colour draws each ball at sub-exposure instants.
         let trigger_on = self.motion.spraying_at(t_true_ns).unwrap_or(false);
-        let mut balls: Vec<(Point3<f64>, f64, [u8; 3])> =
-            marker_positions(&self.markers, &self.motion, t_true_ns)
-                .into_iter()
-                .zip(&self.markers)
-                .filter(|(_, m)| trigger_on || !m.trigger_led)
-                .map(|((_, centre_booth), m)| {
-                    (self.camera_from_booth * centre_booth, m.radius_m, m.rgb)
-                })
-                .collect();
-        balls.sort_by(|a, b| b.0.z.total_cmp(&a.0.z));
-        for (centre_camera, radius_m, rgb) in &balls {
-            self.draw_ball(
-                centre_camera,
-                *radius_m,
-                *rgb,
-                z_limit,
-                &mut colour.data,
-                &mut depth.data,
-                depth_noise,
-            );
+        let blur_times: Vec<i64> = if self.draws_colour && self.camera.exposure_ns > 0 {
+            let e = self.camera.exposure_ns as f64;
+            (0..BLUR_STEPS)
+                .map(|j| t_true_ns + (e * ((j as f64 + 0.5) / BLUR_STEPS as f64 - 0.5)) as i64)
+                .collect()
+        } else {
+            vec![t_true_ns]
+        };
+        let at_times: Vec<Vec<(String, Point3<f64>)>> = blur_times
+            .iter()
+            .map(|&t| marker_positions(&self.markers, &self.motion, t))
+            .collect();
+        let mut balls: Vec<Ball> = marker_positions(&self.markers, &self.motion, t_true_ns)
+            .into_iter()
+            .enumerate()
+            .zip(&self.markers)
+            .filter(|(_, m)| trigger_on || !m.trigger_led)
+            .map(|((j, (_, centre_booth)), m)| Ball {
+                centre_camera: self.camera_from_booth * centre_booth,
+                exposure_camera: at_times
+                    .iter()
+                    .map(|positions| self.camera_from_booth * positions[j].1)
+                    .collect(),
+                radius_m: m.radius_m,
+                rgb: m.rgb,
+            })
+            .collect();
+        balls.sort_by(|a, b| b.centre_camera.z.total_cmp(&a.centre_camera.z));
+        for ball in &balls {
+            self.draw_ball(ball, z_limit, colour_data, depth_data, depth_noise);
         }
         self.z_buffer = z_buffer;
 
-        if self.noise.colour_sigma_levels > 0.0 {
+        if !colour_data.is_empty() && !self.colour_noise.is_empty() {
             let offset = stream.next_index(COLOUR_NOISE_PAD);
-            for (c, &e) in colour
-                .data
+            for (c, &e) in colour_data
                 .iter_mut()
                 .zip(&self.colour_noise[offset..offset + 3 * n])
             {
@@ -452,89 +587,134 @@ impl Renderer {
         }
     }
 
-    /// Draws one ball: supersampled colour over its screen box, front-surface depth per pixel,
-    /// where it is nearer than `z_limit` (the static scene with the body drawn over it).
-    #[allow(clippy::too_many_arguments)] // The frame's buffers, passed apart to split borrows.
+    /// Draws one ball where it is nearer than `z_limit` (the static scene with the body drawn
+    /// over it): colour supersampled over its screen box (and over the exposure's sub-instants
+    /// when blurred), depth from the pixel-centre ray's front-surface hit, or at a rim pixel
+    /// with flying pixels on, the footprint's mean of ball and background depth. An empty
+    /// `colour` or `depth` buffer is not drawn.
     fn draw_ball(
         &self,
-        centre_camera: &Point3<f64>,
-        radius_m: f64,
-        rgb: [u8; 3],
+        ball: &Ball,
         z_limit: &[f32],
         colour: &mut [u8],
         depth: &mut [u16],
         depth_noise: bool,
     ) {
-        let Some((u0, u1, v0, v1)) = self.screen_box(centre_camera, radius_m) else {
+        let mut boxes = ball
+            .exposure_camera
+            .iter()
+            .chain(std::iter::once(&ball.centre_camera))
+            .filter_map(|c| self.screen_box(c, ball.radius_m));
+        let Some(first) = boxes.next() else {
             return;
         };
+        let (u0, u1, v0, v1) = boxes.fold(first, |a, b| {
+            (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3))
+        });
         let k = &self.camera.intrinsics;
         let origin = Point3::origin();
         let step = 1.0 / SUPERSAMPLE as f64;
+        let sub_ray = |u: usize, v: usize, sx: usize, sy: usize| {
+            let us = u as f64 + (sx as f64 + 0.5) * step - 0.5;
+            let vs = v as f64 + (sy as f64 + 0.5) * step - 0.5;
+            Vector3::new((us - k.cx) / k.fx, (vs - k.cy) / k.fy, 1.0)
+        };
         let n_sub = (SUPERSAMPLE * SUPERSAMPLE) as f64;
+        let radius_m = ball.radius_m;
         for v in v0..=v1 {
             for u in u0..=u1 {
                 let i = v * self.width + u;
                 let bg_z = f64::from(z_limit[i]);
-                let mut sum = [0.0f64; 3];
-                let mut covered = 0usize;
-                for sy in 0..SUPERSAMPLE {
-                    for sx in 0..SUPERSAMPLE {
-                        let us = u as f64 + (sx as f64 + 0.5) * step - 0.5;
-                        let vs = v as f64 + (sy as f64 + 0.5) * step - 0.5;
-                        let ray = Vector3::new((us - k.cx) / k.fx, (vs - k.cy) / k.fy, 1.0);
-                        if let Some(t) = ray_sphere(&origin, &ray, centre_camera, radius_m)
-                            && t < bg_z
-                        {
-                            let normal = (ray * t - centre_camera.coords) / radius_m;
-                            let shade = self.lighting.ambient
-                                + self.lighting.diffuse
-                                    * normal.dot(&self.towards_light_camera).max(0.0);
-                            for (s, &c) in sum.iter_mut().zip(&rgb) {
-                                *s += f64::from(c) * shade;
+                if !colour.is_empty() {
+                    let mut sum = [0.0f64; 3];
+                    let mut covered = 0usize;
+                    for centre in &ball.exposure_camera {
+                        for sy in 0..SUPERSAMPLE {
+                            for sx in 0..SUPERSAMPLE {
+                                let ray = sub_ray(u, v, sx, sy);
+                                if let Some(t) = ray_sphere(&origin, &ray, centre, radius_m)
+                                    && t < bg_z
+                                {
+                                    let normal = (ray * t - centre.coords) / radius_m;
+                                    let shade = self.lighting.ambient
+                                        + self.lighting.diffuse
+                                            * normal.dot(&self.towards_light_camera).max(0.0);
+                                    for (s, &c) in sum.iter_mut().zip(&ball.rgb) {
+                                        *s += f64::from(c) * shade;
+                                    }
+                                    covered += 1;
+                                }
                             }
-                            covered += 1;
+                        }
+                    }
+                    if covered > 0 {
+                        let total = n_sub * ball.exposure_camera.len() as f64;
+                        let uncovered = total - covered as f64;
+                        for (ch, s) in sum.iter().enumerate() {
+                            let mixed = (s + uncovered * f64::from(colour[3 * i + ch])) / total;
+                            colour[3 * i + ch] = mixed.round().clamp(0.0, 255.0) as u8;
                         }
                     }
                 }
-                if covered == 0 {
+                if depth.is_empty() {
                     continue;
                 }
-                let uncovered = (SUPERSAMPLE * SUPERSAMPLE - covered) as f64;
-                for (ch, s) in sum.iter().enumerate() {
-                    let mixed = (s + uncovered * f64::from(colour[3 * i + ch])) / n_sub;
-                    colour[3 * i + ch] = mixed.round().clamp(0.0, 255.0) as u8;
+                let centre = &ball.centre_camera;
+                // A flying pixel: the footprint straddles the ball's rim over a background
+                // with a reading; the sensor mixes the two returns.
+                if self.noise.flying_pixels && depth[i] != 0 && bg_z.is_finite() {
+                    let (mut covered, mut z_sum) = (0usize, 0.0f64);
+                    for sy in 0..SUPERSAMPLE {
+                        for sx in 0..SUPERSAMPLE {
+                            if let Some(t) =
+                                ray_sphere(&origin, &sub_ray(u, v, sx, sy), centre, radius_m)
+                                && t < bg_z
+                            {
+                                covered += 1;
+                                z_sum += t;
+                            }
+                        }
+                    }
+                    if covered > 0 && covered < SUPERSAMPLE * SUPERSAMPLE {
+                        let z_m = (z_sum + (n_sub - covered as f64) * bg_z) / n_sub;
+                        depth[i] = self.depth_reading(z_m, 0.0, i, depth_noise);
+                        continue;
+                    }
                 }
-
-                // Depth: the pixel-centre ray's front-surface hit.
                 let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
-                let Some(z_m) = ray_sphere(&origin, &ray, centre_camera, radius_m) else {
+                let Some(z_m) = ray_sphere(&origin, &ray, centre, radius_m) else {
                     continue;
                 };
                 if z_m >= bg_z {
                     continue;
                 }
-                let normal = (ray * z_m - centre_camera.coords) / radius_m;
+                let normal = (ray * z_m - centre.coords) / radius_m;
                 let cos_incidence = -normal.dot(&ray) / ray.norm();
                 let incidence_rad = cos_incidence.clamp(-1.0, 1.0).acos();
-                depth[i] = if self.noise.is_valid(z_m, incidence_rad) {
-                    let mm = (z_m * 1e3) as f32;
-                    if depth_noise {
-                        let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
-                        quantise_mm(mm + sigma_mm * self.unit_noise[i])
-                    } else {
-                        quantise_mm(mm)
-                    }
-                } else {
-                    0
-                };
+                depth[i] = self.depth_reading(z_m, incidence_rad, i, depth_noise);
             }
+        }
+    }
+
+    /// The depth reading of a surface at `z_m` seen at `incidence_rad` at pixel `i`: 0 when
+    /// invalid, else millimetres with this frame's noise.
+    fn depth_reading(&self, z_m: f64, incidence_rad: f64, i: usize, depth_noise: bool) -> u16 {
+        if !self.noise.is_valid(z_m, incidence_rad) {
+            return 0;
+        }
+        let mm = (z_m * 1e3) as f32;
+        if depth_noise {
+            let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
+            quantise_mm(mm + sigma_mm * self.unit_noise[i])
+        } else {
+            quantise_mm(mm)
         }
     }
 
     /// Draws one body capsule where it is nearer than `z_buffer`: Lambert-shaded colour and
     /// front-surface depth at each pixel centre (no supersampling: the body's outline needs no
-    /// sub-pixel accuracy).
+    /// sub-pixel accuracy, and its rim gets no flying pixels). An empty `colour` or `depth`
+    /// buffer is not drawn.
     fn draw_capsule(
         &self,
         capsule_booth: &Capsule,
@@ -569,23 +749,17 @@ impl Renderer {
                     continue;
                 }
                 z_buffer[i] = z_m as f32;
-                let shade = self.lighting.ambient
-                    + self.lighting.diffuse * normal.dot(&self.towards_light_camera).max(0.0);
-                for (ch, &c) in rgb.iter().enumerate() {
-                    colour[3 * i + ch] = (f64::from(c) * shade).round().clamp(0.0, 255.0) as u8;
-                }
-                let incidence_rad = (-normal.dot(&dir)).clamp(-1.0, 1.0).acos();
-                depth[i] = if self.noise.is_valid(z_m, incidence_rad) {
-                    let mm = (z_m * 1e3) as f32;
-                    if depth_noise {
-                        let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
-                        quantise_mm(mm + sigma_mm * self.unit_noise[i])
-                    } else {
-                        quantise_mm(mm)
+                if !colour.is_empty() {
+                    let shade = self.lighting.ambient
+                        + self.lighting.diffuse * normal.dot(&self.towards_light_camera).max(0.0);
+                    for (ch, &c) in rgb.iter().enumerate() {
+                        colour[3 * i + ch] = (f64::from(c) * shade).round().clamp(0.0, 255.0) as u8;
                     }
-                } else {
-                    0
-                };
+                }
+                if !depth.is_empty() {
+                    let incidence_rad = (-normal.dot(&dir)).clamp(-1.0, 1.0).acos();
+                    depth[i] = self.depth_reading(z_m, incidence_rad, i, depth_noise);
+                }
             }
         }
     }
@@ -686,6 +860,83 @@ impl Renderer {
             v_min as usize,
             v_max as usize,
         ))
+    }
+}
+
+/// A marker ball to draw, camera frame.
+struct Ball {
+    /// Centre at the frame's instant (depth).
+    centre_camera: Point3<f64>,
+    /// Centres over the colour exposure (one, the frame's instant, without motion blur).
+    exposure_camera: Vec<Point3<f64>>,
+    radius_m: f64,
+    rgb: [u8; 3],
+}
+
+/// Flying pixels at the static scene's depth edges: where a pixel's background depth differs
+/// from a neighbour's by more than [`DEPTH_EDGE_M`], its footprint is sampled 2×2 and, if the
+/// samples straddle the edge, the pixel reads their mean depth.
+#[allow(clippy::too_many_arguments)]
+fn flying_background(
+    scenario: &Scenario,
+    camera: &SimCamera,
+    noise: &NoiseModel,
+    bg_z_m: &[f32],
+    bg_depth_mm: &mut [f32],
+    bg_sigma_mm: &mut [f32],
+    bg_depth_clean: &mut [u16],
+) {
+    let k = &camera.intrinsics;
+    let (width, height) = (k.width as usize, k.height as usize);
+    let eye_booth = Point3::from(camera.booth_from_camera.translation.vector);
+    for v in 0..height {
+        for u in 0..width {
+            let i = v * width + u;
+            let z = bg_z_m[i];
+            let near_edge = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
+                .iter()
+                .any(|(du, dv)| {
+                    let (nu, nv) = (u as i64 + du, v as i64 + dv);
+                    if nu < 0 || nv < 0 || nu >= width as i64 || nv >= height as i64 {
+                        return false;
+                    }
+                    let nz = bg_z_m[nv as usize * width + nu as usize];
+                    !((nz - z).abs() <= DEPTH_EDGE_M)
+                });
+            if !near_edge || bg_sigma_mm[i] < 0.0 {
+                continue;
+            }
+            let mut depths = [0.0f64; 4];
+            let mut hits = 0;
+            for (j, (du, dv)) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)]
+                .into_iter()
+                .enumerate()
+            {
+                let ray_camera = Vector3::new(
+                    (u as f64 + du - k.cx) / k.fx,
+                    (v as f64 + dv - k.cy) / k.fy,
+                    1.0,
+                );
+                let ray_booth = camera.booth_from_camera.transform_vector(&ray_camera);
+                if let Some(hit) = scenario.scene.intersect(&eye_booth, &ray_booth) {
+                    depths[j] = hit.t;
+                    hits += 1;
+                }
+            }
+            let (lo, hi) = depths.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &d| {
+                (lo.min(d), hi.max(d))
+            });
+            if hits < 4 || hi - lo <= f64::from(DEPTH_EDGE_M) {
+                continue;
+            }
+            let z_mix_m = depths.iter().sum::<f64>() / 4.0;
+            if !noise.is_valid(z_mix_m, 0.0) {
+                continue;
+            }
+            bg_depth_mm[i] = (z_mix_m * 1e3) as f32;
+            bg_sigma_mm[i] = (noise.depth_sigma_m(z_mix_m, 0.0) * 1e3) as f32;
+            bg_depth_clean[i] = quantise_mm((z_mix_m * 1e3) as f32);
+        }
     }
 }
 

@@ -334,3 +334,177 @@ fn render_timing() {
         scenario.markers[0].spec
     );
 }
+
+/// The booth with Kinect v2 cameras (colour and depth apart) and no noise.
+fn kinect2_booth() -> Scenario {
+    let mut s = quiet_booth();
+    crate::CameraModel::Kinect2.apply_all(std::slice::from_mut(&mut s));
+    s
+}
+
+/// Centroid of the pixels the marker spec accepts.
+fn blob_centroid(colour: &ColorImage, spec: &boothcap_vision::marker::MarkerSpec) -> (f64, f64) {
+    let (mut su, mut sv, mut n) = (0.0, 0.0, 0.0);
+    for (i, px) in colour.data.chunks_exact(3).enumerate() {
+        let (h, s, v) = rgb_to_hsv(px[0], px[1], px[2]);
+        let hue_ok = h >= spec.hue.0 && h <= spec.hue.1;
+        if hue_ok && s >= spec.sat.0 && v >= spec.val.0 {
+            su += (i % colour.width as usize) as f64;
+            sv += (i / colour.width as usize) as f64;
+            n += 1.0;
+        }
+    }
+    assert!(n > 0.0, "no marker pixels");
+    (su / n, sv / n)
+}
+
+#[test]
+fn kinect2_colour_and_depth_come_from_their_own_viewpoints() {
+    let s = kinect2_booth();
+    let mut r = Renderer::new(&s, 1).expect("renderer");
+    let t = T0_NS + 5 * 377_000_000;
+    let (colour, depth) = r.render(t);
+    assert_eq!((colour.width, colour.height), (1920, 1080));
+    assert_eq!((depth.width, depth.height), (512, 424));
+    let cam = r.camera().clone();
+    let ball_booth = r.ground_truth(t).markers[0].1;
+    // Colour: the blob sits where the colour camera (5.2 cm to the depth camera's right)
+    // projects the ball, not where a colour camera at the depth camera's pose would.
+    let kc = cam.colour_intrinsics();
+    let in_colour = cam.booth_from_colour().inverse() * ball_booth;
+    let (pu, pv) = kc.project(&in_colour).expect("in front");
+    let (mu, mv) = blob_centroid(&colour, &s.markers[0].spec);
+    assert!(
+        (mu - pu).abs() < 0.5 && (mv - pv).abs() < 0.5,
+        "colour centroid ({mu:.2}, {mv:.2}) vs projection ({pu:.2}, {pv:.2})"
+    );
+    let registered = kc
+        .project(&(cam.booth_from_camera.inverse() * ball_booth))
+        .expect("in front");
+    assert!(
+        (registered.0 - pu).abs() > 15.0,
+        "baseline disparity {:.1} px",
+        registered.0 - pu
+    );
+    // Depth: the front surface at the depth camera's pixel under the centre.
+    let in_depth = cam.booth_from_camera.inverse() * ball_booth;
+    let kd = cam.intrinsics;
+    let (du, dv) = kd.project(&in_depth).expect("in front");
+    let (u, v) = (du.round(), dv.round());
+    let d_mm = f64::from(depth.data[v as usize * 512 + u as usize]);
+    let ray = Vector3::new((u - kd.cx) / kd.fx, (v - kd.cy) / kd.fy, 1.0);
+    let expect_mm = ray_sphere(&Point3::origin(), &ray, &in_depth, 0.02).expect("hit") * 1e3;
+    assert!(
+        (d_mm - expect_mm).abs() <= 0.5 + 1e-6,
+        "{d_mm} vs {expect_mm}"
+    );
+}
+
+/// One ball 1 m from the camera, 0.5 m in front of the wall, seen by one registered camera.
+fn ball_before_wall(noise: NoiseModel) -> (Scenario, Point3<f64>) {
+    let mut s = wall_scenario();
+    s.noise = noise;
+    let booth_from_camera = s.cameras[0].booth_from_camera;
+    let ball = booth_from_camera * Point3::new(0.02, -0.01, 1.0);
+    s.motion = Motion::Static { position_m: ball };
+    (s, booth_from_camera.inverse() * ball)
+}
+
+#[test]
+fn flying_pixels_hang_between_the_ball_and_the_wall() {
+    let mid_air = |noise: NoiseModel| {
+        let (s, centre) = ball_before_wall(noise);
+        let mut r = Renderer::new(&s, 0).expect("renderer");
+        let (_, depth) = r.render(T0_NS);
+        let k = r.camera().intrinsics;
+        let (pu, pv) = k.project(&centre).expect("in front");
+        let radius_px = k.fx * 0.02 / centre.z;
+        let mut rim = Vec::new();
+        for (i, &d) in depth.data.iter().enumerate() {
+            let z_mm = f64::from(d);
+            // Neither on the ball (front surface to centre depth) nor on the wall behind it.
+            if d != 0 && z_mm > centre.z * 1e3 + 5.0 && z_mm < 1450.0 {
+                let (u, v) = (
+                    (i % depth.width as usize) as f64,
+                    (i / depth.width as usize) as f64,
+                );
+                rim.push((u - pu).hypot(v - pv));
+            }
+        }
+        (rim, radius_px)
+    };
+    let (rim, radius_px) = mid_air(NoiseModel::none());
+    assert!(
+        rim.is_empty(),
+        "no flying pixels without the effect: {rim:?}"
+    );
+    let (rim, radius_px2) = mid_air(NoiseModel {
+        flying_pixels: true,
+        ..NoiseModel::none()
+    });
+    assert_eq!(radius_px, radius_px2);
+    assert!(rim.len() >= 10, "{} flying pixels", rim.len());
+    for d in &rim {
+        assert!(
+            (d - radius_px).abs() < 1.5,
+            "flying pixel {d:.1} px from the centre"
+        );
+    }
+}
+
+#[test]
+fn motion_blur_smears_the_ball_along_its_path() {
+    let mut s = quiet_booth();
+    let t = T0_NS + 2 * 377_000_000;
+    let sharp = Renderer::new(&s, 0).expect("renderer").render(t).0;
+    s.cameras[0].exposure_ns = 30_000_000;
+    let blurred = Renderer::new(&s, 0).expect("renderer").render(t).0;
+    let mut plain = s.clone();
+    plain.markers.clear();
+    let background = Renderer::new(&plain, 0).expect("renderer").render(t).0;
+    let touched = |img: &ColorImage| {
+        img.data
+            .chunks_exact(3)
+            .zip(background.data.chunks_exact(3))
+            .filter(|(a, b)| a.iter().zip(*b).any(|(x, y)| x.abs_diff(*y) > 6))
+            .count()
+    };
+    let (n_sharp, n_blurred) = (touched(&sharp), touched(&blurred));
+    // The orbit moves 0.4–0.6 m/s: 12–18 mm in 30 ms, several pixels at 2.3 m.
+    assert!(
+        n_blurred as f64 > n_sharp as f64 * 1.15,
+        "blurred {n_blurred} vs sharp {n_sharp} pixels"
+    );
+    // A symmetric exposure keeps the blob centred on the frame-time position.
+    let spec = &s.markers[0].spec;
+    let (a, b) = (blob_centroid(&sharp, spec), blob_centroid(&blurred, spec));
+    assert!((a.0 - b.0).hypot(a.1 - b.1) < 0.5, "{a:?} vs {b:?}");
+}
+
+#[test]
+fn frame_grid_has_phase_and_bounded_jitter() {
+    let mut cam = booth(3).cameras[1].clone();
+    let period = cam.frame_period_ns();
+    assert!(cam.exposure_phase_ns > 0 && cam.frame_jitter_ns > 0);
+    let dts: Vec<f64> = (0..600)
+        .map(|k| (cam.frame_capture_ns(k) - k * period - cam.exposure_phase_ns) as f64)
+        .collect();
+    let sigma = (dts.iter().map(|d| d * d).sum::<f64>() / dts.len() as f64).sqrt();
+    let jitter = cam.frame_jitter_ns as f64;
+    assert!(
+        (sigma - jitter).abs() < 0.15 * jitter,
+        "σ {sigma} vs {jitter}"
+    );
+    assert!(dts.iter().all(|d| d.abs() <= 3.0 * jitter));
+    assert_eq!(
+        cam.frame_capture_ns(17),
+        cam.frame_capture_ns(17),
+        "deterministic"
+    );
+    let t = 1_700_000_000_000_000_000;
+    let k = cam.first_frame_at_or_after(t);
+    assert!(k * period + cam.exposure_phase_ns >= t);
+    assert!((k - 1) * period + cam.exposure_phase_ns < t);
+    cam.frame_jitter_ns = 0;
+    assert_eq!(cam.frame_capture_ns(k), k * period + cam.exposure_phase_ns);
+}

@@ -2,8 +2,9 @@
 //! body as moving capsules, the static scene, the noise model, the seed and the time span; plus
 //! the `booth` demo scenario (the named built-in scenarios are in [`crate::builtin`]).
 
+use crate::SimError;
 use crate::motion::Motion;
-use crate::noise::NoiseModel;
+use crate::noise::{NoiseModel, mix64};
 use crate::scene::{Capsule, Lighting, Scene};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
 use boothcap_vision::camera::Intrinsics;
@@ -12,19 +13,72 @@ use boothcap_vision::marker::MarkerSpec;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::TAU;
 
-/// One simulated registered RGB-D camera (colour and depth share the intrinsics and pose).
+/// One simulated RGB-D camera. `intrinsics` and `booth_from_camera` are the depth camera's;
+/// colour is registered to depth (same viewpoint and intrinsics) unless `colour` gives the colour
+/// camera of its own, as on a Kinect v2.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimCamera {
     pub name: String,
     pub intrinsics: Intrinsics,
     pub booth_from_camera: Isometry3<f64>,
+    /// A separate colour camera (Kinect v2: 1920×1080, 5.2 cm from the depth camera); `None`
+    /// for a registered camera.
+    pub colour: Option<SimColourCamera>,
     /// The camera's clock minus true time: a frame captured at true time `t` is stamped
     /// `t + clock_offset_ns` by this camera.
     pub clock_offset_ns: i64,
     pub fps: f64,
+    /// Where the camera's frame grid sits in its own clock: nominal frame `k` is exposed when
+    /// the camera clock reads `k · period + exposure_phase_ns` (cameras are not synchronised).
+    pub exposure_phase_ns: i64,
+    /// Standard deviation of each frame's capture instant about its nominal time, ns (clamped
+    /// to ±3σ and to a quarter period); each frame is stamped with its actual capture time.
+    pub frame_jitter_ns: i64,
+    /// Colour exposure time, ns: the marker balls are smeared over `[t − e/2, t + e/2]` in colour
+    /// (motion blur); 0 renders an instant.
+    pub exposure_ns: i64,
+}
+
+/// The colour camera of a camera whose depth is not registered to colour.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimColourCamera {
+    pub intrinsics: Intrinsics,
+    /// Maps a point in the depth camera's frame to the colour camera's frame.
+    pub colour_from_depth: Isometry3<f64>,
+}
+
+impl SimColourCamera {
+    /// Kinect v2's colour camera (DESIGN.md §4): 1920×1080, depth→colour translation
+    /// (−0.052, 0, 0) m, no rotation.
+    pub fn kinect_v2() -> Self {
+        Self {
+            intrinsics: Intrinsics::kinect_v2_color(),
+            colour_from_depth: Isometry3::translation(-0.052, 0.0, 0.0),
+        }
+    }
 }
 
 impl SimCamera {
+    /// A registered 30 fps camera `name` with `intrinsics` at `booth_from_camera`, on true time,
+    /// exposed on the whole-period grid, without jitter or blur.
+    pub fn new(
+        name: impl Into<String>,
+        intrinsics: Intrinsics,
+        booth_from_camera: Isometry3<f64>,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            intrinsics,
+            booth_from_camera,
+            colour: None,
+            clock_offset_ns: 0,
+            fps: 30.0,
+            exposure_phase_ns: 0,
+            frame_jitter_ns: 0,
+            exposure_ns: 0,
+        }
+    }
+
     /// The time this camera's clock reads at true time `t_true_ns`.
     pub fn camera_time_ns(&self, t_true_ns: i64) -> i64 {
         t_true_ns.saturating_add(self.clock_offset_ns)
@@ -42,6 +96,129 @@ impl SimCamera {
         } else {
             0
         }
+    }
+
+    /// The colour camera's intrinsics (the depth camera's when registered).
+    pub fn colour_intrinsics(&self) -> Intrinsics {
+        self.colour.map_or(self.intrinsics, |c| c.intrinsics)
+    }
+
+    /// The depth camera as the tracker takes it, when colour is not registered to depth.
+    pub fn tracker_depth_camera(&self) -> Option<boothcap_vision::DepthCamera> {
+        self.colour.map(|c| boothcap_vision::DepthCamera {
+            intrinsics: self.intrinsics,
+            color_from_depth: c.colour_from_depth,
+        })
+    }
+
+    /// The colour camera's pose (the depth camera's when registered).
+    pub fn booth_from_colour(&self) -> Isometry3<f64> {
+        match &self.colour {
+            Some(c) => self.booth_from_camera * c.colour_from_depth.inverse(),
+            None => self.booth_from_camera,
+        }
+    }
+
+    /// Camera-clock capture time of frame `k` of the camera's grid: `k · period +
+    /// exposure_phase_ns` plus this frame's jitter (deterministic in the camera's name and `k`).
+    pub fn frame_capture_ns(&self, k: i64) -> i64 {
+        let period = self.frame_period_ns();
+        let nominal = k
+            .saturating_mul(period)
+            .saturating_add(self.exposure_phase_ns);
+        if self.frame_jitter_ns <= 0 {
+            return nominal;
+        }
+        let name_hash = self.name.bytes().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x100_0000_01B3)
+        });
+        let z = mix64(name_hash ^ mix64(k as u64));
+        let (u1, u2) = (
+            ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64,
+            (((mix64(z) >> 11) as f64) + 0.5) / (1u64 << 53) as f64,
+        );
+        let g = (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos();
+        let limit = (3 * self.frame_jitter_ns).min(period / 4) as f64;
+        nominal
+            + (g * self.frame_jitter_ns as f64)
+                .clamp(-limit, limit)
+                .round() as i64
+    }
+
+    /// The first grid index whose nominal capture time is at or after camera time `t_camera_ns`.
+    pub fn first_frame_at_or_after(&self, t_camera_ns: i64) -> i64 {
+        let period = self.frame_period_ns().max(1);
+        let from_phase = t_camera_ns.saturating_sub(self.exposure_phase_ns);
+        from_phase.div_euclid(period) + i64::from(from_phase.rem_euclid(period) != 0)
+    }
+}
+
+/// How a scenario's cameras are built; `--camera-model` on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraModel {
+    /// A registered 640×480 RGB-D camera (Kinect v1 / PrimeSense intrinsics).
+    Vga,
+    /// Kinect v2 depth intrinsics 512×424 with colour rendered registered to it (cheap).
+    Kinect2Registered,
+    /// The full Kinect v2: depth 512×424 and colour 1920×1080 as separate cameras 5.2 cm apart.
+    Kinect2,
+}
+
+impl CameraModel {
+    /// Every model, in the order the help text lists them.
+    pub const ALL: [CameraModel; 3] = [Self::Vga, Self::Kinect2Registered, Self::Kinect2];
+
+    /// The model's command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vga => "vga",
+            Self::Kinect2Registered => "kinect2-registered",
+            Self::Kinect2 => "kinect2",
+        }
+    }
+
+    /// Rebuilds `camera` as this model, keeping its name, depth-camera pose and timing.
+    pub fn apply(self, camera: &mut SimCamera) {
+        let (intrinsics, colour) = match self {
+            Self::Vga => (Intrinsics::kinect_v1(), None),
+            Self::Kinect2Registered => (Intrinsics::kinect_v2_depth(), None),
+            Self::Kinect2 => (
+                Intrinsics::kinect_v2_depth(),
+                Some(SimColourCamera::kinect_v2()),
+            ),
+        };
+        camera.intrinsics = intrinsics;
+        camera.colour = colour;
+    }
+
+    /// Applies this model to every camera of every scenario.
+    pub fn apply_all(self, scenarios: &mut [Scenario]) {
+        for s in scenarios {
+            for c in &mut s.cameras {
+                self.apply(c);
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for CameraModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for CameraModel {
+    type Err = SimError;
+
+    fn from_str(s: &str) -> Result<Self, SimError> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| SimError::CameraModel {
+                name: s.to_owned(),
+                known: Self::ALL.map(Self::name).join(", "),
+            })
     }
 }
 
@@ -217,8 +394,8 @@ pub struct Scenario {
     pub seed: u64,
     /// The static booth: floor (z = 0, booth frame z up), walls, the part on its stand, light.
     pub scene: Scene,
-    /// True time of the first frame, ns: frame `k` of camera `c` is captured at true time
-    /// `start_ns + k · cameras[c].frame_period_ns()` (stamped with the camera's clock offset).
+    /// Start of the scenario in true time, ns: each camera's frames are those of its own grid
+    /// (see [`SimCamera::frame_capture_ns`]) from here on ([`Scenario::frame_time_true_ns`]).
     pub start_ns: i64,
     /// How long the scenario runs, ns.
     pub duration_ns: i64,
@@ -253,13 +430,14 @@ impl Scenario {
         (self.duration_ns / period_ns) as usize
     }
 
-    /// True capture time of frame `k` of camera `camera`.
+    /// True capture time of frame `k` of camera `camera`: the `k`-th frame of the camera's grid
+    /// (its exposure phase, in its clock, with jitter) from `start_ns` on.
     pub fn frame_time_true_ns(&self, camera: usize, k: usize) -> i64 {
-        let period_ns = self
-            .cameras
-            .get(camera)
-            .map_or(0, SimCamera::frame_period_ns);
-        self.start_ns + k as i64 * period_ns
+        let Some(cam) = self.cameras.get(camera) else {
+            return self.start_ns;
+        };
+        let first = cam.first_frame_at_or_after(cam.camera_time_ns(self.start_ns));
+        cam.true_time_ns(cam.frame_capture_ns(first + k as i64))
     }
 
     /// The centre of the work volume, where the booth's cameras look.
@@ -298,6 +476,16 @@ pub const DEFAULT_START_NS: i64 = 1_700_000_000_000_000_000;
 /// Clock offsets for the booth's cameras: tens to hundreds of milliseconds, some negative.
 pub(crate) const CLOCK_OFFSETS_MS: [i64; 6] = [37, -121, 254, -68, 183, -9];
 
+/// Frame-time jitter of the simulated cameras, ns (σ): USB cameras deliver frames about a
+/// millisecond off their nominal grid.
+pub(crate) const FRAME_JITTER_NS: i64 = 1_000_000;
+
+/// Exposure phase of camera `i`: the cameras free-run, so their frame grids are offset from
+/// one another by a fraction of the 33.3 ms period that differs per camera.
+pub(crate) fn exposure_phase_ns(i: usize) -> i64 {
+    (i as i64 * 11_700_000 + 4_100_000) % 33_333_333
+}
+
 /// The demo booth: `n_cameras` registered 640×480 Kinect v1-style cameras at 30 fps on a ring
 /// 2.2–2.4 m around the work volume centre (0, 0, 1.2) m, 1.75–1.85 m high, looking at it; each
 /// with its own clock offset. One blue 2 cm ball orbits the centre at 0.42–0.59 m/s within
@@ -318,11 +506,14 @@ pub fn booth(n_cameras: usize) -> Scenario {
             let clock_offset_ms = CLOCK_OFFSETS_MS[i % CLOCK_OFFSETS_MS.len()]
                 + 13 * (i / CLOCK_OFFSETS_MS.len()) as i64;
             SimCamera {
-                name: format!("cam{i}"),
-                intrinsics: Intrinsics::kinect_v1(),
-                booth_from_camera: look_at(&eye, &centre, &Vector3::z()),
                 clock_offset_ns: clock_offset_ms * 1_000_000,
-                fps: 30.0,
+                exposure_phase_ns: exposure_phase_ns(i),
+                frame_jitter_ns: FRAME_JITTER_NS,
+                ..SimCamera::new(
+                    format!("cam{i}"),
+                    Intrinsics::kinect_v1(),
+                    look_at(&eye, &centre, &Vector3::z()),
+                )
             }
         })
         .collect();
