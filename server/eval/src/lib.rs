@@ -542,8 +542,71 @@ mod tests {
         assert_eq!(a, b, "deterministic");
         assert!(a.frames >= 110, "{} frames", a.frames);
         assert!(a.tracked_fraction > 0.95, "{a:?}");
-        assert!(a.rmse_m < 0.005, "{a:?}");
+        for c in &a.per_camera {
+            assert!(c.rmse_m < 0.004, "{c:?}");
+        }
+        assert!(a.smoothed.rmse_m < 0.004, "{a:?}");
+        // The live fuser's error depends on where the cameras' frames fall against its 30 Hz
+        // tick grid (2.4 mm when frames land just before ticks, up to 5–12 mm with the
+        // free-running exposure phases of the built-ins); with the phases lined up it must
+        // stay within 5 mm.
+        assert!(a.rmse_m < 0.015, "{a:?}");
+        for c in &mut phases[0].scenario.cameras {
+            c.exposure_phase_ns = 0;
+        }
+        let aligned = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
+        assert!(aligned.rmse_m < 0.005, "{aligned:?}");
         let err = builtin("nope", 1).expect_err("unknown").to_string();
         assert!(err.contains("static, dynamic, occlusion, booth"), "{err}");
+    }
+
+    #[test]
+    fn kinect2_model_keeps_static_accuracy() {
+        let options = EvalOptions::default();
+        let mut phases = builtin("static", 1).expect("builtin");
+        phases.truncate(3);
+        for p in &mut phases {
+            p.duration_ns = 1_000_000_000;
+        }
+        with_camera_model(&mut phases, boothcap_sim::CameraModel::Kinect2);
+        assert!(phases[0].scenario.cameras[0].colour.is_some());
+        let r = evaluate("static", &phases, &options, |_, _| {}).expect("runs");
+        assert!(r.tracked_fraction > 0.95, "{r:?}");
+        for row in &r.by_distance {
+            // The seed's 1–1.5 mm at 0.6–1.6 m, and no bias beyond a few millimetres.
+            assert!((0.0005..0.0025).contains(&row.pixel_sigma_m), "{row:?}");
+            assert!(row.sigma_m < 0.003 && row.bias_m < 0.004, "{row:?}");
+        }
+    }
+
+    #[test]
+    fn scenario_files_evaluate_reproducibly() {
+        let dir = std::env::temp_dir().join(format!("boothcap-eval-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("s.toml");
+        std::fs::write(
+            &path,
+            "name = \"quick\"\nseed = 9\nduration_s = 1.0\n[ring]\ncount = 2\n\
+             [motion]\nkind = \"robot-path\"\nhalf_extent_m = [0.1, 0.1, 0.1]\nspeed_mps = 0.5\n",
+        )
+        .expect("write");
+        let options = EvalOptions::default();
+        let (name, phases) = from_file(&path).expect("loads");
+        assert_eq!(name, "quick");
+        let a = evaluate(&name, &phases, &options, |_, _| {}).expect("runs");
+        let (_, phases) = from_file(&path).expect("loads");
+        let b = evaluate(&name, &phases, &options, |_, _| {}).expect("runs");
+        assert_eq!(
+            serde_json::to_string(&a).expect("json"),
+            serde_json::to_string(&b).expect("json")
+        );
+        assert!(a.frames >= 55 && a.tracked_fraction > 0.9, "{a:?}");
+        std::fs::write(&path, "name = \"quick\"\nseed = 9\n").expect("write");
+        let err = from_file(&path).expect_err("bad").to_string();
+        assert!(
+            err.contains("s.toml") && err.contains("duration_s"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -341,4 +341,56 @@ mod tests {
         assert_eq!((frame.depth.width, frame.depth.height), (640, 480));
         assert_eq!(s.info().markers.len(), 2);
     }
+
+    #[test]
+    fn kinect2_sim_source_states_its_depth_camera() {
+        let mut s = open_with_model("sim:booth:0", 1, Some(CameraModel::Kinect2)).expect("kinect2");
+        let info = s.info();
+        assert!(!info.depth_registered);
+        assert_eq!(info.model, "sim-kinect2");
+        assert_eq!(info.intrinsics, Intrinsics::kinect_v2_color());
+        let dc = info.depth_camera.expect("depth camera");
+        assert_eq!(dc.intrinsics, Intrinsics::kinect_v2_depth());
+        assert!((dc.color_from_depth.translation.vector.x + 0.052).abs() < 1e-12);
+        let frame = s.next_frame().expect("frame").expect("frame");
+        assert_eq!((frame.color.width, frame.color.height), (1920, 1080));
+        assert_eq!((frame.depth.width, frame.depth.height), (512, 424));
+        // The default stays the registered 640×480 camera.
+        let info = open("sim:booth:0", 1).expect("booth").info();
+        assert!(info.depth_registered && info.depth_camera.is_none());
+        assert_eq!(info.intrinsics, Intrinsics::kinect_v1());
+    }
+
+    #[test]
+    fn sim_file_sources() {
+        let dir = std::env::temp_dir().join(format!("boothcap-simfile-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("two.toml");
+        std::fs::write(
+            &path,
+            "name = \"two\"\nseed = 1\nduration_s = 5.0\ncamera_model = \"kinect2-registered\"\n\
+             [ring]\ncount = 2\n[motion]\nkind = \"orbit\"\n",
+        )
+        .expect("write");
+        let s = open(&format!("sim-file:{}:1", path.display()), 3).expect("camera 1");
+        assert_eq!(s.info().intrinsics, Intrinsics::kinect_v2_depth());
+        assert!(open(&format!("sim-file:{}", path.display()), 3).is_ok());
+        let err = open(&format!("sim-file:{}:2", path.display()), 3)
+            .err()
+            .expect("no camera 2")
+            .to_string();
+        assert!(err.contains("the file has 2 cameras"), "{err}");
+        let err = open("sim-file:/nonexistent/x.toml", 3)
+            .err()
+            .expect("missing")
+            .to_string();
+        assert!(err.contains("/nonexistent/x.toml"), "{err}");
+        std::fs::write(&path, "name = 1").expect("write");
+        let err = open(&format!("sim-file:{}", path.display()), 3)
+            .err()
+            .expect("bad file")
+            .to_string();
+        assert!(err.contains("scenario file"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
