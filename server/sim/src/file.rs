@@ -431,7 +431,7 @@ impl ScenarioFile {
 
     /// The cameras, with the ring at `distance_m` from its target when a phase says so.
     fn cameras(&self, distance_m: Option<f64>) -> Result<Vec<SimCamera>, SimError> {
-        if self.ring.is_some() == !self.camera.is_empty() {
+        if self.ring.is_some() != self.camera.is_empty() {
             return Err(file_error(
                 "ring",
                 "give either a [ring] or one or more [[camera]] tables",

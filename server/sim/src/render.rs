@@ -901,7 +901,8 @@ fn flying_background(
                         return false;
                     }
                     let nz = bg_z_m[nv as usize * width + nu as usize];
-                    !((nz - z).abs() <= DEPTH_EDGE_M)
+                    let diff = (nz - z).abs();
+                    diff.is_nan() || diff > DEPTH_EDGE_M
                 });
             if !near_edge || bg_sigma_mm[i] < 0.0 {
                 continue;
