@@ -27,15 +27,17 @@ pub enum EvalError {
     UnknownScenario(String, String),
     #[error("wire round trip failed: {0}")]
     Wire(#[from] boothcap_protocol::DecodeError),
-    #[error("{}: {source}", path.display())]
+    // The inner errors are fields of their own (not `source`), so a printed error chain does
+    // not repeat them.
+    #[error("{}: {error}", path.display())]
     Io {
         path: std::path::PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     ScenarioFile {
         path: std::path::PathBuf,
-        source: boothcap_sim::SimError,
+        error: boothcap_sim::SimError,
     },
 }
 
@@ -484,14 +486,14 @@ pub fn with_camera_model(phases: &mut [EvalPhase], model: boothcap_sim::CameraMo
 /// The phases of a TOML scenario file (see `scenarios/` and `server/sim/README.md`) and its
 /// name; motion files it names are read relative to the file's folder.
 pub fn from_file(path: &std::path::Path) -> Result<(String, Vec<EvalPhase>), EvalError> {
-    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| EvalError::Io {
         path: path.to_owned(),
-        source,
+        error,
     })?;
-    let scenarios = boothcap_node::source::load_scenario_file(path, &text).map_err(|source| {
+    let scenarios = boothcap_node::source::load_scenario_file(path, &text).map_err(|error| {
         EvalError::ScenarioFile {
             path: path.to_owned(),
-            source,
+            error,
         }
     })?;
     let name = scenarios

@@ -6,18 +6,19 @@ use crate::EvalReport;
 use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 
-/// Why a figure could not be written.
+/// Why a figure could not be written (the inner error is a plain field, so a printed error
+/// chain does not repeat it).
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Encode {
         path: PathBuf,
-        source: image::ImageError,
+        error: image::ImageError,
     },
 }
 
@@ -122,9 +123,9 @@ impl Chart {
 /// The figures of `report` written into `dir` (created if missing): `static_sigma.png` when it
 /// has distance rows, `dynamic_error.png` when it has speed rows; returns the files written.
 pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
-    std::fs::create_dir_all(dir).map_err(|source| PlotError::Io {
+    std::fs::create_dir_all(dir).map_err(|error| PlotError::Io {
         path: dir.to_owned(),
-        source,
+        error,
     })?;
     let mut charts = Vec::new();
     if !report.by_distance.is_empty() {
@@ -202,9 +203,9 @@ pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<Vec<PathBuf>, Plot
         chart
             .draw()
             .save_with_format(&path, image::ImageFormat::Png)
-            .map_err(|source| PlotError::Encode {
+            .map_err(|error| PlotError::Encode {
                 path: path.clone(),
-                source,
+                error,
             })?;
         written.push(path);
     }

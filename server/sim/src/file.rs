@@ -231,7 +231,7 @@ impl ScenarioFile {
             field: e
                 .span()
                 .map(|s| {
-                    let line = text[..s.start.min(text.len())].lines().count().max(1);
+                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
                     format!("line {line}")
                 })
                 .unwrap_or_else(|| "file".to_owned()),
@@ -610,7 +610,7 @@ speed_mps = 1.0
     fn bad_fields_are_named() {
         check_err(
             &MINIMAL.replace("seed = 7", "seed = 7\nsede = 1"),
-            "unknown field `sede`",
+            "line 4: unknown field `sede`",
         );
         check_err(&MINIMAL.replace("seed = 7\n", ""), "missing field `seed`");
         check_err(
