@@ -5,6 +5,10 @@
 //! Deterministic: the same scenario gives the same numbers on every run. Cameras render and track
 //! in parallel (each camera's frames are independent); fusion then runs in capture-time order.
 
+pub mod plots;
+
+pub use plots::{PlotError, write_plots};
+
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
 use boothcap_geometry::math::{Point3, Vector3};
 use boothcap_node::capture::{Capture, CaptureConfig};
@@ -27,6 +31,18 @@ pub enum EvalError {
     Wire(#[from] boothcap_protocol::DecodeError),
     #[error("wand calibration: {0}")]
     Wand(#[from] boothcap_geometry::wand::WandError),
+    // The inner errors are fields of their own (not `source`), so a printed error chain does
+    // not repeat them.
+    #[error("{}: {error}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        error: std::io::Error,
+    },
+    #[error("{}: {error}", path.display())]
+    ScenarioFile {
+        path: std::path::PathBuf,
+        error: boothcap_sim::SimError,
+    },
 }
 
 /// How to evaluate.
@@ -138,17 +154,23 @@ pub(crate) fn camera_frames(
         preview_hz: 0.0,
         ..CaptureConfig::default()
     };
-    let mut capture = Capture::new(specs, cam.intrinsics, config, 1);
-    let period = cam.frame_period_ns();
-    let first_capture = cam.camera_time_ns(start_ns);
-    let first_capture = (first_capture.div_euclid(period) + 1) * period;
+    let mut capture = Capture::new(specs, cam.colour_intrinsics(), config, 1);
+    if let Some(depth_camera) = cam.tracker_depth_camera() {
+        capture = capture.with_depth_camera(depth_camera);
+    }
     let mut out = Vec::new();
-    let mut t_capture_ns = first_capture;
     let camera_from_booth = cam.booth_from_camera.inverse();
+    // The camera's own frame grid (exposure phase, jitter) in its clock.
+    let mut k = cam.first_frame_at_or_after(cam.camera_time_ns(start_ns));
     loop {
+        let t_capture_ns = cam.frame_capture_ns(k);
+        k += 1;
         let t_true_ns = cam.true_time_ns(t_capture_ns);
         if t_true_ns >= start_ns + duration_ns {
             break;
+        }
+        if t_true_ns < start_ns {
+            continue;
         }
         let (color, depth) = renderer.render(t_true_ns);
         let truth = renderer.ground_truth(t_true_ns);
@@ -178,7 +200,6 @@ pub(crate) fn camera_frames(
                 });
             }
         }
-        t_capture_ns += period;
     }
     Ok(out)
 }
@@ -457,6 +478,48 @@ pub fn evaluate(
     })
 }
 
+/// Rebuilds every camera of every phase as `model` (`boothcap eval --camera-model`).
+pub fn with_camera_model(phases: &mut [EvalPhase], model: boothcap_sim::CameraModel) {
+    for p in phases {
+        for c in &mut p.scenario.cameras {
+            model.apply(c);
+        }
+    }
+}
+
+/// The phases of a TOML scenario file (see `scenarios/` and `server/sim/README.md`) and its
+/// name; motion files it names are read relative to the file's folder.
+pub fn from_file(path: &std::path::Path) -> Result<(String, Vec<EvalPhase>), EvalError> {
+    let text = std::fs::read_to_string(path).map_err(|error| EvalError::Io {
+        path: path.to_owned(),
+        error,
+    })?;
+    let scenarios = boothcap_node::source::load_scenario_file(path, &text).map_err(|error| {
+        EvalError::ScenarioFile {
+            path: path.to_owned(),
+            error,
+        }
+    })?;
+    let name = scenarios
+        .first()
+        .map(|s| s.name.clone())
+        .unwrap_or_default();
+    Ok((name, phases_of(scenarios)))
+}
+
+fn phases_of(scenarios: Vec<Scenario>) -> Vec<EvalPhase> {
+    scenarios
+        .into_iter()
+        .map(|scenario| EvalPhase {
+            distance_m: scenario.phase.distance_m,
+            speed_mps: scenario.phase.speed_mps,
+            start_ns: scenario.start_ns,
+            duration_ns: scenario.duration_ns,
+            scenario,
+        })
+        .collect()
+}
+
 /// Names of the built-in scenarios.
 pub const SCENARIOS: &[&str] = boothcap_sim::BUILTIN;
 
@@ -468,16 +531,7 @@ pub fn builtin(name: &str, cameras: usize) -> Result<Vec<EvalPhase>, EvalError> 
         }
         other => EvalError::Sim(other),
     })?;
-    Ok(scenarios
-        .into_iter()
-        .map(|scenario| EvalPhase {
-            distance_m: scenario.phase.distance_m,
-            speed_mps: scenario.phase.speed_mps,
-            start_ns: scenario.start_ns,
-            duration_ns: scenario.duration_ns,
-            scenario,
-        })
-        .collect())
+    Ok(phases_of(scenarios))
 }
 
 #[cfg(test)]
@@ -494,8 +548,71 @@ mod tests {
         assert_eq!(a, b, "deterministic");
         assert!(a.frames >= 110, "{} frames", a.frames);
         assert!(a.tracked_fraction > 0.95, "{a:?}");
-        assert!(a.rmse_m < 0.005, "{a:?}");
+        for c in &a.per_camera {
+            assert!(c.rmse_m < 0.004, "{c:?}");
+        }
+        assert!(a.smoothed.rmse_m < 0.004, "{a:?}");
+        // The live fuser's error depends on where the cameras' frames fall against its 30 Hz
+        // tick grid (2.4 mm when frames land just before ticks, up to 5–12 mm with the
+        // free-running exposure phases of the built-ins); with the phases lined up it must
+        // stay within 5 mm.
+        assert!(a.rmse_m < 0.015, "{a:?}");
+        for c in &mut phases[0].scenario.cameras {
+            c.exposure_phase_ns = 0;
+        }
+        let aligned = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
+        assert!(aligned.rmse_m < 0.005, "{aligned:?}");
         let err = builtin("nope", 1).expect_err("unknown").to_string();
         assert!(err.contains("static, dynamic, occlusion, booth"), "{err}");
+    }
+
+    #[test]
+    fn kinect2_model_keeps_static_accuracy() {
+        let options = EvalOptions::default();
+        let mut phases = builtin("static", 1).expect("builtin");
+        phases.truncate(3);
+        for p in &mut phases {
+            p.duration_ns = 1_000_000_000;
+        }
+        with_camera_model(&mut phases, boothcap_sim::CameraModel::Kinect2);
+        assert!(phases[0].scenario.cameras[0].colour.is_some());
+        let r = evaluate("static", &phases, &options, |_, _| {}).expect("runs");
+        assert!(r.tracked_fraction > 0.95, "{r:?}");
+        for row in &r.by_distance {
+            // The seed's 1–1.5 mm at 0.6–1.6 m, and no bias beyond a few millimetres.
+            assert!((0.0005..0.0025).contains(&row.pixel_sigma_m), "{row:?}");
+            assert!(row.sigma_m < 0.003 && row.bias_m < 0.004, "{row:?}");
+        }
+    }
+
+    #[test]
+    fn scenario_files_evaluate_reproducibly() {
+        let dir = std::env::temp_dir().join(format!("boothcap-eval-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("s.toml");
+        std::fs::write(
+            &path,
+            "name = \"quick\"\nseed = 9\nduration_s = 1.0\n[ring]\ncount = 2\n\
+             [motion]\nkind = \"robot-path\"\nhalf_extent_m = [0.1, 0.1, 0.1]\nspeed_mps = 0.5\n",
+        )
+        .expect("write");
+        let options = EvalOptions::default();
+        let (name, phases) = from_file(&path).expect("loads");
+        assert_eq!(name, "quick");
+        let a = evaluate(&name, &phases, &options, |_, _| {}).expect("runs");
+        let (_, phases) = from_file(&path).expect("loads");
+        let b = evaluate(&name, &phases, &options, |_, _| {}).expect("runs");
+        assert_eq!(
+            serde_json::to_string(&a).expect("json"),
+            serde_json::to_string(&b).expect("json")
+        );
+        assert!(a.frames >= 55 && a.tracked_fraction > 0.9, "{a:?}");
+        std::fs::write(&path, "name = \"quick\"\nseed = 9\n").expect("write");
+        let err = from_file(&path).expect_err("bad").to_string();
+        assert!(
+            err.contains("s.toml") && err.contains("duration_s"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -247,6 +247,7 @@ impl FrameSource for PipeSource {
             model: "pipe".to_owned(),
             intrinsics: self.header.intrinsics,
             depth_registered: true,
+            depth_camera: None,
             booth_from_camera: None,
             markers: Vec::new(),
         }
