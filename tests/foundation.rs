@@ -69,6 +69,7 @@ async fn two_nodes_record_a_path_that_matches_ground_truth_and_survives_restart(
     let scenario = boothcap_sim::booth(2);
     let mut worst_m: f64 = 0.0;
     let mut seen_by_both = 0;
+    let mut views = std::collections::BTreeMap::new();
     for row in &rows {
         assert_eq!(row.len(), 13, "{row:?}");
         assert_eq!(row[1], "blue");
@@ -97,11 +98,27 @@ async fn two_nodes_record_a_path_that_matches_ground_truth_and_survives_restart(
         if row[10] == "cam1;cam2" {
             seen_by_both += 1;
         }
+        *views.entry(row[10].clone()).or_insert(0usize) += 1;
     }
+    println!("views per sample: {views:?}");
     assert!(worst_m < 0.02, "worst error {worst_m} m");
+    // The simulated cameras expose on grids of their own (own phase, a millisecond of jitter),
+    // so a 30 Hz grid step now and then holds a frame of only one of them (about a quarter of
+    // the steps here); most steps fuse both, and each camera is in most of them.
+    let with = |cam: &str| {
+        views
+            .iter()
+            .filter(|(v, _)| v.split(';').any(|c| c == cam))
+            .map(|(_, n)| n)
+            .sum::<usize>()
+    };
     assert!(
-        seen_by_both * 10 >= rows.len() * 8,
-        "most samples fuse both cameras"
+        seen_by_both * 10 >= rows.len() * 6,
+        "most samples fuse both cameras: {views:?}"
+    );
+    assert!(
+        with("cam1") * 10 >= rows.len() * 7 && with("cam2") * 10 >= rows.len() * 7,
+        "each camera is in most samples: {views:?}"
     );
     println!("{} rows, worst error {:.2} mm", rows.len(), worst_m * 1e3);
 
