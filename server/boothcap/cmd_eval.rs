@@ -6,7 +6,8 @@ use anyhow::Context;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Built-in scenario: static, dynamic, occlusion, booth or wand (which also calibrates).
+    /// Built-in scenario: static, dynamic, occlusion, booth or wand (calibrated by its own
+    /// frames).
     #[arg(long, env = "BOOTHCAP_SCENARIO", default_value = "booth")]
     pub scenario: String,
     /// A TOML scenario file instead of a built-in (see scenarios/*.toml); its own cameras.
@@ -26,7 +27,11 @@ pub struct Args {
     /// Simulated seconds per phase, instead of the scenario's own duration (quick looks).
     #[arg(long, env = "BOOTHCAP_SECONDS")]
     pub seconds: Option<f64>,
-    /// Motion-model acceleration density of the fuser, m²/s³ (tuning).
+    /// Skip the wand phase: fuse with the simulator's true camera poses. By default every set
+    /// of cameras starts unknown and is calibrated by a wand phase first.
+    #[arg(long, env = "BOOTHCAP_TRUE_POSES")]
+    pub true_poses: bool,
+    /// Motion-model acceleration density of the offline smoother, m²/s³ (tuning).
     #[arg(long, env = "BOOTHCAP_ACCEL_PSD")]
     pub accel_psd: Option<f64>,
     /// Print one JSON object on stdout.
@@ -48,6 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         options.fusion.accel_psd = q;
     }
+    options.true_poses = args.true_poses;
     let (name, mut phases) = match &args.scenario_file {
         Some(path) => boothcap_eval::from_file(path)?,
         None => (
@@ -76,41 +82,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if show {
         eprintln!();
     }
-    // The wand scenario also calibrates its cameras from what they saw and compares the poses
-    // with the true ones.
-    let calibration = if args.scenario == "wand" {
-        let p = &phases[0];
-        Some(boothcap_eval::wand::evaluate_wand(
-            &p.scenario,
-            p.start_ns,
-            p.duration_ns,
-        )?)
-    } else {
-        None
-    };
     if let Some(dir) = &args.plots {
         for path in boothcap_eval::write_plots(&report, dir)? {
             eprintln!("wrote {}", path.display());
         }
     }
     if args.json {
-        let mut v = serde_json::to_value(&report).context("serialising the report")?;
-        if let Some(c) = &calibration {
-            v["calibration"] = serde_json::to_value(c).context("serialising the calibration")?;
-        }
+        let v = serde_json::to_value(&report).context("serialising the report")?;
         println!("{v}");
         return Ok(());
     }
-    if let Some(c) = &calibration {
+    if let Some(summary) = &report.calibration {
+        let c = &summary.worst;
         println!(
-            "wand calibration against {} ({} steps, {} iterations): worst {:.4}°, {:.2} mm \
-             (camera centre), {:.2} mm (work volume)",
+            "wand calibration ({} run{}), worst: {:.4}°, {:.2} mm (camera centre), {:.2} mm \
+             (work volume); the worst run, against {} ({} steps, {} iterations):",
+            summary.calibrations,
+            if summary.calibrations == 1 { "" } else { "s" },
+            summary.rotation_error_deg,
+            summary.translation_error_m * 1e3,
+            summary.work_volume_error_m * 1e3,
             c.reference,
             c.steps,
             c.iterations,
-            c.rotation_error_deg,
-            c.translation_error_m * 1e3,
-            c.work_volume_error_m * 1e3
         );
         for cam in &c.cameras {
             println!(

@@ -10,7 +10,7 @@ pub mod plots;
 pub use plots::{PlotError, write_plots};
 
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
-use boothcap_geometry::math::{Point3, Vector3};
+use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_node::capture::{Capture, CaptureConfig};
 use boothcap_node::source::Frame;
 use boothcap_protocol::Data;
@@ -31,6 +31,8 @@ pub enum EvalError {
     Wire(#[from] boothcap_protocol::DecodeError),
     #[error("wand calibration: {0}")]
     Wand(#[from] boothcap_geometry::wand::WandError),
+    #[error("the wand phase did not calibrate camera {0}")]
+    Uncalibrated(String),
     // The inner errors are fields of their own (not `source`), so a printed error chain does
     // not repeat them.
     #[error("{}: {error}", path.display())]
@@ -51,6 +53,10 @@ pub struct EvalOptions {
     pub fusion: FusionConfig,
     /// Time from capture to the fuser receiving a frame (rendering, tracking, network), ns.
     pub pipeline_delay_ns: i64,
+    /// Use the simulator's true camera poses instead of calibrating them by a wand phase.
+    pub true_poses: bool,
+    /// Length of the wand phase that calibrates each set of cameras, ns.
+    pub wand_duration_ns: i64,
 }
 
 impl Default for EvalOptions {
@@ -58,6 +64,8 @@ impl Default for EvalOptions {
         Self {
             fusion: FusionConfig::default(),
             pipeline_delay_ns: 8_000_000,
+            true_poses: false,
+            wand_duration_ns: 20_000_000_000,
         }
     }
 }
@@ -108,6 +116,24 @@ pub struct EvalReport {
     pub latency_ms: Percentiles,
     /// The same observations fused offline with the smoother (what a stopped session holds).
     pub smoothed: ErrorStats,
+    /// How well the wand phases found the cameras (absent with true poses).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationSummary>,
+}
+
+/// The wand calibrations an evaluation ran, against the simulator's true poses.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct CalibrationSummary {
+    /// Worst camera over every calibration, degrees.
+    pub rotation_error_deg: f64,
+    /// Worst camera centre over every calibration, metres.
+    pub translation_error_m: f64,
+    /// Worst RMS displacement of the work volume, metres.
+    pub work_volume_error_m: f64,
+    /// Calibrations run (one per distinct set of cameras).
+    pub calibrations: usize,
+    /// The calibration with the worst rotation, camera by camera.
+    pub worst: wand::WandReport,
 }
 
 /// Error statistics of a fused path against ground truth.
@@ -260,6 +286,7 @@ fn run_one(
     options: &EvalOptions,
     duration_ns: i64,
     start_ns: i64,
+    booth_from_cameras: &[Isometry3<f64>],
 ) -> Result<Run, EvalError> {
     let per_camera: Vec<Result<Vec<CameraFrame>, EvalError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..scenario.cameras.len())
@@ -313,7 +340,7 @@ fn run_one(
                 t_ns,
                 Point3::new(x, y, z),
                 Vector3::new(sx, sy, sz),
-                &cam.booth_from_camera,
+                &booth_from_cameras[*i],
             );
             let truth = truth_at(scenario, &m.name, f.t_true_ns);
             if let Some(truth) = truth.filter(|_| m.name == tool) {
@@ -329,10 +356,9 @@ fn run_one(
             fused.push(s);
         }
     }
-    for s in fuser.flush(start_ns + duration_ns) {
-        emitted_at.push((s.t_ns, start_ns + duration_ns + options.fusion.max_wait_ns));
-        fused.push(s);
-    }
+    // The last grid times, which the cameras never passed because the run ended, are flushed;
+    // they are no sample of the live wait, so they are left out of the latency.
+    fused.extend(fuser.flush(start_ns + duration_ns));
     let period = (1e9 / options.fusion.rate_hz).round() as i64;
     let ticks = (duration_ns / period) as u64;
     let latencies_ms = emitted_at
@@ -400,9 +426,34 @@ pub fn evaluate(
     let mut by_speed = Vec::new();
     let mut cameras: Vec<(String, u64, u64, Vec<f64>)> = Vec::new();
     let mut smoothed = Vec::new();
+    let mut calibrations: Vec<(String, Vec<Isometry3<f64>>, wand::WandReport)> = Vec::new();
     for (k, phase) in phases.iter().enumerate() {
         progress(k, phases.len());
-        let run = run_one(&phase.scenario, options, phase.duration_ns, phase.start_ns)?;
+        let poses = if options.true_poses {
+            phase
+                .scenario
+                .cameras
+                .iter()
+                .map(|c| c.booth_from_camera)
+                .collect()
+        } else {
+            let key = camera_set_key(&phase.scenario);
+            match calibrations.iter().find(|(k, _, _)| *k == key) {
+                Some((_, poses, _)) => poses.clone(),
+                None => {
+                    let (poses, report) = calibrate_cameras(phase, options)?;
+                    calibrations.push((key, poses.clone(), report));
+                    poses
+                }
+            }
+        };
+        let run = run_one(
+            &phase.scenario,
+            options,
+            phase.duration_ns,
+            phase.start_ns,
+            &poses,
+        )?;
         frames += run.frames;
         ticks += run.ticks;
         latencies.extend(run.latencies_ms);
@@ -475,6 +526,71 @@ pub fn evaluate(
             p99: percentile(&latencies, 0.99),
         },
         smoothed: ErrorStats::of(&smoothed),
+        calibration: summarise_calibrations(calibrations.into_iter().map(|(_, _, r)| r)),
+    })
+}
+
+/// Identifies a set of cameras (names and true poses) so each set is calibrated once.
+fn camera_set_key(scenario: &Scenario) -> String {
+    scenario
+        .cameras
+        .iter()
+        .map(|c| {
+            let m = boothcap_geometry::math::to_row_major(&c.booth_from_camera);
+            format!("{}:{m:?}", c.name)
+        })
+        .collect::<Vec<_>>()
+        .join(";")
+}
+
+/// Calibrates a phase's cameras by a wand phase (the `wand` scenario by its own frames) and
+/// returns each camera's estimated `booth_from_camera`, in the phase's camera order, with the
+/// comparison against the true poses.
+fn calibrate_cameras(
+    phase: &EvalPhase,
+    options: &EvalOptions,
+) -> Result<(Vec<Isometry3<f64>>, wand::WandReport), EvalError> {
+    let wand_scenario = if phase.scenario.phase.label == "wand" {
+        phase.scenario.clone()
+    } else {
+        boothcap_sim::wand_phase_for(&phase.scenario, options.wand_duration_ns)
+    };
+    let report = wand::evaluate_wand(
+        &wand_scenario,
+        wand_scenario.start_ns,
+        wand_scenario.duration_ns,
+    )?;
+    let poses = phase
+        .scenario
+        .cameras
+        .iter()
+        .map(|c| {
+            report
+                .cameras
+                .iter()
+                .find(|r| r.name == c.name)
+                .and_then(|r| boothcap_geometry::math::from_row_major(&r.booth_from_camera))
+                .ok_or_else(|| EvalError::Uncalibrated(c.name.clone()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((poses, report))
+}
+
+fn summarise_calibrations(
+    reports: impl Iterator<Item = wand::WandReport>,
+) -> Option<CalibrationSummary> {
+    let reports: Vec<wand::WandReport> = reports.collect();
+    let worst = reports
+        .iter()
+        .max_by(|a, b| a.rotation_error_deg.total_cmp(&b.rotation_error_deg))?
+        .clone();
+    let max = |f: fn(&wand::WandReport) -> f64| reports.iter().map(f).fold(0.0, f64::max);
+    Some(CalibrationSummary {
+        rotation_error_deg: max(|r| r.rotation_error_deg),
+        translation_error_m: max(|r| r.translation_error_m),
+        work_volume_error_m: max(|r| r.work_volume_error_m),
+        calibrations: reports.len(),
+        worst,
     })
 }
 
@@ -552,16 +668,21 @@ mod tests {
             assert!(c.rmse_m < 0.004, "{c:?}");
         }
         assert!(a.smoothed.rmse_m < 0.004, "{a:?}");
-        // The live fuser's error depends on where the cameras' frames fall against its 30 Hz
-        // tick grid (2.4 mm when frames land just before ticks, up to 5–12 mm with the
-        // free-running exposure phases of the built-ins); with the phases lined up it must
-        // stay within 5 mm.
-        assert!(a.rmse_m < 0.015, "{a:?}");
+        // Calibrated by a wand phase first (the default), and fused live within a few
+        // millimetres wherever the cameras' frames fall against the 30 Hz grid.
+        let calibration = a.calibration.as_ref().expect("calibrated by a wand phase");
+        assert!(calibration.rotation_error_deg < 0.1, "{calibration:?}");
+        assert!(a.rmse_m < 0.004, "{a:?}");
         for c in &mut phases[0].scenario.cameras {
             c.exposure_phase_ns = 0;
         }
         let aligned = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
-        assert!(aligned.rmse_m < 0.005, "{aligned:?}");
+        assert!(aligned.rmse_m < 0.004, "{aligned:?}");
+        println!(
+            "booth: {:.2} mm free-running, {:.2} mm aligned",
+            a.rmse_m * 1e3,
+            aligned.rmse_m * 1e3
+        );
         let err = builtin("nope", 1).expect_err("unknown").to_string();
         assert!(err.contains("static, dynamic, occlusion, booth"), "{err}");
     }
@@ -577,7 +698,9 @@ mod tests {
         with_camera_model(&mut phases, boothcap_sim::CameraModel::Kinect2);
         assert!(phases[0].scenario.cameras[0].colour.is_some());
         let r = evaluate("static", &phases, &options, |_, _| {}).expect("runs");
-        assert!(r.tracked_fraction > 0.95, "{r:?}");
+        // A new track is emitted from its third observation on: with one camera that costs the
+        // first two of each 1 s phase's 30 grid times.
+        assert!(r.tracked_fraction > 0.9, "{r:?}");
         for row in &r.by_distance {
             // The seed's 1–1.5 mm at 0.6–1.6 m, and no bias beyond a few millimetres.
             assert!((0.0005..0.0025).contains(&row.pixel_sigma_m), "{row:?}");

@@ -7,7 +7,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use crate::kalman::ConstantVelocity;
+use crate::imm::{Imm, ImmConfig};
 use crate::math::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 
 /// Tuning of the fuser.
@@ -23,8 +23,10 @@ pub struct FusionConfig {
     pub gate_chi2: f64,
     /// How long a track is carried on by prediction alone before it becomes a gap, ns.
     pub max_predict_ns: i64,
-    /// White-noise acceleration density of the motion model, m²/s³.
+    /// White-noise acceleration density of the smoother's motion model, m²/s³.
     pub accel_psd: f64,
+    /// The live filter's two motion models (quiet and manoeuvring).
+    pub imm: ImmConfig,
 }
 
 impl Default for FusionConfig {
@@ -37,6 +39,7 @@ impl Default for FusionConfig {
             gate_chi2: 16.3,
             max_predict_ns: 300_000_000,
             accel_psd: 10.0,
+            imm: ImmConfig::default(),
         }
     }
 }
@@ -98,14 +101,22 @@ impl FusedSample {
 
 #[derive(Debug)]
 struct Track {
-    filter: ConstantVelocity,
+    filter: Imm,
     last_update_ns: i64,
     views: Vec<String>,
     residual_sum_m2: f64,
     residual_n: usize,
     /// Observations rejected in a row since the last accepted one.
     rejected_streak: usize,
+    /// Observations accepted since the track started; it is emitted from
+    /// [`CONFIRM_OBSERVATIONS`] on.
+    accepted: usize,
 }
+
+/// A new track is emitted once it has this many observations: before that its velocity is
+/// mostly noise (two cameras' different errors read as motion), and predicting to the grid time
+/// with it would throw the first samples centimetres off.
+pub const CONFIRM_OBSERVATIONS: usize = 3;
 
 /// After this many rejections in a row the target has moved in a way the motion model did not
 /// expect (a sharp corner, a jerk): the track restarts at the newest observation instead of
@@ -237,10 +248,17 @@ impl Fuser {
         self.tracks
             .retain(|_, t| tick - t.last_update_ns <= config.max_predict_ns);
         for (target, track) in &mut self.tracks {
-            if track.last_update_ns > tick {
+            if track.last_update_ns > tick || track.accepted < CONFIRM_OBSERVATIONS {
                 continue;
             }
-            let (position_m, _) = track.filter.predict_at(tick);
+            let (position_m, velocity_mps) = estimate_at(
+                &track.filter,
+                tick,
+                self.period_ns,
+                config,
+                &self.pending,
+                target,
+            );
             let predicted = track.views.is_empty();
             let residual_m = if track.residual_n > 0 {
                 (track.residual_sum_m2 / track.residual_n as f64).sqrt()
@@ -256,7 +274,7 @@ impl Fuser {
                 t_ns: tick,
                 target: target.clone(),
                 position_m,
-                velocity_mps: track.filter.velocity(),
+                velocity_mps,
                 orientation: None,
                 views,
                 residual_m,
@@ -279,17 +297,13 @@ impl Fuser {
                     }
                     self.stats.restarts += 1;
                     let velocity = track.filter.velocity();
-                    track.filter = ConstantVelocity::new(
-                        obs.position_m,
-                        obs.cov_m2,
-                        obs.t_ns,
-                        config.accel_psd,
-                    )
-                    .with_velocity(velocity);
+                    track.filter = Imm::new(obs.position_m, obs.cov_m2, obs.t_ns, &config.imm)
+                        .with_velocity(velocity);
                 } else {
                     track.filter.update(&obs.position_m, &obs.cov_m2);
                 }
                 track.rejected_streak = 0;
+                track.accepted += 1;
                 let r = (obs.position_m - track.filter.position()).norm();
                 track.residual_sum_m2 += r * r;
                 track.residual_n += 1;
@@ -297,8 +311,7 @@ impl Fuser {
                 track.views.push(obs.camera);
             }
             None => {
-                let filter =
-                    ConstantVelocity::new(obs.position_m, obs.cov_m2, obs.t_ns, config.accel_psd);
+                let filter = Imm::new(obs.position_m, obs.cov_m2, obs.t_ns, &config.imm);
                 self.tracks.insert(
                     obs.target,
                     Track {
@@ -308,11 +321,54 @@ impl Fuser {
                         residual_sum_m2: 0.0,
                         residual_n: 1,
                         rejected_streak: 0,
+                        accepted: 1,
                     },
                 );
             }
         }
     }
+}
+
+/// The track's position and velocity at grid time `tick`.
+///
+/// A grid time is emitted once every camera has reported past it, so observations a little
+/// after it are often already queued. Then the estimate is interpolated between the filter at
+/// its last observation before the grid time and the filter advanced (on a copy) to the first
+/// accepted observation after it, instead of extrapolated: three cameras at 30 fps can leave
+/// 25 ms between the last observation and the grid time, and extrapolating across a corner at
+/// 1 m/s would overshoot it by centimetres. Without a later observation it is the prediction.
+fn estimate_at(
+    filter: &Imm,
+    tick: i64,
+    period_ns: i64,
+    config: &FusionConfig,
+    pending: &BTreeMap<(i64, u64), Observation>,
+    target: &str,
+) -> (Point3<f64>, Vector3<f64>) {
+    let (predicted_m, _) = filter.predict_at(tick);
+    let t_before = filter.t_ns();
+    let later = pending
+        .range((tick + 1, 0)..)
+        .take_while(|((t, _), _)| *t <= tick + period_ns)
+        .map(|(_, o)| o)
+        .filter(|o| o.target == target);
+    let mut ahead = filter.clone();
+    for obs in later {
+        ahead.predict(obs.t_ns);
+        if ahead.gate(&obs.position_m, &obs.cov_m2).mahalanobis2 > config.gate_chi2 {
+            continue;
+        }
+        ahead.update(&obs.position_m, &obs.cov_m2);
+        let span = (obs.t_ns - t_before) as f64;
+        if span <= 0.0 {
+            break;
+        }
+        let w = (tick - t_before) as f64 / span;
+        let position_m = filter.position() + (ahead.position() - filter.position()) * w;
+        let velocity_mps = filter.velocity() + (ahead.velocity() - filter.velocity()) * w;
+        return (position_m, velocity_mps);
+    }
+    (predicted_m, filter.velocity())
 }
 
 #[cfg(test)]

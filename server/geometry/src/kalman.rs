@@ -64,6 +64,13 @@ impl ConstantVelocity {
         self.cov
     }
 
+    /// Replaces state and covariance (at the filter's current time): the mixing step of an
+    /// interacting-multiple-model filter.
+    pub(crate) fn set_state(&mut self, state: Vector6<f64>, cov: Matrix6<f64>) {
+        self.state = state;
+        self.cov = cov;
+    }
+
     /// Time of the state, ns.
     pub fn t_ns(&self) -> i64 {
         self.t_ns

@@ -6,6 +6,7 @@
 pub mod compare;
 pub mod fusion;
 pub mod icp;
+pub mod imm;
 pub mod kalman;
 pub mod kdtree;
 pub mod math;

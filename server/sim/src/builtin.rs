@@ -424,6 +424,59 @@ fn wand_scenario(n: usize) -> Scenario {
     }
 }
 
+/// A wand phase for `scenario`'s cameras: its scene and cameras, its first marker waved without
+/// the painter through a 0.8 × 0.8 × 0.7 m volume about the middle of the scenario's marker
+/// path (like [`builtin`]`("wand")`; smaller when a camera is nearer than 1.2 m), over `duration_ns` ending 1 s before the scenario starts.
+/// What `eval` calibrates the cameras with before it measures.
+pub fn wand_phase_for(scenario: &Scenario, duration_ns: i64) -> Scenario {
+    let samples = 64;
+    let first = scenario.markers.first().map(|m| m.name.clone());
+    let sum = (0..samples)
+        .filter_map(|k| {
+            let t = scenario.start_ns + scenario.duration_ns / samples * k;
+            scenario
+                .marker_positions_at(t)
+                .into_iter()
+                .find(|(n, _)| Some(n) == first.as_ref())
+                .map(|(_, p)| p.coords)
+        })
+        .fold((Vector3::zeros(), 0usize), |(s, n), p| (s + p, n + 1));
+    let centre = if sum.1 > 0 {
+        Point3::from(sum.0 / sum.1 as f64)
+    } else {
+        work_centre()
+    };
+    // Cameras close to the work (the static test's 0.6 m ring) see a smaller volume: keep the
+    // wand within a third of the distance to the nearest camera, so it stays in view and in
+    // depth range.
+    let nearest_m = scenario
+        .cameras
+        .iter()
+        .map(|c| (c.booth_from_camera.translation.vector - centre.coords).norm())
+        .fold(f64::INFINITY, f64::min);
+    let scale = (nearest_m / 3.0 / 0.4).min(1.0);
+    let mut wand = scenario.clone();
+    wand.name = format!("{}-wand", scenario.name);
+    wand.phase = Phase::named("wand");
+    wand.markers.truncate(1);
+    for m in &mut wand.markers {
+        m.offset_m = Vector3::zeros();
+        m.trigger_led = false;
+    }
+    wand.body = Vec::new();
+    wand.motion = Motion::Lissajous {
+        centre_m: centre,
+        amplitude_m: Vector3::new(0.4, 0.4, 0.35) * scale,
+        harmonics: [2, 3, 5],
+        phase_rad: [0.0, 0.7, 1.9],
+        period_ns: duration_ns.max(1),
+    };
+    wand.seed = scenario.seed ^ 0x5a5a;
+    wand.start_ns = scenario.start_ns - duration_ns - 1_000_000_000;
+    wand.duration_ns = duration_ns;
+    wand
+}
+
 #[cfg(test)]
 #[path = "builtin_tests.rs"]
 mod tests;

@@ -17,7 +17,7 @@ pub mod render;
 pub mod scenario;
 pub mod scene;
 
-pub use builtin::{BUILTIN, builtin};
+pub use builtin::{BUILTIN, builtin, wand_phase_for};
 pub use file::ScenarioFile;
 pub use motion::Motion;
 pub use noise::NoiseModel;

@@ -740,8 +740,26 @@ fn refine_centroid<P: PixelSource>(
                 let wgt = if r_core > 0.0 && d2 < r_core * r_core && lut.contains(r, g, b) {
                     1.0
                 } else {
+                    // The ball's chroma next to this edge pixel, just inside the edge on the
+                    // same radius: shading darkens one side of the ball, and weighing that
+                    // side's edge against the mean colour would pull the centroid towards the
+                    // light.
+                    let rho = d2.sqrt().max(1e-9);
+                    let inner = (r_core - 0.5).max(radius_px * 0.5);
+                    let (ix, iy) = (
+                        (centre.0 + (fx - centre.0) / rho * inner).round(),
+                        (centre.1 + (fy - centre.1) / rho * inner).round(),
+                    );
+                    let local = (ix >= 0.0 && iy >= 0.0 && ix < f64::from(w) && iy < f64::from(h))
+                        .then(|| color.rgb(ix as u32, iy as u32))
+                        .filter(|&(r, g, b)| lut.contains(r, g, b))
+                        .map(|(r, g, b)| chroma(r, g, b))
+                        .filter(|l| l[0] * l[0] + l[1] * l[1] + l[2] * l[2] >= 100.0)
+                        .unwrap_or(m);
+                    let l_norm2 = local[0] * local[0] + local[1] * local[1] + local[2] * local[2];
                     let c = chroma(r, g, b);
-                    ((c[0] * m[0] + c[1] * m[1] + c[2] * m[2]) / m_norm2).clamp(0.0, 1.0)
+                    ((c[0] * local[0] + c[1] * local[1] + c[2] * local[2]) / l_norm2)
+                        .clamp(0.0, 1.0)
                 };
                 sw += wgt;
                 swx += wgt * fx;

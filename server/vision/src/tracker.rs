@@ -435,10 +435,13 @@ pub fn axial_sigma_m(z_m: f64) -> f64 {
     (1.5 - 0.5 * z_m + 0.3 * z_m * z_m) * 1e-3
 }
 
-/// How much averaging `pixels` depth pixels reduces noise: neighbouring depth pixels are
-/// correlated (the sensor's own filtering), so gain grows as sqrt(n)/3, capped at 5.
+/// How much averaging `pixels` depth pixels reduces noise. Depth noise over a ball is mostly
+/// shared by its pixels (the sensor's own spatial filtering and per-frame offsets), so the gain
+/// grows only as n^0.09: 1.25 at 12 pixels (a ball at 4 m), 1.5 at 90 (1.5 m), 1.75 at 540
+/// (0.6 m). Fitted to the spread of the measured centre on the simulator, whose noise follows
+/// the seed's measurements; `sqrt(n)` would claim 2–5 times too small a σ.
 fn averaging_gain(pixels: usize) -> f64 {
-    ((pixels as f64).sqrt() / 3.0).clamp(1.0, 5.0)
+    (pixels.max(1) as f64).powf(0.09).clamp(1.0, 2.0)
 }
 
 fn observe(
