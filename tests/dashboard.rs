@@ -1,8 +1,11 @@
 //! The dashboard in a real headless Chromium, driven through ChromeDriver against a running
 //! `boothcap demo`: the three cameras show, the 3D view is not blank, a recording made with the
-//! page's own buttons lands in the sessions list with a CSV of rows, the page logs no errors,
-//! input is answered within 100 ms while three clouds stream, and screenshots of each state are
-//! saved under `target/artifacts/` (or `$BOOTHCAP_ARTIFACTS`).
+//! page's own buttons lands in the sessions list with a CSV of rows, the session's page draws its
+//! plots, quality strip and 3D path and trims its download by a drag on a plot, a colour picked
+//! on the markers page's preview is pushed to the nodes, the calibration page renders (and runs
+//! a wand calibration when the aggregator has that API), the page logs no errors, input is
+//! answered within 100 ms while three clouds stream, and screenshots of each page at 1280×800 and
+//! 768×1024 are saved under `target/artifacts/` (or `$BOOTHCAP_ARTIFACTS`).
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them); without them the test
 //! fails, unless `BOOTHCAP_SKIP_BROWSER=1`. `BOOTHCAP_CHROMIUM` and `BOOTHCAP_CHROMEDRIVER` point
@@ -16,7 +19,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{PATH_HEADER, parse_csv};
-use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+use fantoccini::actions::{
+    InputSource, KeyAction, KeyActions, MOUSE_BUTTON_LEFT, MouseActions, PointerAction,
+};
 use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::{Value, json};
 
@@ -329,29 +334,281 @@ async fn steps(b: Browser, base: String) {
         "{} rows in {recorded_s:.1} s of recording",
         rows.len()
     );
-    b.js("document.getElementById('sessions').scrollIntoView()")
-        .await;
+    b.goto_page(&base, "sessions").await;
     b.screenshot("sessions-1280x800").await;
 
-    // Tablet in portrait: the same page, nothing wider than the screen.
-    b.set_viewport(800, 1280).await;
-    b.js("window.scrollTo(0, 0)").await;
+    // (4) The session's page: statistics, plots, quality strip and the 3D path, all drawn.
+    let id = row["id"].as_str().expect("session id").to_owned();
+    b.goto_page(&base, &format!("sessions/{id}")).await;
     b.wait_js(
-        "return window.innerWidth === 800 && window.boothcap.view.canvas.clientWidth <= 800",
-        "the page laid out for 800×1280",
+        &format!("return document.getElementById('page-session').dataset.loaded === {id:?}"),
+        "the session page to load",
     )
     .await;
-    // Let the resize observer redraw the view and plots at the new size.
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    b.assert_fits("live at 800×1280").await;
-    b.screenshot("live-800x1280").await;
-    b.js("document.getElementById('sessions').scrollIntoView()")
+    let drawn = b
+        .wait_js(
+            "const p = window.boothcap.sessionPage;
+             const lit = (id) => { const c = document.getElementById(id);
+               const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+               let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n; };
+             const path = p.view.paths[0] ? p.view.paths[0].writer.count : 0;
+             const r = { rows: p.rows.length, path, lit3d: p.view.countLitPixels(),
+                         total3d: p.view.canvas.width * p.view.canvas.height,
+                         plot: lit('sess-plot-x'), speed: lit('sess-plot-speed'),
+                         quality: lit('sess-quality'),
+                         stats: document.querySelectorAll('#sess-stats div').length };
+             return r.rows > 0 && r.path === r.rows && r.plot > 0 && r.quality > 0 ? r : null;",
+            "the session's plots, quality strip and path",
+        )
         .await;
-    b.screenshot("sessions-800x1280").await;
+    println!("session page: {drawn}");
+    assert!(
+        drawn["lit3d"].as_u64() > drawn["total3d"].as_u64().map(|t| t / 200),
+        "the session's 3D view is blank: {drawn}"
+    );
+    assert!(drawn["stats"].as_u64() >= Some(8), "{drawn}");
+    b.screenshot("session-1280x800").await;
 
-    // (4) The page's own scripts logged no errors, by the hook and by the browser's log.
+    // Trim by dragging across the x plot from 25 % to 75 % of its width; the download follows.
+    let plot = b
+        .js("const r = document.getElementById('sess-plot-x').getBoundingClientRect();
+             return { left: r.left + 46, width: r.width - 54, y: r.top + r.height / 2 };")
+        .await;
+    let (left, width, y) = (
+        plot["left"].as_f64().expect("left"),
+        plot["width"].as_f64().expect("width"),
+        plot["y"].as_f64().expect("y"),
+    );
+    let drag = MouseActions::new("mouse".to_owned())
+        .then(PointerAction::MoveTo {
+            duration: None,
+            x: (left + 0.25 * width).round(),
+            y: y.round(),
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .then(PointerAction::MoveTo {
+            duration: Some(Duration::from_millis(200)),
+            x: (left + 0.75 * width).round(),
+            y: y.round(),
+        })
+        .then(PointerAction::Up {
+            button: MOUSE_BUTTON_LEFT,
+        });
+    b.client.perform_actions(drag).await.expect("drag on the plot");
+    let trim = b
+        .wait_js(
+            "const t = window.boothcap.sessionPage.trim;
+             return t ? { from: t.from, to: t.to, href: document.getElementById('dl-link').href,
+                          duration: window.boothcap.sessionPage.duration() } : null;",
+            "a trim from the drag",
+        )
+        .await;
+    let (from, to, duration) = (
+        trim["from"].as_f64().expect("from"),
+        trim["to"].as_f64().expect("to"),
+        trim["duration"].as_f64().expect("duration"),
+    );
+    assert!(
+        (from - 0.25 * duration).abs() < 0.1 * duration
+            && (to - 0.75 * duration).abs() < 0.1 * duration,
+        "the drag trims the middle half: {trim}"
+    );
+    let href = trim["href"].as_str().expect("href");
+    assert!(
+        href.contains("format=csv") && href.contains("from_s=") && href.contains("to_s="),
+        "{href}"
+    );
+    let trimmed = b.http.get(href).send().await.expect("GET the trimmed CSV");
+    assert_eq!(trimmed.status().as_u16(), 200, "{href}");
+    let (header, trimmed_rows) = parse_csv(&trimmed.text().await.expect("CSV"));
+    assert_eq!(header.join(","), PATH_HEADER);
+    assert!(
+        !trimmed_rows.is_empty() && trimmed_rows.len() < rows.len(),
+        "the trimmed download has {} of {} rows",
+        trimmed_rows.len(),
+        rows.len()
+    );
+    // Every format downloads with the processing options the form offers.
+    for format in [
+        "json",
+        "kinectlog",
+        "trc",
+        "tum",
+        "rapid",
+        "ply",
+        "pcd",
+    ] {
+        let url = b
+            .js(&format!(
+                "const f = document.getElementById('dl-format'); f.value = {format:?};
+                 document.getElementById('dl-smooth').value = 'ma:5';
+                 f.dispatchEvent(new Event('input', {{ bubbles: true }}));
+                 return document.getElementById('dl-link').href;"
+            ))
+            .await;
+        let url = url.as_str().expect("href");
+        let r = b.http.get(url).send().await.expect("GET an export");
+        let status = r.status().as_u16();
+        let body = r.text().await.expect("export body");
+        assert_eq!(status, 200, "{url}: {body}");
+        assert!(!body.is_empty(), "{url}: empty");
+    }
+    b.screenshot("session-trimmed-1280x800").await;
+
+    // (5) Markers: a click on the ball in a camera's preview picks its colour; sending the list
+    // pushes it to every node, which echoes it, and the cameras keep tracking.
+    b.goto_page(&base, "markers").await;
+    let ball = b
+        .wait_js(
+            "const m = window.boothcap.markersPage;
+             if (!m.image || !m.saved.length) return null;
+             const spec = m.saved[0];
+             const { specContains, rgbToHsv } = window.boothcap.hsv;
+             const img = m.image; let sx = 0, sy = 0, n = 0;
+             for (let y = 0; y < img.height; y++) for (let x = 0; x < img.width; x++) {
+               const i = (y * img.width + x) * 4;
+               const [h, s, v] = rgbToHsv(img.data[i], img.data[i + 1], img.data[i + 2]);
+               if (specContains(spec, h, s, v)) { sx += x; sy += y; n++; }
+             }
+             if (n < 4) return null;
+             const r = m.canvas.getBoundingClientRect();
+             return { x: r.left + (sx / n + 0.5) * r.width / img.width,
+                      y: r.top + (sy / n + 0.5) * r.height / img.height, pixels: n, name: spec.name };",
+            "the ball in the markers page's preview",
+        )
+        .await;
+    println!("markers page: the ball covers {} preview pixels", ball["pixels"]);
+    let click = MouseActions::new("mouse".to_owned())
+        .then(PointerAction::MoveTo {
+            duration: None,
+            x: ball["x"].as_f64().expect("x").round(),
+            y: ball["y"].as_f64().expect("y").round(),
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .then(PointerAction::Up {
+            button: MOUSE_BUTTON_LEFT,
+        });
+    b.client.perform_actions(click).await.expect("click the ball");
+    let picked = b
+        .wait_js(
+            "const hsv = document.getElementById('mk-pick').dataset.hsv;
+             return hsv ? { hsv: hsv.split(',').map(Number),
+                            spec: window.boothcap.markersPage.current() } : null;",
+            "a picked colour",
+        )
+        .await;
+    let hue = picked["hsv"][0].as_u64().expect("hue");
+    assert!(
+        (95..=135).contains(&hue),
+        "the simulator's blue ball has an OpenCV hue near 115: {picked}"
+    );
+    b.client
+        .find(Locator::Id("mk-apply"))
+        .await
+        .expect("send button")
+        .click()
+        .await
+        .expect("click send");
+    let pushed = b
+        .wait_js(
+            "const rows = [...document.querySelectorAll('#mk-nodes tr')];
+             return rows.length === 3 && rows.every((r) => r.dataset.applied === 'true')
+               ? rows.map((r) => r.dataset.node) : null;",
+            "every node to apply the picked colour",
+        )
+        .await;
+    println!("markers pushed to {pushed}");
+    let markers: Value = b
+        .http
+        .get(format!("{base}/api/markers"))
+        .send()
+        .await
+        .expect("GET markers")
+        .json()
+        .await
+        .expect("markers JSON");
+    assert_eq!(markers["configured"], true, "{markers}");
+    assert_eq!(
+        markers["markers"][0]["hue"], picked["spec"]["hue"],
+        "the server has the picked range: {markers}"
+    );
+    b.wait_js(
+        "return [...document.querySelectorAll('#camera-cards .cam-state')]
+           .every((s) => s.textContent === 'TRACKING');",
+        "the cameras to keep tracking with the picked colour",
+    )
+    .await;
+    b.screenshot("markers-1280x800").await;
+
+    // (6) Calibration: the page renders; with the calibration API, a wand run completes from it.
+    let calibration_api = b
+        .http
+        .get(format!("{base}/api/calibrations/wand"))
+        .send()
+        .await
+        .expect("GET the wand run")
+        .status()
+        .is_success();
+    // The page's own requests to a missing API log 404s in the browser; those are expected
+    // then, so the log is checked up to here and the calibration page's 404s are left out.
+    let log_before_calibration = b.browser_log().await;
+    b.goto_page(&base, "calibration").await;
+    b.wait_js(
+        "const s = document.getElementById('cal-state').dataset.state;
+         return s && s !== '' ? s : null;",
+        "the calibration page's state",
+    )
+    .await;
+    if calibration_api {
+        calibrate_from_page(&b).await;
+    } else {
+        println!(
+            "calibration: this aggregator has no /api/calibrations yet; the page renders only"
+        );
+        let note = b
+            .js("return document.getElementById('cal-error').textContent")
+            .await;
+        assert!(
+            note.as_str().is_some_and(|t| t.contains("no calibration API")),
+            "{note}"
+        );
+    }
+    b.screenshot("calibration-1280x800").await;
+
+    // Tablet in portrait: every page, nothing wider than the screen.
+    b.set_viewport(768, 1024).await;
+    for page in ["live", "sessions", &format!("sessions/{id}"), "markers", "calibration"] {
+        b.goto_page(&base, page).await;
+        b.js("window.scrollTo(0, 0)").await;
+        b.wait_js(
+            "return window.innerWidth === 768 && window.boothcap.view.canvas.clientWidth <= 768",
+            "the page laid out for 768×1024",
+        )
+        .await;
+        // Let the resize observers redraw the views and plots at the new size.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        b.assert_fits(&format!("{page} at 768×1024")).await;
+        let name = if page.starts_with("sessions/") { "session" } else { page };
+        b.screenshot(&format!("{name}-768x1024")).await;
+    }
+    let mut calibration_log = b.browser_log().await;
+    if !calibration_api {
+        calibration_log.retain(|e| {
+            let m = e["message"].as_str().unwrap_or_default();
+            !(m.contains("/api/calibrations") || m.contains("/api/tools")) || !m.contains("404")
+        });
+    }
+    let log: Vec<Value> = log_before_calibration
+        .into_iter()
+        .chain(calibration_log)
+        .collect();
+
+    // (7) The page's own scripts logged no errors, by the hook and by the browser's log.
     let hooked = b.js("return window.__bcErrors").await;
-    let log = b.browser_log().await;
     let severe: Vec<&Value> = log.iter().filter(|e| e["level"] == "SEVERE").collect();
     for entry in &log {
         if entry["level"] != "SEVERE" {
@@ -513,6 +770,18 @@ impl Browser {
         body["value"].as_array().cloned().unwrap_or_default()
     }
 
+    /// Opens a page of the dashboard by its hash route (`live`, `sessions`, `sessions/ID`, ...).
+    async fn goto_page(&self, base: &str, page: &str) {
+        self.js(&format!("window.location.hash = '#/{page}';")).await;
+        let top = page.split('/').next().unwrap_or(page);
+        let want = if page.starts_with("sessions/") { "session" } else { top };
+        self.wait_js(
+            &format!("return document.body.dataset.page === {want:?}"),
+            &format!("the {page} page at {base}"),
+        )
+        .await;
+    }
+
     /// The CSS viewport set exactly (the window size would include whatever chrome it has).
     async fn set_viewport(&self, width: u32, height: u32) {
         self.cdp(
@@ -625,6 +894,60 @@ impl Browser {
             settled_ms: f("settled_ms"),
         }
     }
+}
+
+/// A wand calibration from the calibration page: start, wait for observations from every
+/// camera, stop and solve, apply the result; the history then shows it active.
+async fn calibrate_from_page(b: &Browser) {
+    b.client
+        .find(Locator::Id("cal-start"))
+        .await
+        .expect("start button")
+        .click()
+        .await
+        .expect("click start");
+    b.wait_js(
+        "const rows = [...document.querySelectorAll('#cal-cameras tr')];
+         return document.getElementById('cal-state').dataset.state === 'collecting'
+           && rows.length === 3 && rows.every((r) => Number(r.children[1].textContent.replace(/\D/g, '')) >= 60);",
+        "observations from every camera",
+    )
+    .await;
+    b.screenshot("calibration-collecting-1280x800").await;
+    b.client
+        .find(Locator::Id("cal-stop"))
+        .await
+        .expect("stop button")
+        .click()
+        .await
+        .expect("click stop");
+    let id = b
+        .wait_js(
+            "const r = document.getElementById('cal-result');
+             return r.hidden ? null : r.dataset.id;",
+            "a solved calibration",
+        )
+        .await;
+    println!(
+        "calibration from the page: {}",
+        b.js("return document.getElementById('cal-result-text').textContent")
+            .await
+    );
+    b.client
+        .find(Locator::Id("cal-apply-result"))
+        .await
+        .expect("apply button")
+        .click()
+        .await
+        .expect("click apply");
+    b.wait_js(
+        &format!(
+            "const row = document.querySelector('#hist-body tr[data-id=\"' + {id} + '\"]');
+             return row && row.dataset.active === 'true';"
+        ),
+        "the new calibration active in the history",
+    )
+    .await;
 }
 
 struct Tools {

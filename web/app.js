@@ -1,17 +1,24 @@
 // Dashboard entry point: wires the live socket and REST API to the camera cards, 3D view, plots, recorder and sessions.
 
 import { api, onLogin } from './api.js';
+import { CalibrationPage } from './calibration.js';
 import { CameraCards } from './cameras.js';
+import * as hsv from './hsv.js';
+import { MarkersPage } from './markers.js';
+import { SessionPage } from './sessionpage.js';
 import { LiveSocket, liveUrl, PROTOCOL_MAJOR } from './live.js';
 import { TimePlots } from './plots.js';
 import { Recorder, SessionsList } from './sessions.js';
 import { toast } from './toast.js';
-import { $ } from './util.js';
+import { $, isTyping } from './util.js';
 import { View3D } from './view3d.js';
 
 const NODES_STALE_MS = 3500;
 const CLOUD_MAX_AGE_MS = 15000;
 const SAMPLE_STALE_MS = 1500;
+/** The trigger marker lit within this long means "spraying" (its LED is tracked like a marker). */
+const TRIGGER_FRESH_MS = 400;
+const TRIGGER_TARGET = 'trigger';
 
 // Trail and plot colours by fusion quality (the legend in index.html uses the same).
 const Q_GOOD = [0.24, 0.86, 0.52];
@@ -40,6 +47,10 @@ const state = {
   lastSample: null,
   lastSampleAt: 0,
   probing: false,
+  page: 'live',
+  triggerSeenAt: 0,
+  sprayManual: null, // { sessionId, on } after the button marked spray on/off in this recording
+  sprayBusy: false,
 };
 
 const cards = new CameraCards($('camera-cards'), $('cameras-empty'), $('cameras-count'));
@@ -54,6 +65,8 @@ const recorder = new Recorder({
   // Another client started recording: the list shows which session, and the button offers Stop.
   onConflict: () => sessions.refreshSoon(300),
 });
+const markersPage = new MarkersPage({ onSpecs: (specs) => cards.setSpecs(specs) });
+const calibrationPage = new CalibrationPage({ getNodes: () => state.nodes, getMarkers: () => markersPage.saved });
 const sessions = new SessionsList({
   onList: (list, requestedAt) => {
     // A list asked for before the last start/stop answered may be out of date; the newer state wins.
@@ -61,13 +74,17 @@ const sessions = new SessionsList({
     recorder.setSession(list.find((s) => s.status === 'recording') ?? null);
   },
 });
+const sessionPage = new SessionPage({ sessions, getNodes: () => state.nodes });
 
 const live = new LiveSocket({
   url: liveUrl(),
   onStatus: setConnection,
   onText: onLiveText,
   onBinary: (msg) => {
-    if (msg.kind === 'preview') cards.preview(msg.node, msg.jpeg);
+    if (msg.kind === 'preview') {
+      cards.preview(msg.node, msg.jpeg);
+      markersPage.preview(msg.node, msg.jpeg);
+    }
     else if (msg.kind === 'cloud') view.setCloud(msg.node, msg.count, msg.points);
   },
 });
@@ -103,6 +120,7 @@ function setNodes(nodes) {
   cards.setStale(false);
   cards.update(nodes);
   view.setNodes(nodes);
+  markersPage.setNodes(nodes);
 }
 
 function onSample(s) {
@@ -123,6 +141,11 @@ function onSample(s) {
   if (t > state.lastT) state.lastT = t;
   const target = typeof s.target === 'string' ? s.target : 'marker';
   const speed = typeof s.speed_mps === 'number' ? s.speed_mps : null;
+  if (target === TRIGGER_TARGET) {
+    // The gun's LED: seen means spraying. It is not a path, so it stays out of the trail and plots.
+    if (!s.predicted) state.triggerSeenAt = performance.now();
+    return;
+  }
   view.addSample(target, t, [x, y, z], qualityColour(s));
   plots.push(target, { t, x, y, z, speed, predicted: Boolean(s.predicted) });
   recorder.countSample();
@@ -212,6 +235,82 @@ function updatePlotsStatus() {
   node.textContent = `${s.target ?? ''}${s.predicted ? ' · predicted' : ''}${views ? ` · ${views}` : ''}${residual}`;
 }
 
+// Pages by the location hash: #/live, #/sessions, #/sessions/ID, #/markers, #/calibration.
+function route() {
+  const parts = (window.location.hash || '#/live').replace(/^#\/?/, '').split('/');
+  let page = parts[0] || 'live';
+  if (page === 'sessions' && parts[1]) page = 'session';
+  if (!['live', 'sessions', 'session', 'markers', 'calibration'].includes(page)) page = 'live';
+  const previous = state.page;
+  state.page = page;
+  for (const node of document.querySelectorAll('[data-page]')) node.hidden = node.dataset.page !== page;
+  for (const a of document.querySelectorAll('[data-nav]')) {
+    const on = a.dataset.nav === page || (page === 'session' && a.dataset.nav === 'sessions');
+    if (on) a.setAttribute('aria-current', 'page');
+    else a.removeAttribute('aria-current');
+  }
+  document.body.dataset.page = page;
+  if (previous === 'markers' && page !== 'markers') markersPage.hide();
+  if (previous === 'calibration' && page !== 'calibration') calibrationPage.hide();
+  if (page === 'sessions') sessions.refresh();
+  if (page === 'session') {
+    sessions.refresh();
+    sessionPage.show(decodeURIComponent(parts[1]));
+  }
+  if (page === 'markers') markersPage.show();
+  if (page === 'calibration') calibrationPage.show();
+  if (page === 'live') view.requestRender();
+}
+window.addEventListener('hashchange', route);
+
+// Spray: the trigger marker's LED when the gun has one, or marked by hand while recording.
+function sprayOn() {
+  const bySensor = performance.now() - state.triggerSeenAt < TRIGGER_FRESH_MS;
+  const manual = state.sprayManual && recorder.session && state.sprayManual.sessionId === recorder.session.id
+    ? state.sprayManual.on
+    : null;
+  return { on: bySensor || manual === true, bySensor, manual };
+}
+
+function renderSpray() {
+  const { on, bySensor, manual } = sprayOn();
+  const pill = $('spray-state');
+  const text = on ? (bySensor ? 'Spraying (trigger)' : 'Spraying (marked)') : 'Not spraying';
+  if (pill.textContent !== text) pill.textContent = text;
+  pill.dataset.state = on ? 'on' : 'off';
+  pill.className = `pill ${on ? 'pill-spray' : 'pill-idle'}`;
+  const button = $('spray-button');
+  button.disabled = !recorder.session || state.sprayBusy;
+  button.dataset.next = manual === true ? 'spray_off' : 'spray_on';
+  $('spray-button-label').textContent = manual === true ? 'Mark spray off' : 'Mark spray on';
+}
+
+async function toggleSpray() {
+  const session = recorder.session;
+  if (!session || state.sprayBusy) return;
+  const kind = $('spray-button').dataset.next === 'spray_off' ? 'spray_off' : 'spray_on';
+  state.sprayBusy = true;
+  renderSpray();
+  try {
+    await api('POST', `api/sessions/${encodeURIComponent(session.id)}/events`, { kind });
+    state.sprayManual = { sessionId: session.id, on: kind === 'spray_on' };
+  } catch (err) {
+    toast(err.message, 'error');
+  } finally {
+    state.sprayBusy = false;
+    renderSpray();
+  }
+}
+$('spray-button').addEventListener('click', toggleSpray);
+document.addEventListener('keydown', (ev) => {
+  if (ev.key !== 's' && ev.key !== 'S') return;
+  if (ev.ctrlKey || ev.metaKey || ev.altKey || ev.repeat || isTyping(ev.target)) return;
+  if (!$('login').hidden || state.page !== 'live') return;
+  ev.preventDefault();
+  toggleSpray();
+});
+setInterval(renderSpray, 200);
+
 // Toolbar of the 3D view.
 $('view-reset').addEventListener('click', () => view.resetView());
 $('view-clouds').addEventListener('click', (ev) => {
@@ -233,6 +332,7 @@ onLogin(() => {
   live.retryNow();
   refreshNodes();
   sessions.refresh();
+  markersPage.load();
 });
 
 window.addEventListener('unhandledrejection', (ev) => {
@@ -252,8 +352,10 @@ setInterval(() => {
 setInterval(updatePlotsStatus, 250);
 
 // For tests and debugging in the console: the page's parts and the 3D view's render times.
-window.boothcap = { state, view, plots, cards, recorder, sessions, live, stats: view.stats };
+window.boothcap = { state, view, plots, cards, recorder, sessions, live, stats: view.stats, sessionPage, markersPage, calibrationPage, hsv };
 
 live.start();
 refreshNodes();
 sessions.refresh();
+markersPage.load();
+route();

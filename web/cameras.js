@@ -1,6 +1,10 @@
 // Camera cards: one per node with its state, timing figures and latest preview JPEG from the live socket.
 
+import { paintMask } from './hsv.js';
 import { el, fmt, fmtSigned } from './util.js';
+
+/** Mask tints per marker index (as on the markers page). */
+const MASK_COLOURS = [[255, 0, 255], [0, 255, 255], [255, 255, 0], [255, 128, 0], [0, 255, 0], [255, 64, 64]];
 
 // The figures each card shows; adding one (e.g. a calibration residual) is one line here.
 // Units sit in the labels so the values stay short enough to read from across the booth.
@@ -17,6 +21,7 @@ const STATS = [
 export function nodeState(node) {
   if (!node.connected) return { text: 'DISCONNECTED', bad: true };
   if (node.tracking === false) return { text: 'NO MARKER', bad: true };
+  if (node.moved === true) return { text: 'MOVED', bad: true };
   return { text: 'TRACKING', bad: false };
 }
 
@@ -27,6 +32,13 @@ export class CameraCards {
     this.countNode = countNode;
     this.cards = new Map(); // name -> { root, state, stats: Map, img, noPreview, url }
     this.stale = false;
+    this.specs = []; // marker specs whose masks are drawn over the previews
+  }
+
+  /** The marker specs (OpenCV HSV ranges) whose masks the previews show. */
+  setSpecs(specs) {
+    this.specs = Array.isArray(specs) ? specs : [];
+    if (!this.specs.length) for (const card of this.cards.values()) card.mask.hidden = true;
   }
 
   /** Updates every card from a nodes list (the ~1 Hz nodes message or GET /api/nodes). */
@@ -59,6 +71,34 @@ export class CameraCards {
     card.img.hidden = false;
     card.noPreview.hidden = true;
     if (old) URL.revokeObjectURL(old);
+    if (this.specs.length && !card.masking) this.drawMask(card, jpeg);
+  }
+
+  /** Draws the marker masks over a card's preview, computed here from the preview's pixels. */
+  async drawMask(card, jpeg) {
+    card.masking = true;
+    try {
+      const bitmap = await createImageBitmap(new Blob([jpeg], { type: 'image/jpeg' }));
+      const { width, height } = bitmap;
+      const c = card.mask;
+      if (c.width !== width || c.height !== height) {
+        c.width = width;
+        c.height = height;
+      }
+      const ctx = c.getContext('2d', { willReadFrequently: true });
+      ctx.drawImage(bitmap, 0, 0);
+      bitmap.close();
+      const image = ctx.getImageData(0, 0, width, height);
+      const out = ctx.createImageData(width, height);
+      const counts = paintMask(image, this.specs, MASK_COLOURS, out);
+      ctx.putImageData(out, 0, 0);
+      c.hidden = false;
+      card.root.dataset.maskPixels = String(counts.reduce((a, b) => a + b, 0));
+    } catch {
+      /* a preview that does not decode is skipped */
+    } finally {
+      card.masking = false;
+    }
   }
 
   /** Dims every card while the node figures are out of date (the live socket is down). */
@@ -80,6 +120,8 @@ export class CameraCards {
     const state = el('span', { className: 'cam-state bad', textContent: '…' });
     const img = el('img', { alt: `latest frame of ${name}`, decoding: 'async', hidden: true });
     const noPreview = el('span', { className: 'no-preview', textContent: 'no preview yet' });
+    const mask = el('canvas', { className: 'cam-mask', hidden: true, 'aria-hidden': 'true' });
+    const moved = el('span', { className: 'cam-moved', textContent: 'moved — recalibrate', hidden: true, title: 'the camera moved since it was calibrated' });
     const stats = new Map();
     const dl = el('dl', { className: 'cam-stats' });
     for (const s of STATS) {
@@ -89,10 +131,10 @@ export class CameraCards {
       dl.append(wrap);
     }
     const root = el('article', { className: 'cam-card', dataset: { node: name } },
-      el('div', { className: 'cam-preview' }, img, noPreview),
-      el('div', { className: 'cam-body' }, el('div', { className: 'cam-head' }, nameNode, state), dl));
+      el('div', { className: 'cam-preview' }, img, mask, noPreview),
+      el('div', { className: 'cam-body' }, el('div', { className: 'cam-head' }, nameNode, state), moved, dl));
     if (this.stale) root.classList.add('is-stale');
-    card = { root, state, stats, img, noPreview, url: null };
+    card = { root, state, stats, img, mask, moved, noPreview, url: null, masking: false };
     this.cards.set(name, card);
     // Cards keep the order in which nodes first appear (the server's order on the first message).
     this.container.append(root);
@@ -107,6 +149,8 @@ export class CameraCards {
     card.state.className = `cam-state ${st.bad ? 'bad' : 'ok'}`;
     card.root.classList.toggle('is-bad', st.bad);
     card.root.dataset.state = st.bad ? 'bad' : 'ok';
+    card.root.classList.toggle('is-moved', node.moved === true);
+    card.moved.hidden = node.moved !== true;
     for (const s of STATS) {
       const { dd, wrap } = card.stats.get(s.key);
       if (s.optional) {

@@ -5,6 +5,8 @@ import { cssColour, nameColour } from './util.js';
 const PRED = '#b57bff';
 const GRID = '#2a2d31';
 const AXIS_TEXT = '#9aa0a8';
+const PAD_LEFT = 46;
+const PAD_RIGHT = 8;
 
 /**
  * One plot per channel over a shared sliding window. Data are pushed per target as
@@ -20,6 +22,7 @@ export class TimePlots {
       { key: 'speed', label: 'speed', unit: 'm/s', canvas: canvases.speed, minSpan: 0.5, decimals: 2, floorZero: true },
     ];
     this.series = new Map(); // target -> { colour, points: [] }
+    this.selection = null; // { from, to } in seconds: shaded outside (trimming a session)
     this.latest = -Infinity;
     this.pending = false;
     this.sizeDirty = true;
@@ -40,6 +43,51 @@ export class TimePlots {
     s.points.push(point);
     if (point.t > this.latest) this.latest = point.t;
     this.requestDraw();
+  }
+
+  /** The time (s) under a client x position on one of the plots (same layout as drawChannel). */
+  timeAt(canvas, clientX) {
+    const rect = canvas.getBoundingClientRect();
+    const pw = Math.max(10, rect.width - PAD_LEFT - PAD_RIGHT);
+    const f = Math.min(1, Math.max(0, (clientX - rect.left - PAD_LEFT) / pw));
+    return this.latest - this.windowS + f * this.windowS;
+  }
+
+  /** Shades everything outside [from, to] (null clears it). */
+  setSelection(sel) {
+    this.selection = sel;
+    this.requestDraw();
+  }
+
+  /** Lets the user drag a time range on any plot (mouse or finger); onSelect({from, to}) after each drag. */
+  enableSelection(onSelect) {
+    for (const ch of this.channels) {
+      const c = ch.canvas;
+      c.style.touchAction = 'pan-y';
+      c.style.cursor = 'col-resize';
+      let start = null;
+      c.addEventListener('pointerdown', (ev) => {
+        start = this.timeAt(c, ev.clientX);
+        c.setPointerCapture(ev.pointerId);
+      });
+      c.addEventListener('pointermove', (ev) => {
+        if (start === null) return;
+        const t = this.timeAt(c, ev.clientX);
+        this.setSelection({ from: Math.min(start, t), to: Math.max(start, t) });
+      });
+      const end = (ev) => {
+        if (start === null) return;
+        const t = this.timeAt(c, ev.clientX);
+        const sel = { from: Math.min(start, t), to: Math.max(start, t) };
+        start = null;
+        // A click without a drag clears the trim.
+        const keep = sel.to - sel.from > this.windowS * 0.005;
+        this.setSelection(keep ? sel : null);
+        onSelect(keep ? sel : null);
+      };
+      c.addEventListener('pointerup', end);
+      c.addEventListener('pointercancel', () => { start = null; });
+    }
   }
 
   clear() {
@@ -90,8 +138,8 @@ export class TimePlots {
     ctx.scale(dpr, dpr);
     const w = W / dpr;
     const h = H / dpr;
-    const left = 46;
-    const right = 8;
+    const left = PAD_LEFT;
+    const right = PAD_RIGHT;
     const top = 6;
     const bottom = 6;
     const pw = Math.max(10, w - left - right);
@@ -193,6 +241,18 @@ export class TimePlots {
       if (started) ctx.stroke();
     }
     ctx.restore();
+
+    if (this.selection) {
+      // Trimmed-off stretches dimmed, the kept range's edges marked.
+      const a = Math.max(left, X(this.selection.from));
+      const b = Math.min(left + pw, X(this.selection.to));
+      ctx.fillStyle = 'rgba(0, 0, 0, 0.55)';
+      ctx.fillRect(left, top, Math.max(0, a - left), ph);
+      ctx.fillRect(b, top, Math.max(0, left + pw - b), ph);
+      ctx.fillStyle = '#f5c542';
+      ctx.fillRect(a - 1, top, 2, ph);
+      ctx.fillRect(b - 1, top, 2, ph);
+    }
 
     // Channel name and current value, large enough to read from the spray booth.
     ctx.textAlign = 'left';

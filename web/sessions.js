@@ -50,6 +50,8 @@ export class Recorder {
       if (ev.key !== 'r' && ev.key !== 'R') return;
       if (ev.ctrlKey || ev.metaKey || ev.altKey || ev.repeat || isTyping(ev.target)) return;
       if (!document.getElementById('login').hidden) return;
+      // The shortcut belongs to the live page, where the record controls are.
+      if (document.body.dataset.page && document.body.dataset.page !== 'live') return;
       ev.preventDefault();
       this.toggle();
     });
@@ -214,7 +216,36 @@ export class SessionsList {
     this.loading = null;
     this.again = false;
     this.timer = null;
+    this.list = []; // the last list, newest first
+    this.filter = { text: $('flt-text'), operator: $('flt-operator'), part: $('flt-part'), from: $('flt-from'), to: $('flt-to') };
     $('sessions-refresh').addEventListener('click', () => this.refresh());
+    $('sessions-filter').addEventListener('submit', (ev) => ev.preventDefault());
+    for (const input of Object.values(this.filter)) input.addEventListener('input', () => this.render(this.list));
+  }
+
+  /** The sessions that pass the search box and the operator, part and date filters. */
+  filtered(list) {
+    const text = this.filter.text.value.trim().toLowerCase();
+    const operator = this.filter.operator.value;
+    const part = this.filter.part.value;
+    const from = this.filter.from.value ? new Date(`${this.filter.from.value}T00:00:00`).getTime() : -Infinity;
+    const to = this.filter.to.value ? new Date(`${this.filter.to.value}T23:59:59.999`).getTime() : Infinity;
+    return list.filter((s) => {
+      if (operator && s.operator !== operator) return false;
+      if (part && s.part !== part) return false;
+      const t = Date.parse(s.started_at);
+      if (Number.isFinite(t) && (t < from || t > to)) return false;
+      if (!text) return true;
+      return [s.name, s.operator, s.part, s.notes, String(s.id)].some((v) => typeof v === 'string' && v.toLowerCase().includes(text));
+    });
+  }
+
+  /** Fills a filter's choices with the values in the list, keeping the current choice. */
+  fillChoices(select, values) {
+    const current = select.value;
+    const unique = [...new Set(values.filter(Boolean))].sort((a, b) => a.localeCompare(b));
+    select.replaceChildren(el('option', { value: '', textContent: 'all' }), ...unique.map((v) => el('option', { value: v, textContent: v })));
+    select.value = unique.includes(current) ? current : '';
   }
 
   /** Refreshes soon, coalescing bursts of session events into one request. */
@@ -250,8 +281,14 @@ export class SessionsList {
   }
 
   render(list) {
-    this.empty.hidden = list.length > 0;
-    const rows = list.map((s) => this.row(s));
+    this.list = list;
+    this.fillChoices(this.filter.operator, list.map((s) => s.operator));
+    this.fillChoices(this.filter.part, list.map((s) => s.part));
+    const shown = this.filtered(list);
+    this.empty.hidden = shown.length > 0;
+    this.empty.textContent = list.length ? 'No session matches the filters.' : 'No sessions yet. Start a recording on the Live page.';
+    $('sessions-count').textContent = list.length ? (shown.length === list.length ? `${list.length}` : `${shown.length} of ${list.length}`) : '';
+    const rows = shown.map((s) => this.row(s));
     this.body.replaceChildren(...rows);
   }
 
@@ -275,7 +312,7 @@ export class SessionsList {
     }
     return el('tr', { dataset: { id: String(s.id), status } },
       el('td', {},
-        el('div', { className: 'sess-name', textContent: s.name ?? `#${s.id}` }),
+        el('a', { className: 'sess-name', href: `#/sessions/${id}`, textContent: s.name ?? `#${s.id}` }),
         meta ? el('div', { className: 'sess-meta', textContent: meta }) : null,
         s.notes ? el('div', { className: 'sess-meta', textContent: s.notes, title: s.notes }) : null),
       el('td', {}, el('span', { className: `status status-${status}`, textContent: status })),
@@ -285,14 +322,18 @@ export class SessionsList {
       el('td', { className: 'cell-actions' }, actions));
   }
 
+  /** Deletes a session after the user confirms; true when it was deleted. */
   async remove(s) {
-    if (!window.confirm(`Delete session “${s.name}” and its data? This cannot be undone.`)) return;
+    if (!window.confirm(`Delete session “${s.name}” and its data? This cannot be undone.`)) return false;
+    let ok = false;
     try {
       await api('DELETE', `api/sessions/${encodeURIComponent(s.id)}`);
       toast(`Deleted “${s.name}”.`, 'ok');
+      ok = true;
     } catch (err) {
       toast(err.message, 'error');
     }
     this.refresh();
+    return ok;
   }
 }

@@ -147,6 +147,7 @@ export class View3D {
     this.staticLines = null; // CPU copy of grid + axes + frustums
     this.clouds = new Map(); // node -> { points: Uint8Array, count, updatedAt, gl }
     this.trails = new Map(); // target -> Trail
+    this.paths = []; // whole recorded paths (the session page): { writer, gl }
     this.showClouds = true;
     this.cloudByCamera = false;
     this.extent = 2;
@@ -206,6 +207,7 @@ export class View3D {
     this.staticGl = this.makeBuffer(this.staticLines ? this.staticLines.bytes() : null);
     if (!this.staticLines) this.rebuildStatic();
     for (const cloud of this.clouds.values()) cloud.gl = this.makeBuffer(cloud.points);
+    for (const path of this.paths) path.gl = this.makeBuffer(path.writer.bytes());
     for (const trail of this.trails.values()) {
       trail.gl = this.makeBuffer(new Uint8Array(trail.buf));
       trail.dirtyLo = Infinity;
@@ -328,6 +330,26 @@ export class View3D {
     }
   }
 
+  /**
+   * Shows whole recorded paths, drawn in full with no time window (the session page):
+   * [{ points: [[x, y, z], ...], colours: [[r, g, b], ...] | colour: [r, g, b] }].
+   */
+  setPaths(paths) {
+    if (this.gl) {
+      for (const path of this.paths) {
+        if (!path.gl) continue;
+        this.gl.deleteBuffer(path.gl.vbo);
+        this.gl.deleteVertexArray(path.gl.vao);
+      }
+    }
+    this.paths = paths.map((p) => {
+      const writer = new VertexWriter(Math.max(1, p.points.length));
+      p.points.forEach((pt, i) => writer.push(pt, (p.colours && p.colours[i]) || p.colour || [1, 1, 1]));
+      return { writer, gl: this.gl ? this.makeBuffer(writer.bytes()) : null };
+    });
+    this.requestRender();
+  }
+
   /** Appends a fused sample to its target's trail; t in seconds, rgb in 0..1. */
   addSample(target, t, p, rgb) {
     let trail = this.trails.get(target);
@@ -422,6 +444,17 @@ export class View3D {
     if (this.staticLines && this.staticLines.count) {
       gl.bindVertexArray(this.staticGl.vao);
       gl.drawArrays(gl.LINES, 0, this.staticLines.count);
+    }
+
+    for (const path of this.paths) {
+      if (!path.gl || path.writer.count === 0) continue;
+      gl.bindVertexArray(path.gl.vao);
+      gl.uniform1f(this.u.size, 1);
+      if (path.writer.count > 1) gl.drawArrays(gl.LINE_STRIP, 0, path.writer.count);
+      gl.uniform1f(this.u.size, 2.5 * dpr);
+      gl.uniform1f(this.u.round, 1);
+      gl.drawArrays(gl.POINTS, 0, path.writer.count);
+      gl.uniform1f(this.u.round, 0);
     }
 
     if (this.showClouds) {

@@ -14,7 +14,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::pipeline::FusionInput;
 use crate::storage::{NewSession, Session, StorageError, WriteOp};
-use crate::{AppState, Recording, auth, events, export, ingest, live, now_ns, web};
+use crate::{AppState, Recording, auth, events, export, ingest, live, markers, now_ns, web};
 
 /// Largest REST request body, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -103,6 +103,7 @@ pub fn router(state: AppState) -> Router {
     let protected = Router::new()
         .route("/api/nodes", get(nodes))
         .route("/api/nodes/{name}/preview.jpg", get(preview))
+        .route("/api/markers", get(markers::get).put(markers::put))
         .route("/api/sessions", get(list_sessions).post(start_session))
         .route(
             "/api/sessions/{id}",

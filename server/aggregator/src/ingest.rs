@@ -215,6 +215,10 @@ struct Connection {
     rate: RateLimit,
     /// Aggregator time of the last cloud kept as a keyframe.
     last_keyframe_ns: Option<i64>,
+    /// The configuration the node last reported; None before its first report.
+    reported: Option<boothcap_protocol::NodeConfig>,
+    /// A configuration waiting to be sent to the node.
+    push: Option<boothcap_protocol::NodeConfig>,
 }
 
 impl Connection {
@@ -240,6 +244,8 @@ impl Connection {
             unsynced: Vec::new(),
             rate,
             last_keyframe_ns: None,
+            reported: None,
+            push: None,
         }
     }
 
@@ -249,13 +255,32 @@ impl Connection {
         cancel: &tokio_util::sync::CancellationToken,
     ) -> Result<(), Close> {
         let mut acks = self.acks.subscribe();
+        // The configured markers: pushed when the node reports something else (its first
+        // report comes right after the welcome) and whenever they change.
+        let mut markers = self.state.markers.subscribe();
+        markers.mark_unchanged();
         let shutdown = self.state.shutdown.clone();
         // Quick pings first for an early offset, then one a second to follow drift.
         let mut ping_timer = tokio::time::interval(Duration::from_millis(100));
         loop {
+            if let Some(config) = self.push.take() {
+                tracing::info!("node {}: pushing markers {:?}", self.node, config.markers);
+                let msg = Control::Config(config);
+                if socket.send(Message::Text(msg.to_json().into())).await.is_err() {
+                    return Ok(());
+                }
+            }
             tokio::select! {
                 _ = shutdown.cancelled() => {
                     return Err(Close::new(CLOSE_GOING_AWAY, "aggregator shutting down"));
+                }
+                changed = markers.changed() => {
+                    if changed.is_ok() {
+                        let specs = markers.borrow_and_update().clone();
+                        if let (Some(specs), Some(reported)) = (specs, &self.reported) {
+                            self.push = crate::markers::push_for(&specs, Some(reported));
+                        }
+                    }
                 }
                 _ = cancel.cancelled() => {
                     return Err(Close::new(CLOSE_POLICY, "replaced by a newer connection of this node"));
@@ -342,6 +367,26 @@ impl Connection {
                 for data in std::mem::take(&mut self.unsynced) {
                     self.data(data).await;
                 }
+                Ok(())
+            }
+            Control::Config(reported) => {
+                // The node's report of what it tracks (after connecting, and after each push).
+                if let Some(specs) = self.state.markers.get() {
+                    self.push = crate::markers::push_for(&specs, Some(&reported));
+                }
+                let names = reported
+                    .markers
+                    .iter()
+                    .filter_map(|t| t.parse::<boothcap_vision::MarkerSpec>().ok())
+                    .map(|s| s.name)
+                    .collect::<Vec<_>>();
+                self.reported = Some(reported.clone());
+                self.state.registry.with(&self.node, self.conn_id, |n| {
+                    if !names.is_empty() {
+                        n.markers = names;
+                    }
+                    n.config = Some(reported);
+                });
                 Ok(())
             }
             Control::Error { reason } => {

@@ -12,6 +12,7 @@ pub mod export;
 pub mod ingest;
 pub mod live;
 pub mod maintenance;
+pub mod markers;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
@@ -125,6 +126,8 @@ pub struct Inner {
     /// Sessions a crash interrupted, found at this start-up, each covering the time up to the
     /// start-up: marker batches captured then that nodes resend are stored into them.
     pub backfill: Vec<Recording>,
+    /// The marker list pushed to every node (`/api/markers`).
+    pub markers: markers::MarkerConfig,
 }
 
 impl std::ops::Deref for AppState {
@@ -248,6 +251,7 @@ pub async fn start(
         session_lock: tokio::sync::Mutex::new(()),
         health,
         backfill,
+        markers: markers::MarkerConfig::load(&config.data_dir),
     }));
     let fusion = tokio::spawn(pipeline::fusion_task(state.clone(), fusion_rx));
     let ticker = tokio::spawn(live::node_ticker(state.clone()));

@@ -5,7 +5,7 @@ use std::sync::Mutex;
 
 use axum::body::Bytes;
 use boothcap_geometry::math::{Isometry3, to_row_major};
-use boothcap_protocol::CameraInfo;
+use boothcap_protocol::{CameraInfo, NodeConfig};
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 
@@ -35,6 +35,8 @@ pub struct NodeEntry {
     pub last_marker_ns: Option<i64>,
     pub last_seen_ns: i64,
     pub last_preview: Option<Bytes>,
+    /// The tracking configuration the node last reported (its echo of a `Config`).
+    pub config: Option<NodeConfig>,
 }
 
 /// A node as `/api/nodes` shows it.
@@ -109,6 +111,7 @@ impl Registry {
                 last_marker_ns: None,
                 last_seen_ns: now_ns,
                 last_preview: None,
+                config: None,
             },
         );
         (conn_id, cancel)
@@ -212,6 +215,14 @@ impl Registry {
     }
 
     /// The pose hint of a node, if connected with one.
+    /// Every node's name, connection state and last reported configuration.
+    pub fn configs(&self) -> Vec<(String, bool, Option<NodeConfig>)> {
+        self.lock()
+            .values()
+            .map(|n| (n.name.clone(), n.connected, n.config.clone()))
+            .collect()
+    }
+
     pub fn hint(&self, name: &str) -> Option<Isometry3<f64>> {
         self.lock().get(name).and_then(|n| n.booth_from_camera_hint)
     }

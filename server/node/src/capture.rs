@@ -2,7 +2,7 @@
 //! a cloud and a preview at their low rates).
 
 use boothcap_geometry::math::Point3;
-use boothcap_protocol::{CloudMsg, Data, MarkerBatch, MarkerSample, Preview};
+use boothcap_protocol::{CloudMsg, Data, MarkerBatch, MarkerSample, NodeConfig, Preview};
 use boothcap_vision::{CloudBuilder, ColorImage, DepthCamera, Intrinsics, MarkerSpec, Tracker};
 
 use crate::source::Frame;
@@ -62,7 +62,6 @@ pub struct Capture {
     preview_seq: u64,
     last_cloud_ns: Option<i64>,
     last_preview_ns: Option<i64>,
-    mask: Vec<bool>,
     clouds: CloudBuilder,
     /// The depth camera when depth is not registered to colour.
     depth_camera: Option<DepthCamera>,
@@ -85,7 +84,6 @@ impl Capture {
             preview_seq: 0,
             last_cloud_ns: None,
             last_preview_ns: None,
-            mask: Vec::new(),
             clouds: CloudBuilder::new(),
             depth_camera: None,
         }
@@ -106,6 +104,28 @@ impl Capture {
             .iter()
             .map(|s| s.name.clone())
             .collect()
+    }
+
+    /// The tracking configuration in use, as the node reports it to the aggregator.
+    pub fn node_config(&self) -> NodeConfig {
+        NodeConfig {
+            markers: self.tracker.specs().iter().map(|s| s.to_string()).collect(),
+            cloud_hz: self.config.cloud_hz,
+            preview_hz: self.config.preview_hz,
+            voxel_m: f64::from(self.config.voxel_m),
+        }
+    }
+
+    /// Applies a configuration pushed by the aggregator: the marker specs (tracks of markers
+    /// whose spec is unchanged carry on) and the cloud and preview rates. Nothing is applied
+    /// when a spec does not parse or a number is out of range.
+    pub fn apply(&mut self, config: &NodeConfig) -> Result<(), String> {
+        let specs = parse_config(config)?;
+        self.tracker.set_specs(specs);
+        self.config.cloud_hz = config.cloud_hz;
+        self.config.preview_hz = config.preview_hz;
+        self.config.voxel_m = config.voxel_m as f32;
+        Ok(())
     }
 
     fn due(last: Option<i64>, t_ns: i64, hz: f64) -> bool {
@@ -180,23 +200,14 @@ impl Capture {
         out
     }
 
-    /// A small JPEG of the colour frame with every marker's mask tinted in.
+    /// A small JPEG of the colour frame as the camera saw it. The mask is not painted in: the
+    /// dashboard picks marker colours from these pixels and draws the masks itself.
     fn preview(&mut self, frame: &Frame, t: i64) -> Option<Preview> {
-        let mut img: ColorImage = ColorImage {
+        let img: ColorImage = ColorImage {
             width: frame.color.width,
             height: frame.color.height,
             data: frame.color.data.clone(),
         };
-        for marker in 0..self.tracker.specs().len() {
-            self.tracker
-                .mask(frame.color.view(), marker, &mut self.mask);
-            for (i, on) in self.mask.iter().enumerate() {
-                if *on {
-                    let px = &mut img.data[i * 3..i * 3 + 3];
-                    px.copy_from_slice(&[255, 0, 255]);
-                }
-            }
-        }
         let w = self.config.preview_width.min(img.width).max(1);
         let h =
             ((u64::from(img.height) * u64::from(w)) / u64::from(img.width.max(1))).max(1) as u32;
@@ -218,6 +229,39 @@ impl Capture {
             jpeg,
         })
     }
+}
+
+/// The marker specs of a configuration, checked: at least one, names unique, and rates and
+/// voxel size finite and not negative.
+pub fn parse_config(config: &NodeConfig) -> Result<Vec<MarkerSpec>, String> {
+    if config.markers.is_empty() {
+        return Err("config: no markers".into());
+    }
+    let mut specs: Vec<MarkerSpec> = Vec::with_capacity(config.markers.len());
+    for text in &config.markers {
+        let spec: MarkerSpec = text
+            .parse()
+            .map_err(|e| format!("config: marker `{text}`: {e}"))?;
+        if specs.iter().any(|s| s.name == spec.name) {
+            return Err(format!("config: marker {:?} given twice", spec.name));
+        }
+        specs.push(spec);
+    }
+    for (field, v) in [
+        ("cloud_hz", config.cloud_hz),
+        ("preview_hz", config.preview_hz),
+    ] {
+        if !(v.is_finite() && (0.0..=60.0).contains(&v)) {
+            return Err(format!("config: {field} must be 0 to 60, got {v}"));
+        }
+    }
+    if !(config.voxel_m.is_finite() && config.voxel_m > 0.0 && config.voxel_m <= 1.0) {
+        return Err(format!(
+            "config: voxel_m must be above 0 and at most 1, got {}",
+            config.voxel_m
+        ));
+    }
+    Ok(specs)
 }
 
 #[cfg(test)]

@@ -143,6 +143,8 @@ pub async fn run_with_source(
         markers: capture.marker_names(),
         booth_from_camera: info.booth_from_camera.as_ref().map(to_row_major),
     };
+    let node_config = Arc::new(watch::channel(capture.node_config()).0);
+    let mut pushed = node_config.subscribe();
     let (tx, rx) = mpsc::channel(256);
     let clock_source = source::system_now_ns;
     let offset_ns = source.now_ns() - clock_source();
@@ -153,6 +155,13 @@ pub async fn run_with_source(
         .name(format!("capture-{name}"))
         .spawn(move || {
             while !stop.is_cancelled() {
+                // The uplink checked a pushed config before sharing it; apply it between frames.
+                if pushed.has_changed().unwrap_or(false) {
+                    let config = pushed.borrow_and_update().clone();
+                    if let Err(e) = capture.apply(&config) {
+                        tracing::warn!("node {name}: config not applied: {e}");
+                    }
+                }
                 match source.next_frame() {
                     Ok(Some(frame)) => {
                         if let Some(r) = &recorder {
@@ -183,6 +192,7 @@ pub async fn run_with_source(
     config.token = options.token.clone();
     config.max_backlog = options.max_backlog;
     config.backlog_dir = options.backlog_dir.clone();
+    config.node_config = Some(node_config);
     uplink::run(config, hello, clock, rx, shutdown.clone(), stats).await;
     shutdown.cancel();
     let _ = tokio::task::spawn_blocking(move || capture_thread.join()).await;

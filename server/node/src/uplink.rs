@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use boothcap_protocol::{Control, Data, Hello};
+use boothcap_protocol::{Control, Data, Hello, NodeConfig};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
 use tokio_tungstenite::tungstenite::Message;
@@ -31,6 +31,10 @@ pub struct UplinkConfig {
     /// Most marker batches sent per second (live and resent together); keep it under the
     /// aggregator's per-node limit (400 by default).
     pub max_send_rate_hz: f64,
+    /// The tracking configuration in use, shared with capture: reported to the aggregator after
+    /// each connect, and replaced by a `Config` the aggregator pushes (once it checks). `None`
+    /// ignores pushed configs (a synthetic load generator has no tracker).
+    pub node_config: Option<std::sync::Arc<tokio::sync::watch::Sender<NodeConfig>>>,
 }
 
 impl UplinkConfig {
@@ -42,6 +46,7 @@ impl UplinkConfig {
             max_backlog: 18_000,
             backlog_dir: None,
             max_send_rate_hz: 300.0,
+            node_config: None,
         }
     }
 }
@@ -228,6 +233,12 @@ async fn session(
         other => return Err(format!("expected a welcome, got {other:?}")),
     }
     stats.send_modify(|s| s.connects += 1);
+    if let Some(current) = &config.node_config {
+        let echo = Control::Config(current.borrow().clone());
+        ws.send(Message::text(echo.to_json()))
+            .await
+            .map_err(|e| e.to_string())?;
+    }
     tracing::info!(
         "node {}: connected, resending {} batches",
         hello.node,
@@ -308,8 +319,21 @@ async fn session(
                         backlog.prune(seq);
                         stats.send_modify(|s| s.acked_seq = Some(seq));
                     }
-                    Ok(Control::Config(_)) => {
-                        tracing::info!("node {}: config from the aggregator (applied in a later version)", hello.node);
+                    Ok(Control::Config(pushed)) => {
+                        let answer = match (&config.node_config, crate::capture::parse_config(&pushed)) {
+                            (None, _) => Control::Error { reason: "this node takes no config".into() },
+                            (Some(_), Err(reason)) => {
+                                tracing::warn!("node {}: refusing a config: {reason}", hello.node);
+                                Control::Error { reason }
+                            }
+                            (Some(current), Ok(_)) => {
+                                tracing::info!("node {}: new config: markers {:?}", hello.node, pushed.markers);
+                                current.send_replace(pushed.clone());
+                                // The echo tells the aggregator what is in use now.
+                                Control::Config(pushed)
+                            }
+                        };
+                        ws.send(Message::text(answer.to_json())).await.map_err(|e| e.to_string())?;
                     }
                     Ok(Control::Error { reason }) => tracing::warn!("aggregator says: {reason}"),
                     Ok(other) => tracing::debug!("ignoring {other:?}"),

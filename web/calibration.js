@@ -1,0 +1,329 @@
+// The calibration page: the guided wand run with live progress, robot-frame points, tools with pivot calibration, and the history with apply.
+
+import { api } from './api.js';
+import { toast } from './toast.js';
+import { $, el, fmt, fmtTime } from './util.js';
+
+const POLL_MS = 500;
+
+const mm = (m) => (typeof m === 'number' && Number.isFinite(m) ? (m * 1000).toFixed(1) : '—');
+const xyzMm = (v) => (Array.isArray(v) ? v.map((x) => (x * 1000).toFixed(1)).join(', ') : '—');
+
+export class CalibrationPage {
+  constructor({ getNodes, getMarkers }) {
+    this.getNodes = getNodes;
+    this.getMarkers = getMarkers;
+    this.visible = false;
+    this.timer = null;
+    this.run = null;
+    this.result = null; // the record the last stop returned (stored, not yet active)
+    this.available = null; // whether this aggregator has the calibration API
+    $('cal-form').addEventListener('submit', (ev) => {
+      ev.preventDefault();
+      this.start();
+    });
+    $('cal-stop').addEventListener('click', () => this.stop());
+    $('cal-cancel').addEventListener('click', () => this.cancel());
+    $('cal-apply-result').addEventListener('click', () => this.result && this.applyRecord(this.result.id));
+    $('hist-refresh').addEventListener('click', () => this.loadHistory());
+    $('rob-form').addEventListener('submit', (ev) => {
+      ev.preventDefault();
+      this.addPoint();
+    });
+    $('rob-solve').addEventListener('click', () => this.solveRobot());
+    $('rob-clear').addEventListener('click', () => this.clearPoints());
+    $('tool-form').addEventListener('submit', (ev) => {
+      ev.preventDefault();
+      this.defineTool();
+    });
+  }
+
+  show() {
+    this.visible = true;
+    this.fillChoices();
+    this.refreshAll();
+  }
+
+  hide() {
+    this.visible = false;
+    clearTimeout(this.timer);
+  }
+
+  async refreshAll() {
+    await this.poll();
+    if (this.available === false) return;
+    this.loadHistory();
+    this.loadPoints();
+    this.loadTools();
+  }
+
+  fillChoices() {
+    const markers = this.getMarkers().map((m) => m.name);
+    const nodes = this.getNodes().map((n) => n.name);
+    for (const [id, values, first] of [['cal-marker', markers, null], ['cal-reference', nodes, 'first camera']]) {
+      const select = $(id);
+      const key = values.join('\n');
+      if (select.dataset.key === key) continue;
+      select.dataset.key = key;
+      const current = select.value;
+      const opts = values.map((v) => el('option', { value: v, textContent: v }));
+      if (first) opts.unshift(el('option', { value: '', textContent: first }));
+      select.replaceChildren(...opts);
+      if (values.includes(current)) select.value = current;
+    }
+  }
+
+  showError(id, message) {
+    const node = $(id);
+    node.textContent = message ?? '';
+    node.hidden = !message;
+  }
+
+  /** Reads the wand run and schedules the next read while it collects (or while the page shows). */
+  async poll() {
+    clearTimeout(this.timer);
+    try {
+      this.run = await api('GET', 'api/calibrations/wand');
+      this.available = true;
+    } catch (err) {
+      if (err.status === 404 || err.status === 405) {
+        this.available = false;
+        this.showError('cal-error', 'This aggregator has no calibration API (GET /api/calibrations/wand answered 404).');
+        this.renderRun({ state: 'unavailable', cameras: [] });
+        return;
+      }
+      this.showError('cal-error', err.message);
+    }
+    if (this.run) this.renderRun(this.run);
+    if (this.visible) this.timer = setTimeout(() => this.poll(), this.run?.state === 'collecting' ? POLL_MS : 2000);
+  }
+
+  renderRun(run) {
+    const state = String(run.state ?? 'idle');
+    const pill = $('cal-state');
+    pill.textContent = state;
+    pill.dataset.state = state;
+    pill.className = `pill ${state === 'collecting' ? 'pill-rec' : state === 'failed' ? 'pill-bad' : state === 'done' ? 'pill-ok' : 'pill-idle'}`;
+    const collecting = state === 'collecting';
+    $('cal-start').disabled = collecting || this.available === false;
+    $('cal-stop').disabled = !collecting;
+    $('cal-cancel').disabled = !collecting;
+    $('cal-elapsed').textContent = collecting && typeof run.elapsed_s === 'number' ? `${run.elapsed_s.toFixed(1)} s` : '';
+    if (state === 'failed' && run.error) this.showError('cal-error', run.error);
+    const residuals = new Map();
+    const record = run.result ?? this.result;
+    for (const c of record?.cameras ?? []) residuals.set(c.name, c.rms_residual_m);
+    const cams = Array.isArray(run.cameras) && run.cameras.length ? run.cameras : record?.cameras ?? [];
+    $('cal-cameras').replaceChildren(...cams.map((c) => {
+      const cov = typeof c.coverage === 'number' ? Math.max(0, Math.min(1, c.coverage)) : 0;
+      return el('tr', { dataset: { camera: c.name } },
+        el('td', { textContent: c.name }),
+        el('td', { className: 'num', textContent: typeof c.observations === 'number' ? c.observations.toLocaleString() : '—' }),
+        el('td', {}, el('div', { className: `bar${cov >= 0.6 ? ' bar-ok' : ''}`, title: `${(cov * 100).toFixed(0)} % of the shared volume` },
+          el('i', { style: `width:${(cov * 100).toFixed(1)}%` }), el('span', { textContent: `${(cov * 100).toFixed(0)} %` }))),
+        el('td', { className: 'num', textContent: mm(residuals.get(c.name)) }));
+    }));
+  }
+
+  async start() {
+    this.showError('cal-error', null);
+    $('cal-result').hidden = true;
+    this.result = null;
+    const body = {};
+    if ($('cal-marker').value) body.marker = $('cal-marker').value;
+    if ($('cal-reference').value) body.reference = $('cal-reference').value;
+    try {
+      this.run = await api('POST', 'api/calibrations/wand/start', body);
+      this.renderRun(this.run);
+    } catch (err) {
+      this.showError('cal-error', err.message);
+    }
+    this.poll();
+  }
+
+  async stop() {
+    $('cal-stop').disabled = true;
+    $('cal-stop').textContent = 'Solving…';
+    try {
+      const record = await api('POST', 'api/calibrations/wand/stop');
+      this.result = record;
+      const worst = Math.max(...(record.cameras ?? []).map((c) => c.rms_residual_m ?? 0));
+      $('cal-result-text').textContent = `Calibration #${record.id} solved: ${record.cameras?.length ?? 0} cameras, worst RMS residual ${mm(worst)} mm. It is stored; apply it to use it.`;
+      $('cal-result').hidden = false;
+      $('cal-result').dataset.id = String(record.id);
+      this.showError('cal-error', null);
+      this.loadHistory();
+    } catch (err) {
+      this.showError('cal-error', err.message);
+    } finally {
+      $('cal-stop').textContent = 'Stop and solve';
+      this.poll();
+    }
+  }
+
+  async cancel() {
+    try {
+      await api('POST', 'api/calibrations/wand/cancel');
+    } catch (err) {
+      this.showError('cal-error', err.message);
+    }
+    this.poll();
+  }
+
+  async applyRecord(id) {
+    try {
+      await api('POST', `api/calibrations/${encodeURIComponent(id)}/apply`);
+      toast(`Calibration #${id} is now in use.`, 'ok');
+      if (this.result?.id === id) $('cal-result').hidden = true;
+    } catch (err) {
+      toast(err.message, 'error');
+    }
+    this.loadHistory();
+  }
+
+  async loadHistory() {
+    let list;
+    try {
+      list = await api('GET', 'api/calibrations');
+    } catch (err) {
+      if (err.status !== 404) toast(err.message, 'error');
+      return;
+    }
+    if (!Array.isArray(list)) return;
+    $('hist-empty').hidden = list.length > 0;
+    $('hist-body').replaceChildren(...list.map((r) => el('tr', { dataset: { id: String(r.id), active: String(Boolean(r.active)) } },
+      el('td', { textContent: `#${r.id}` }),
+      el('td', { textContent: r.kind ?? '—' }),
+      el('td', { textContent: fmtTime(r.created_at) }),
+      el('td', { textContent: (r.cameras ?? []).map((c) => `${c.name} ${mm(c.rms_residual_m)}`).join(', ') || '—' }),
+      el('td', { textContent: mm(r.robot_rms_m) }),
+      el('td', {}, r.active
+        ? el('span', { className: 'status status-recording', textContent: 'active' })
+        : el('button', { type: 'button', className: 'btn btn-small', textContent: 'Apply', onclick: () => this.applyRecord(r.id) })))));
+  }
+
+  async loadPoints() {
+    try {
+      const answer = await api('GET', 'api/calibrations/robot/points');
+      this.renderPoints(answer?.points ?? []);
+    } catch (err) {
+      if (err.status !== 404) this.showError('rob-error', err.message);
+    }
+  }
+
+  renderPoints(points) {
+    $('rob-points').replaceChildren(...points.map((p, i) => el('tr', {},
+      el('td', { textContent: String(i + 1) }),
+      el('td', { className: 'mono', textContent: (p.booth_m ?? []).map((v) => fmt(v, 3)).join(', ') }),
+      el('td', { className: 'mono', textContent: (p.robot_m ?? []).map((v) => fmt(v, 3)).join(', ') }))));
+    $('rob-solve').disabled = points.length < 3;
+  }
+
+  async addPoint() {
+    this.showError('rob-error', null);
+    const robot = ['rob-x', 'rob-y', 'rob-z'].map((id) => Number($(id).value) / 1000);
+    if (robot.some((v) => !Number.isFinite(v)) || ['rob-x', 'rob-y', 'rob-z'].some((id) => $(id).value === '')) {
+      this.showError('rob-error', 'Type the robot coordinates x, y and z in mm.');
+      return;
+    }
+    const body = { robot_m: robot };
+    if ($('cal-marker').value) body.marker = $('cal-marker').value;
+    try {
+      const answer = await api('POST', 'api/calibrations/robot/points', body);
+      this.renderPoints(answer?.points ?? []);
+    } catch (err) {
+      this.showError('rob-error', err.message);
+    }
+  }
+
+  async clearPoints() {
+    if (!window.confirm('Clear every robot point?')) return;
+    try {
+      await api('DELETE', 'api/calibrations/robot/points');
+    } catch (err) {
+      this.showError('rob-error', err.message);
+    }
+    this.loadPoints();
+  }
+
+  async solveRobot() {
+    this.showError('rob-error', null);
+    try {
+      const record = await api('POST', 'api/calibrations/robot/solve');
+      $('rob-result').textContent = `Robot frame solved and applied (calibration #${record.id}): RMS ${mm(record.robot_rms_m)} mm.`;
+      this.loadHistory();
+    } catch (err) {
+      this.showError('rob-error', err.message);
+    }
+  }
+
+  async loadTools() {
+    let tools;
+    try {
+      tools = await api('GET', 'api/tools');
+    } catch (err) {
+      if (err.status === 404) $('tool-status').textContent = 'This aggregator has no tools API yet.';
+      return;
+    }
+    if (!Array.isArray(tools)) return;
+    $('tool-list').replaceChildren(...tools.map((t) => {
+      const pivot = el('button', { type: 'button', className: 'btn btn-small', textContent: this.pivoting === t.name ? 'Stop pivot' : 'Pivot…' });
+      pivot.addEventListener('click', () => this.pivot(t.name));
+      const del = el('button', { type: 'button', className: 'btn btn-small btn-danger', textContent: 'Delete' });
+      del.addEventListener('click', () => this.deleteTool(t.name));
+      return el('tr', { dataset: { tool: t.name } },
+        el('td', { textContent: t.name }),
+        el('td', { textContent: (t.markers ?? []).map((m) => m.marker).join(', ') }),
+        el('td', { className: 'mono', textContent: xyzMm(t.tcp_tool_m) }),
+        el('td', { textContent: mm(t.pivot_rms_m) }),
+        el('td', {}, el('div', { className: 'actions' }, pivot, del)));
+    }));
+  }
+
+  async defineTool() {
+    this.showError('tool-error', null);
+    const name = $('tool-name').value.trim();
+    const markers = $('tool-markers').value.split(/[\s,]+/).filter(Boolean);
+    if (!name || markers.length < 3) {
+      this.showError('tool-error', 'Give the tool a name and three or more markers.');
+      return;
+    }
+    try {
+      await api('POST', `api/tools/${encodeURIComponent(name)}/define`, { markers });
+      toast(`Tool “${name}” defined from the markers' current positions.`, 'ok');
+    } catch (err) {
+      this.showError('tool-error', err.message);
+    }
+    this.loadTools();
+  }
+
+  async pivot(name) {
+    this.showError('tool-error', null);
+    const path = `api/tools/${encodeURIComponent(name)}/pivot`;
+    try {
+      if (this.pivoting === name) {
+        const answer = await api('POST', `${path}/stop`);
+        this.pivoting = null;
+        $('tool-status').textContent = `Pivot of “${name}”: TCP ${xyzMm(answer.tool?.tcp_tool_m)} mm in the tool frame, RMS ${mm(answer.rms_m)} mm over ${answer.poses} poses.`;
+      } else {
+        await api('POST', `${path}/start`);
+        this.pivoting = name;
+        $('tool-status').textContent = `Pivoting “${name}”: keep its tip still and turn it, then press Stop pivot.`;
+      }
+    } catch (err) {
+      this.pivoting = null;
+      this.showError('tool-error', err.message);
+    }
+    this.loadTools();
+  }
+
+  async deleteTool(name) {
+    if (!window.confirm(`Delete tool “${name}”?`)) return;
+    try {
+      await api('DELETE', `api/tools/${encodeURIComponent(name)}`);
+    } catch (err) {
+      this.showError('tool-error', err.message);
+    }
+    this.loadTools();
+  }
+}
