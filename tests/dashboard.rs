@@ -776,7 +776,7 @@ impl Browser {
         let top = page.split('/').next().unwrap_or(page);
         let want = if page.starts_with("sessions/") { "session" } else { top };
         self.wait_js(
-            &format!("return document.body.dataset.page === {want:?}"),
+            &format!("return document.body.dataset.route === {want:?}"),
             &format!("the {page} page at {base}"),
         )
         .await;
@@ -909,7 +909,7 @@ async fn calibrate_from_page(b: &Browser) {
     b.wait_js(
         "const rows = [...document.querySelectorAll('#cal-cameras tr')];
          return document.getElementById('cal-state').dataset.state === 'collecting'
-           && rows.length === 3 && rows.every((r) => Number(r.children[1].textContent.replace(/\D/g, '')) >= 60);",
+           && rows.length === 3 && rows.every((r) => Number(r.children[1].textContent.replace(/[^0-9]/g, '')) >= 60);",
         "observations from every camera",
     )
     .await;

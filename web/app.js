@@ -249,7 +249,7 @@ function route() {
     if (on) a.setAttribute('aria-current', 'page');
     else a.removeAttribute('aria-current');
   }
-  document.body.dataset.page = page;
+  document.body.dataset.route = page;
   if (previous === 'markers' && page !== 'markers') markersPage.hide();
   if (previous === 'calibration' && page !== 'calibration') calibrationPage.hide();
   if (page === 'sessions') sessions.refresh();

@@ -51,7 +51,7 @@ export class Recorder {
       if (ev.ctrlKey || ev.metaKey || ev.altKey || ev.repeat || isTyping(ev.target)) return;
       if (!document.getElementById('login').hidden) return;
       // The shortcut belongs to the live page, where the record controls are.
-      if (document.body.dataset.page && document.body.dataset.page !== 'live') return;
+      if (document.body.dataset.route && document.body.dataset.route !== 'live') return;
       ev.preventDefault();
       this.toggle();
     });
