@@ -495,9 +495,10 @@ async fn steps(b: Browser, base: String) {
     b.client.perform_actions(click).await.expect("click the ball");
     let picked = b
         .wait_js(
-            "const hsv = document.getElementById('mk-pick').dataset.hsv;
-             return hsv ? { hsv: hsv.split(',').map(Number),
-                            spec: window.boothcap.markersPage.current() } : null;",
+            "const m = window.boothcap.markersPage;
+             const hsv = document.getElementById('mk-pick').dataset.hsv;
+             return hsv && m.maskCounts ? { hsv: hsv.split(',').map(Number), spec: m.current(),
+                            masked: m.maskCounts[m.selected], pixels: m.image.width * m.image.height } : null;",
             "a picked colour",
         )
         .await;
@@ -505,6 +506,12 @@ async fn steps(b: Browser, base: String) {
     assert!(
         (95..=135).contains(&hue),
         "the simulator's blue ball has an OpenCV hue near 115: {picked}"
+    );
+    // The range around the pick tints the ball, not the booth around it.
+    let masked = picked["masked"].as_u64().expect("masked");
+    assert!(
+        masked > 0 && masked < picked["pixels"].as_u64().expect("pixels") / 50,
+        "the picked range masks {masked} preview pixels: {picked}"
     );
     b.client
         .find(Locator::Id("mk-apply"))

@@ -78,43 +78,34 @@ export function paintMask(image, specs, colours, out) {
 }
 
 /**
- * A spec range around a picked HSV colour, as the seed's GUI did: hue ± dh (wrapping), saturation
- * and value from a margin below the pick up to 255.
+ * A spec range around a picked HSV colour: hue ± dh (wrapping past 0), saturation and value from
+ * a fraction of the pick up to 255 (a ball is lit unevenly, darker and paler at its edge).
  */
-export function rangeAround([h, s, v], { dh = 10, ds = 70, dv = 70 } = {}) {
+export function rangeAround([h, s, v], { dh = 10, sFrac = 0.6, vFrac = 0.45 } = {}) {
   const lo = (h - dh + 180) % 180;
   const hi = (h + dh) % 180;
   return {
     hue: [lo, hi],
-    sat: [Math.max(0, s - ds), 255],
-    val: [Math.max(0, v - dv), 255],
+    sat: [Math.max(0, Math.floor(s * sFrac)), 255],
+    val: [Math.max(0, Math.floor(v * vFrac)), 255],
   };
 }
 
-/** The median HSV of a square of pixels around (x, y) in ImageData (hue by circular mean). */
-export function pickHsv(image, x, y, radius = 2) {
-  const hs = [];
-  const ss = [];
-  const vs = [];
+/**
+ * The marker colour under (x, y) in ImageData: of the pixels within `radius`, the most saturated
+ * one. Markers are saturated balls only a few preview pixels wide, so a median over the square
+ * would mix in the background around them.
+ */
+export function pickHsv(image, x, y, radius = 1) {
+  let best = null;
   for (let dy = -radius; dy <= radius; dy++) {
     for (let dx = -radius; dx <= radius; dx++) {
       const px = Math.min(image.width - 1, Math.max(0, Math.round(x) + dx));
       const py = Math.min(image.height - 1, Math.max(0, Math.round(y) + dy));
       const i = (py * image.width + px) * 4;
-      const [h, s, v] = rgbToHsv(image.data[i], image.data[i + 1], image.data[i + 2]);
-      hs.push(h);
-      ss.push(s);
-      vs.push(v);
+      const hsv = rgbToHsv(image.data[i], image.data[i + 1], image.data[i + 2]);
+      if (!best || hsv[1] * hsv[2] > best[1] * best[2]) best = hsv;
     }
   }
-  const median = (a) => a.sort((p, q) => p - q)[a.length >> 1];
-  let sx = 0;
-  let sy = 0;
-  for (const h of hs) {
-    sx += Math.cos((h / 90) * Math.PI);
-    sy += Math.sin((h / 90) * Math.PI);
-  }
-  let h = Math.round((Math.atan2(sy, sx) / Math.PI) * 90);
-  if (h < 0) h += 180;
-  return [h % 180, median(ss), median(vs)];
+  return best;
 }
