@@ -117,6 +117,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/sessions/{id}/path.csv", get(path_csv))
         .route("/api/sessions/{id}/export", get(export::export))
         .route("/api/sessions/{id}/compare", get(export::compare_sessions))
+        .merge(crate::calibration::routes())
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
         .route("/api/{*rest}", axum::routing::any(no_route))
@@ -156,7 +157,7 @@ async fn healthz(State(state): State<AppState>) -> Json<serde_json::Value> {
 }
 
 async fn nodes(State(state): State<AppState>) -> Json<Vec<crate::registry::NodeView>> {
-    Json(state.registry.views(now_ns(), |n| state.pose_of(n)))
+    Json(state.node_views())
 }
 
 async fn preview(
@@ -210,6 +211,7 @@ async fn start_session(
         part: check_text("part", &body.part, 200)?,
         notes: check_text("notes", &body.notes, 4000)?,
         calibration_json: Some(calibration_json(&state)),
+        calibration_id: state.calibrations.active_id(),
     };
     let _guard = state.session_lock.lock().await;
     if let Some(rec) = *state.recording.borrow() {
@@ -230,7 +232,8 @@ async fn start_session(
     Ok((StatusCode::CREATED, Json(session)))
 }
 
-/// The poses in use for every known node, as stored with a session.
+/// The poses in use for every known node (and the robot frame, when one is calibrated), as
+/// stored with a session.
 fn calibration_json(state: &AppState) -> String {
     let poses: serde_json::Map<String, serde_json::Value> = state
         .registry
@@ -238,7 +241,11 @@ fn calibration_json(state: &AppState) -> String {
         .into_iter()
         .filter_map(|n| n.booth_from_camera.map(|m| (n.name, serde_json::json!(m))))
         .collect();
-    serde_json::json!({"cameras": poses}).to_string()
+    let mut v = serde_json::json!({"cameras": poses});
+    if let Some(robot) = state.calibrations.robot_from_booth() {
+        v["robot_from_booth"] = serde_json::json!(boothcap_geometry::math::to_row_major(&robot));
+    }
+    v.to_string()
 }
 
 /// Stops the recording (`id` must match when given): drains fusion up to the stop time, waits for
@@ -369,7 +376,7 @@ async fn path_csv(
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Response, ApiError> {
     let session = session_or_404(&state, id).await?;
-    let samples = state.storage.path(id).await?;
+    let (samples, _) = crate::export::session_path(&state.storage, id).await?;
     let mut out = Vec::with_capacity(64 + samples.len() * 96);
     boothcap_formats::csv::write_path_csv(&mut out, session.started_at_ns, &samples)
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;

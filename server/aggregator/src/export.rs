@@ -328,6 +328,43 @@ pub struct SessionData {
     pub events: Vec<SessionEvent>,
     /// Its cloud keyframes (loaded only for the cloud formats).
     pub keyframes: Vec<Keyframe>,
+    /// Whether `samples` are in the robot frame (the session was recorded with one calibrated).
+    pub robot_frame: bool,
+}
+
+/// The session's robot frame: the `robot_from_booth` its calibration had when it started.
+pub async fn session_robot_frame(
+    storage: &Storage,
+    id: i64,
+) -> Result<Option<boothcap_geometry::math::Isometry3<f64>>, crate::StorageError> {
+    Ok(storage
+        .session_calibration(id)
+        .await?
+        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
+        .and_then(|v| serde_json::from_value::<[[f64; 4]; 4]>(v.get("robot_from_booth")?.clone()).ok())
+        .and_then(|m| from_row_major(&m)))
+}
+
+/// A session's fused path in the robot frame when it was recorded with one calibrated, in the
+/// booth frame otherwise; the flag says which.
+pub async fn session_path(
+    storage: &Storage,
+    id: i64,
+) -> Result<(Vec<PathSample>, bool), crate::StorageError> {
+    let mut samples = storage.path(id).await?;
+    let Some(robot_from_booth) = session_robot_frame(storage, id).await? else {
+        return Ok((samples, false));
+    };
+    for s in &mut samples {
+        let p = robot_from_booth * Point3::from(s.position_m);
+        s.position_m = [p.x, p.y, p.z];
+        if let Some([w, x, y, z]) = s.orientation {
+            let q = robot_from_booth.rotation
+                * UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+            s.orientation = Some([q.w, q.i, q.j, q.k]);
+        }
+    }
+    Ok((samples, true))
 }
 
 /// The points of a session's cloud keyframes in the booth frame, coloured as asked, within the
@@ -416,6 +453,7 @@ pub fn render(
         samples,
         events,
         keyframes,
+        robot_frame,
     } = data;
     let events = &events[..];
     let t0 = session.started_at_ns;
@@ -452,7 +490,11 @@ pub fn render(
                     .map_err(write_err)?,
                 Format::Json => {
                     out = boothcap_formats::json::session_json(
-                        session, "booth", t0, &processed, events,
+                        session,
+                        if robot_frame { "robot" } else { "booth" },
+                        t0,
+                        &processed,
+                        events,
                     )
                     .map_err(|e| ExportError::Write(e.to_string()))?
                 }
@@ -547,12 +589,14 @@ pub async fn export_session(
         return Ok(None);
     };
     let cloud = matches!(options.format, Format::Ply | Format::Pcd);
+    let (samples, robot_frame) = if cloud {
+        (Vec::new(), false)
+    } else {
+        session_path(storage, id).await?
+    };
     let data = SessionData {
-        samples: if cloud {
-            Vec::new()
-        } else {
-            storage.path(id).await?
-        },
+        samples,
+        robot_frame,
         events: storage
             .events(id, session.started_at_ns)
             .await?

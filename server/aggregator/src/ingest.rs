@@ -379,6 +379,7 @@ impl Connection {
                 state
                     .registry
                     .frame(&self.node, self.conn_id, seq, Some(t_ns), saw_marker, now);
+                state.calibrations.offer(&self.node, t_ns, &batch.markers);
                 let pose = state.booth_from_camera(&self.node);
                 let observations = to_booth(&self.node, t_ns, &batch.markers, pose.as_ref());
                 if let Some(rec) = state.session_for(t_ns) {

@@ -6,12 +6,14 @@
 pub mod api;
 pub mod auth;
 pub mod bench;
+pub mod calibration;
 pub mod clock;
 pub mod events;
 pub mod export;
 pub mod ingest;
 pub mod live;
 pub mod maintenance;
+pub mod moved;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
@@ -47,6 +49,8 @@ pub enum AggregatorError {
     Storage(#[from] StorageError),
     #[error("refusing to listen on {0} without a token: set --token or BOOTHCAP_TOKEN")]
     TokenRequired(SocketAddr),
+    #[error("start-up: {0}")]
+    Startup(String),
     #[error("calibration file {path}: {why}")]
     Calibration { path: String, why: String },
     #[error("server error: {0}")]
@@ -70,6 +74,15 @@ pub struct Config {
     pub retention_days: Option<f64>,
     /// Warn (log and `/healthz`) when the data dir's disk has less free space than this, MB.
     pub low_disk_mb: u64,
+    /// Use the poses nodes announce in their hello for nodes the calibration does not cover.
+    pub pose_hints: bool,
+    /// Start with no camera poses, ignoring the data dir's active calibration (`--uncalibrated`).
+    pub uncalibrated: bool,
+    /// Stored and applied at start-up unless the active calibration already covers its cameras
+    /// (the demo's start-up wand phase).
+    pub initial_calibration: Option<calibration::NewRecord>,
+    /// Set while a wand run collects (the demo's simulated painter waves the wand then).
+    pub wand_signal: Option<Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl Config {
@@ -83,6 +96,10 @@ impl Config {
             max_node_rate_hz: 400.0,
             retention_days: None,
             low_disk_mb: 1024,
+            pose_hints: true,
+            uncalibrated: false,
+            initial_calibration: None,
+            wand_signal: None,
         }
     }
 }
@@ -113,8 +130,10 @@ pub struct Inner {
     pub storage: Storage,
     pub writer: mpsc::Sender<storage::WriteOp>,
     pub registry: registry::Registry,
-    /// `booth_from_camera` per node, from the calibration file (later: calibration runs).
+    /// `booth_from_camera` per node: the active calibration's poses.
     pub calibration: RwLock<BTreeMap<String, Isometry3<f64>>>,
+    /// Calibration records, wand runs, robot points, moved-camera flags.
+    pub calibrations: calibration::Calibrations,
     pub recording: watch::Sender<Option<Recording>>,
     pub fusion: mpsc::Sender<pipeline::FusionInput>,
     pub live: live::LiveHub,
@@ -152,7 +171,12 @@ impl AppState {
             .unwrap_or_else(|e| e.into_inner())
             .get(node)
             .copied();
-        from_calibration.or_else(|| self.registry.hint(node))
+        from_calibration.or_else(|| {
+            self.config
+                .pose_hints
+                .then(|| self.registry.hint(node))
+                .flatten()
+        })
     }
 
     /// The pose used for a registry entry (for use inside registry callbacks, which hold its lock).
@@ -162,7 +186,9 @@ impl AppState {
             .unwrap_or_else(|e| e.into_inner())
             .get(&entry.name)
             .copied()
-            .or(entry.booth_from_camera_hint)
+            .or(entry
+                .booth_from_camera_hint
+                .filter(|_| self.config.pose_hints))
     }
 
     /// Installs `booth_from_camera` poses (e.g. from a simulator that knows them).
@@ -208,9 +234,9 @@ pub async fn start(
     config: Config,
     shutdown: CancellationToken,
 ) -> Result<(AppState, Tasks), AggregatorError> {
-    let calibration = match &config.calibration_file {
-        Some(path) => load_calibration(path)?,
-        None => BTreeMap::new(),
+    let calibration_file = match &config.calibration_file {
+        Some(path) => Some(load_calibration(path)?),
+        None => None,
     };
     let storage = Storage::open(&config.data_dir).await?;
     let recovered = storage.recover_interrupted().await?;
@@ -241,7 +267,8 @@ pub async fn start(
         storage,
         writer,
         registry: registry::Registry::default(),
-        calibration: RwLock::new(calibration),
+        calibration: RwLock::new(BTreeMap::new()),
+        calibrations: calibration::Calibrations::start(config.wand_signal.clone()),
         recording,
         live: live::LiveHub::new(),
         shutdown: shutdown.clone(),
@@ -249,6 +276,13 @@ pub async fn start(
         health,
         backfill,
     }));
+    calibration::restore(
+        &state,
+        calibration_file,
+        config.initial_calibration.clone(),
+        config.uncalibrated,
+    )
+    .await?;
     let fusion = tokio::spawn(pipeline::fusion_task(state.clone(), fusion_rx));
     let ticker = tokio::spawn(live::node_ticker(state.clone()));
     if let Some(days) = config.retention_days {

@@ -12,7 +12,7 @@ use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use tokio::sync::broadcast;
 
-use crate::{AppState, now_ns};
+use crate::AppState;
 
 /// One message for live subscribers.
 #[derive(Clone, Debug)]
@@ -59,7 +59,7 @@ impl LiveHub {
 
 /// The `{"type":"nodes"}` event.
 pub fn nodes_json(state: &AppState) -> String {
-    let nodes = state.registry.views(now_ns(), |n| state.pose_of(n));
+    let nodes = state.node_views();
     serde_json::json!({"type": "nodes", "nodes": nodes}).to_string()
 }
 

@@ -121,6 +121,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
             input = rx.recv() => match input {
                 Some(FusionInput::Frame { node, t_ns, observations }) => {
                     let now = now_ns();
+                    state.calibrations.observe(&observations);
                     for o in observations {
                         fuser.push(o);
                     }
@@ -164,6 +165,7 @@ async fn route(state: &AppState, samples: Vec<FusedSample>) {
     if samples.is_empty() {
         return;
     }
+    state.calibrations.fused(&samples);
     for s in &samples {
         state.live.event(sample_json(s));
     }

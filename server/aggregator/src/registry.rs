@@ -52,6 +52,13 @@ pub struct NodeView {
     pub camera: CameraInfo,
     pub markers: Vec<String>,
     pub booth_from_camera: Option<[[f64; 4]; 4]>,
+    /// Whether the active calibration has a pose for this node (filled by `AppState::node_views`).
+    pub calibrated: bool,
+    /// Whether its observations have stopped agreeing with the other cameras'.
+    pub moved: bool,
+    /// Its median distance from the nearest other camera's view of a marker over the last
+    /// second, metres (`null` when no other camera saw the same marker then).
+    pub calibration_residual_m: Option<f64>,
 }
 
 /// All nodes, by name.
@@ -206,6 +213,9 @@ impl Registry {
                     camera: n.camera.clone(),
                     markers: n.markers.clone(),
                     booth_from_camera: pose(n).map(|p| to_row_major(&p)),
+                    calibrated: false,
+                    moved: false,
+                    calibration_residual_m: None,
                 }
             })
             .collect()

@@ -117,6 +117,18 @@ pub struct NewSession {
     pub part: Option<String>,
     pub notes: Option<String>,
     pub calibration_json: Option<String>,
+    /// The active calibration record's id (`calibrations.id`), when there is one.
+    pub calibration_id: Option<i64>,
+}
+
+/// A stored calibration row (its body is the record's JSON without id, time, kind and flag).
+#[derive(Clone, Debug)]
+pub struct CalibrationRow {
+    pub id: i64,
+    pub created_at_ns: i64,
+    pub kind: String,
+    pub body: String,
+    pub active: bool,
 }
 
 /// A stored raw observation (camera frame, aggregator time).
@@ -177,6 +189,16 @@ pub struct Storage {
 const SESSION_COLUMNS: &str = "s.id, s.name, s.operator, s.part, s.notes, s.status, \
      s.started_at_ns, s.stopped_at_ns, s.calibration_id, s.stats, \
      (SELECT COUNT(*) FROM samples x WHERE x.session_id = s.id) AS samples";
+
+fn calibration_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<CalibrationRow, sqlx::Error> {
+    Ok(CalibrationRow {
+        id: row.try_get("id")?,
+        created_at_ns: row.try_get("created_at_ns")?,
+        kind: row.try_get("kind")?,
+        body: row.try_get("body")?,
+        active: row.try_get::<i64, _>("active")? != 0,
+    })
+}
 
 /// A session row and its cached statistics (`None` when they are still to be computed).
 fn session_from_row(
@@ -270,8 +292,8 @@ impl Storage {
         started_at_ns: i64,
     ) -> Result<Session, StorageError> {
         let result = sqlx::query(
-            "INSERT INTO sessions (name, operator, part, notes, status, started_at_ns, calibration) \
-             VALUES (?, ?, ?, ?, 'recording', ?, ?)",
+            "INSERT INTO sessions (name, operator, part, notes, status, started_at_ns, calibration, \
+             calibration_id) VALUES (?, ?, ?, ?, 'recording', ?, ?, ?)",
         )
         .bind(&new.name)
         .bind(&new.operator)
@@ -279,6 +301,7 @@ impl Storage {
         .bind(&new.notes)
         .bind(started_at_ns)
         .bind(&new.calibration_json)
+        .bind(new.calibration_id)
         .execute(&self.pool)
         .await;
         let id = match result {
@@ -713,6 +736,86 @@ impl Storage {
         insert_samples(&mut tx, session_id, samples).await?;
         tx.commit().await?;
         Ok(())
+    }
+
+    /// Stores a calibration record (not active); returns its id.
+    pub async fn insert_calibration(
+        &self,
+        created_at_ns: i64,
+        kind: &str,
+        body: &str,
+    ) -> Result<i64, StorageError> {
+        let done = sqlx::query(
+            "INSERT INTO calibrations (created_at_ns, kind, body, active) VALUES (?, ?, ?, 0)",
+        )
+        .bind(created_at_ns)
+        .bind(kind)
+        .bind(body)
+        .execute(&self.pool)
+        .await?;
+        Ok(done.last_insert_rowid())
+    }
+
+    /// Every calibration, newest first.
+    pub async fn calibrations(&self) -> Result<Vec<CalibrationRow>, StorageError> {
+        let rows = sqlx::query(
+            "SELECT id, created_at_ns, kind, body, active FROM calibrations ORDER BY id DESC",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(calibration_from_row)
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StorageError::from)
+    }
+
+    /// One calibration.
+    pub async fn calibration(&self, id: i64) -> Result<Option<CalibrationRow>, StorageError> {
+        let row = sqlx::query(
+            "SELECT id, created_at_ns, kind, body, active FROM calibrations WHERE id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.as_ref().map(calibration_from_row).transpose()?)
+    }
+
+    /// The active calibration, if any.
+    pub async fn active_calibration(&self) -> Result<Option<CalibrationRow>, StorageError> {
+        let row = sqlx::query(
+            "SELECT id, created_at_ns, kind, body, active FROM calibrations WHERE active = 1 \
+             ORDER BY id DESC LIMIT 1",
+        )
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.as_ref().map(calibration_from_row).transpose()?)
+    }
+
+    /// Leaves no calibration active (a start that is told to begin uncalibrated).
+    pub async fn deactivate_calibrations(&self) -> Result<(), StorageError> {
+        sqlx::query("UPDATE calibrations SET active = 0")
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Makes calibration `id` the only active one; false when there is no such calibration.
+    pub async fn activate_calibration(&self, id: i64) -> Result<bool, StorageError> {
+        let mut tx = self.pool.begin().await?;
+        let exists = sqlx::query("SELECT 1 FROM calibrations WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .is_some();
+        if !exists {
+            return Ok(false);
+        }
+        sqlx::query("UPDATE calibrations SET active = (id = ?)")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(true)
     }
 
     /// The highest durable marker-batch sequence number of a node.
