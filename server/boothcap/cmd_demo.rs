@@ -1,8 +1,21 @@
 //! `boothcap demo`: the aggregator and a simulated booth of camera nodes in one process, over
 //! real loopback WebSockets, on an embedded SQLite file.
+//!
+//! Calibrated by default: a calibration kept in the data dir is used again, or a start-up wand
+//! phase is simulated faster than real time (the booth's cameras render and track a marker
+//! waved through the work volume, in process, and the wand solver runs on what they saw).
+//! `--uncalibrated` starts with the cameras' poses unknown. Either way the simulated painter
+//! waves the wand while a wand calibration collects, so one can be run from the dashboard.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use boothcap_aggregator::calibration::{CameraStat, NewRecord};
+use boothcap_geometry::wand::{WandOptions, calibrate_wand};
 
 use anyhow::Context;
 use tokio_util::sync::CancellationToken;
@@ -29,6 +42,10 @@ pub struct Args {
     /// Bearer token (needed only off loopback).
     #[arg(long, env = "BOOTHCAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Start with the cameras' poses unknown (ignoring a calibration in the data dir), to
+    /// calibrate them with the wand from the dashboard or REST.
+    #[arg(long, env = "BOOTHCAP_UNCALIBRATED")]
+    pub uncalibrated: bool,
     /// TOML settings file ([demo] table; flags and env override it).
     #[arg(long, env = "BOOTHCAP_CONFIG")]
     pub config: Option<PathBuf>,
@@ -48,24 +65,65 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let mut config = boothcap_aggregator::Config::new(args.data_dir.clone());
     config.web_dir = args.web_dir.clone();
     config.token = args.token.clone().filter(|t| !t.is_empty());
+    // The demo's poses come from its calibration, never from the simulator's hints.
+    config.pose_hints = false;
+    config.uncalibrated = args.uncalibrated;
+    let wand_signal = Arc::new(AtomicBool::new(false));
+    config.wand_signal = Some(wand_signal.clone());
+    let names: Vec<String> = (0..args.nodes).map(|i| format!("cam{}", i + 1)).collect();
+    if !args.uncalibrated {
+        let kept = boothcap_aggregator::Storage::open(&args.data_dir)
+            .await?
+            .active_calibration()
+            .await?
+            .and_then(|r| serde_json::from_str::<serde_json::Value>(&r.body).ok())
+            .is_some_and(|body| names.iter().all(|n| body["cameras"].get(n).is_some()));
+        if !kept {
+            let (nodes, model) = (args.nodes, args.camera_model);
+            let started = Instant::now();
+            let record = tokio::task::spawn_blocking(move || startup_wand(nodes, model))
+                .await
+                .context("start-up wand phase")??;
+            tracing::info!(
+                "start-up wand phase: {:.0} s of simulated waving calibrated {} cameras in {:.1} s",
+                STARTUP_WAND_NS as f64 * 1e-9,
+                record.cameras.len(),
+                started.elapsed().as_secs_f64()
+            );
+            config.initial_calibration = Some(record);
+        }
+    }
     let aggregator = tokio::spawn(boothcap_aggregator::run(config, listener, shutdown.clone()));
     let nodes_stop = CancellationToken::new();
     let mut nodes = Vec::new();
-    for i in 0..args.nodes {
-        let mut options = boothcap_node::NodeOptions::new(
-            &format!("cam{}", i + 1),
-            &format!("ws://{addr}"),
-            &format!("sim:{i}"),
-        );
+    let mut scenario = boothcap_sim::booth(args.nodes);
+    if let Some(model) = args.camera_model {
+        model.apply_all(std::slice::from_mut(&mut scenario));
+    }
+    let wand = wand_motion(args.nodes)?;
+    for (i, name) in names.iter().enumerate() {
+        let mut options = boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim");
         options.sim_cameras = args.nodes;
-        options.sim_camera_model = args.camera_model;
         options.token = args.token.clone().filter(|t| !t.is_empty());
-        nodes.push(tokio::spawn(boothcap_node::run(
+        let source = boothcap_node::source::SimSource::new(scenario.clone(), i)?
+            .with_pose_hint(false)
+            .with_wand_phase(wand.clone(), wand_signal.clone())?;
+        nodes.push(tokio::spawn(boothcap_node::run_with_source(
             options,
+            Box::new(source),
             nodes_stop.clone(),
+            None,
         )));
     }
-    println!("boothcap demo: {} simulated cameras", args.nodes);
+    println!(
+        "boothcap demo: {} simulated cameras, {}",
+        args.nodes,
+        if args.uncalibrated {
+            "uncalibrated (calibrate them with the wand from the dashboard)"
+        } else {
+            "calibrated"
+        }
+    );
     println!("dashboard: http://{addr}/");
     println!("data: {}", args.data_dir.display());
     println!("press Ctrl-C to stop");
@@ -78,4 +136,68 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     result.context("aggregator task failed")??;
     Ok(())
+}
+
+/// Simulated length of the start-up wand phase, ns.
+const STARTUP_WAND_NS: i64 = 10_000_000_000;
+
+/// The path the painter waves the wand along: the `wand` scenario's, through the work volume.
+fn wand_motion(cameras: usize) -> anyhow::Result<boothcap_sim::Motion> {
+    Ok(boothcap_sim::builtin("wand", cameras)?
+        .into_iter()
+        .next()
+        .context("the wand scenario has a phase")?
+        .motion)
+}
+
+/// The start-up wand phase: the demo booth's cameras render and track the wand for
+/// [`STARTUP_WAND_NS`] of simulated time (as fast as the machine goes, every camera on its own
+/// thread), the wand solver calibrates them against the first, and the booth frame is put
+/// where the first camera's true pose says (what a floor-and-origin step does in a real booth).
+fn startup_wand(
+    cameras: usize,
+    model: Option<boothcap_sim::CameraModel>,
+) -> anyhow::Result<NewRecord> {
+    let mut scenario = boothcap_sim::booth(cameras);
+    if let Some(model) = model {
+        model.apply_all(std::slice::from_mut(&mut scenario));
+    }
+    scenario.motion = wand_motion(cameras)?;
+    // Simulator camera `cam{i}` is demo node `cam{i+1}`.
+    let node_name = |sim: &str| -> String {
+        sim.strip_prefix("cam")
+            .and_then(|k| k.parse::<usize>().ok())
+            .map(|k| format!("cam{}", k + 1))
+            .unwrap_or_else(|| sim.to_owned())
+    };
+    let mut observations =
+        boothcap_eval::wand::wand_observations(&scenario, scenario.start_ns, STARTUP_WAND_NS)?;
+    for o in &mut observations {
+        o.camera = node_name(&o.camera);
+    }
+    let reference = "cam1";
+    let cal = calibrate_wand(&observations, &WandOptions::new(reference))?;
+    let booth_from_reference = scenario.cameras[0].booth_from_camera;
+    let poses: BTreeMap<String, _> = cal
+        .cameras
+        .iter()
+        .map(|c| (c.name.clone(), booth_from_reference * c.reference_from_camera))
+        .collect();
+    Ok(NewRecord {
+        kind: "wand",
+        reference: Some(reference.to_owned()),
+        cameras: cal
+            .cameras
+            .iter()
+            .map(|c| CameraStat {
+                name: c.name.clone(),
+                rms_residual_m: Some(c.rms_residual_m),
+                observations: c.observations,
+                coverage: c.coverage,
+            })
+            .collect(),
+        poses,
+        robot_from_booth: None,
+        robot_rms_m: None,
+    })
 }

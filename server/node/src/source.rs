@@ -4,6 +4,8 @@
 //! trait.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use boothcap_geometry::math::Isometry3;
@@ -79,6 +81,11 @@ pub struct SimSource {
     camera_index: usize,
     /// Grid index of the next frame.
     next_k: i64,
+    /// Whether to announce the true pose in the hello (off: the camera starts uncalibrated).
+    pose_hint: bool,
+    /// A second rendering of the scene with the marker on another path, used while the flag is
+    /// set: the demo's painter waves the wand while a wand calibration collects.
+    wand_phase: Option<(Renderer, Arc<AtomicBool>)>,
 }
 
 impl SimSource {
@@ -90,7 +97,28 @@ impl SimSource {
             scenario,
             renderer,
             camera_index,
+            pose_hint: true,
+            wand_phase: None,
         })
+    }
+
+    /// While `flag` is set, the marker follows `motion` instead of the scenario's path.
+    pub fn with_wand_phase(
+        mut self,
+        motion: boothcap_sim::Motion,
+        flag: Arc<AtomicBool>,
+    ) -> Result<Self, SourceError> {
+        let mut scenario = self.scenario.clone();
+        scenario.motion = motion;
+        let renderer = Renderer::new(&scenario, self.camera_index)?;
+        self.wand_phase = Some((renderer, flag));
+        Ok(self)
+    }
+
+    /// Whether the hello announces the simulator's true pose (on by default).
+    pub fn with_pose_hint(mut self, on: bool) -> Self {
+        self.pose_hint = on;
+        self
     }
 
     pub fn scenario(&self) -> &Scenario {
@@ -114,7 +142,7 @@ impl FrameSource for SimSource {
             intrinsics: cam.colour_intrinsics(),
             depth_registered: depth_camera.is_none(),
             depth_camera,
-            booth_from_camera: Some(cam.booth_from_camera),
+            booth_from_camera: self.pose_hint.then_some(cam.booth_from_camera),
             markers: self
                 .scenario
                 .markers
@@ -142,7 +170,10 @@ impl FrameSource for SimSource {
         }
         self.next_k += 1;
         let t_true_ns = self.renderer.camera().true_time_ns(t_capture_ns);
-        let (color, depth) = self.renderer.render(t_true_ns);
+        let (color, depth) = match &mut self.wand_phase {
+            Some((wand, flag)) if flag.load(Ordering::Relaxed) => wand.render(t_true_ns),
+            _ => self.renderer.render(t_true_ns),
+        };
         Ok(Some(Frame {
             t_capture_ns,
             color,
