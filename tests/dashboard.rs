@@ -602,12 +602,25 @@ async fn steps(b: Browser, base: String) {
         let name = if page.starts_with("sessions/") { "session" } else { page };
         b.screenshot(&format!("{name}-768x1024")).await;
     }
+    // A missing API (on a branch without it) answers the page's requests with 404s, which the
+    // browser logs; only those are left out, for the APIs this aggregator lacks.
+    let tools_api = b
+        .http
+        .get(format!("{base}/api/tools"))
+        .send()
+        .await
+        .expect("GET tools")
+        .status()
+        .is_success();
     let mut calibration_log = b.browser_log().await;
-    if !calibration_api {
-        calibration_log.retain(|e| {
-            let m = e["message"].as_str().unwrap_or_default();
-            !(m.contains("/api/calibrations") || m.contains("/api/tools")) || !m.contains("404")
-        });
+    calibration_log.retain(|e| {
+        let m = e["message"].as_str().unwrap_or_default();
+        let missing = (!calibration_api && m.contains("/api/calibrations"))
+            || (!tools_api && m.contains("/api/tools"));
+        !(missing && m.contains("404"))
+    });
+    if !tools_api {
+        println!("calibration page: this aggregator has no /api/tools yet");
     }
     let log: Vec<Value> = log_before_calibration
         .into_iter()
@@ -947,9 +960,18 @@ async fn calibrate_from_page(b: &Browser) {
         .click()
         .await
         .expect("click apply");
+    let applied = b
+        .wait_js(
+            "const toasts = [...document.querySelectorAll('.toast')].map((t) => t.textContent);
+             return document.getElementById('cal-result').hidden || toasts.some((t) => !/sent/.test(t))
+               ? { hidden: document.getElementById('cal-result').hidden, toasts } : null;",
+            "the apply to answer",
+        )
+        .await;
+    assert_eq!(applied["hidden"], true, "applying the calibration: {applied}");
     b.wait_js(
         &format!(
-            "const row = document.querySelector('#hist-body tr[data-id=\"' + {id} + '\"]');
+            "const row = [...document.querySelectorAll('#hist-body tr')].find((r) => r.dataset.id === String({id}));
              return row && row.dataset.active === 'true';"
         ),
         "the new calibration active in the history",
