@@ -289,6 +289,26 @@ async fn steps(b: Browser, base: String) {
     )
     .await;
     b.screenshot("recording-1280x800").await;
+    // Spray marked by hand with the page's button: on, a moment, off (one stroke).
+    for (want, state) in [("spray_off", "on"), ("spray_on", "off")] {
+        b.client
+            .find(Locator::Id("spray-button"))
+            .await
+            .expect("spray button")
+            .click()
+            .await
+            .expect("click spray");
+        b.wait_js(
+            &format!(
+                "const b = document.getElementById('spray-button');
+                 return b.dataset.next === {want:?} && !b.disabled
+                   && document.getElementById('spray-state').dataset.state === {state:?};"
+            ),
+            "the spray button to mark it",
+        )
+        .await;
+        tokio::time::sleep(Duration::from_millis(700)).await;
+    }
     tokio::time::sleep(Duration::from_secs(3).saturating_sub(started.elapsed())).await;
     let stop = b
         .probe(
@@ -339,6 +359,25 @@ async fn steps(b: Browser, base: String) {
 
     // (4) The session's page: statistics, plots, quality strip and the 3D path, all drawn.
     let id = row["id"].as_str().expect("session id").to_owned();
+    // A second take over REST, to compare the first against.
+    let second: Value = b
+        .http
+        .post(format!("{base}/api/sessions"))
+        .json(&json!({"name": "reference take"}))
+        .send()
+        .await
+        .expect("start a session")
+        .json()
+        .await
+        .expect("session JSON");
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let stopped = b
+        .http
+        .post(format!("{base}/api/sessions/{}/stop", second["id"]))
+        .send()
+        .await
+        .expect("stop the session");
+    assert_eq!(stopped.status().as_u16(), 200);
     b.goto_page(&base, &format!("sessions/{id}")).await;
     b.wait_js(
         &format!("return document.getElementById('page-session').dataset.loaded === {id:?}"),
@@ -367,6 +406,40 @@ async fn steps(b: Browser, base: String) {
         "the session's 3D view is blank: {drawn}"
     );
     assert!(drawn["stats"].as_u64() >= Some(8), "{drawn}");
+    // The stroke marked with the spray button, and the comparison against the second take.
+    let strokes = b
+        .wait_js(
+            "const rows = [...document.querySelectorAll('#sess-strokes tr')];
+             return rows.length ? rows.map((r) => [...r.children].map((c) => c.textContent)) : null;",
+            "the stroke from the spray button",
+        )
+        .await;
+    assert_eq!(strokes.as_array().map(Vec::len), Some(1), "{strokes}");
+    assert_eq!(strokes[0][4], "api", "{strokes}");
+    b.js(&format!(
+        "document.getElementById('cmp-ref').value = String({});",
+        second["id"]
+    ))
+    .await;
+    b.client
+        .find(Locator::Id("cmp-run"))
+        .await
+        .expect("compare button")
+        .click()
+        .await
+        .expect("click compare");
+    let compared = b
+        .wait_js(
+            "const box = document.getElementById('cmp-stats');
+             const err = document.getElementById('cmp-error');
+             if (!err.hidden) return { error: err.textContent };
+             return box.hidden ? null : { paths: window.boothcap.sessionPage.view.paths.length,
+               stats: [...box.querySelectorAll('div')].map((d) => d.textContent) };",
+            "the comparison",
+        )
+        .await;
+    println!("comparison with the second take: {compared}");
+    assert_eq!(compared["paths"], 2, "both paths overlaid: {compared}");
     b.screenshot("session-1280x800").await;
 
     // Trim by dragging across the x plot from 25 % to 75 % of its width; the download follows.

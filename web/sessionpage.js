@@ -295,6 +295,9 @@ export class SessionPage {
     if (!s || !ref) return;
     const q = new URLSearchParams({ reference: ref });
     if ($('cmp-align').value) q.set('align', $('cmp-align').value);
+    const maxDt = Number($('cmp-maxdt').value);
+    // Two takes sample on grids of their own phase: pairs are matched within this time.
+    if ($('cmp-maxdt').value !== '' && Number.isFinite(maxDt)) q.set('max_dt_s', String(maxDt));
     $('cmp-error').hidden = true;
     try {
       const [answer, csv] = await Promise.all([
