@@ -444,8 +444,10 @@ async fn steps(b: Browser, base: String) {
 
     // Trim by dragging across the x plot from 25 % to 75 % of its width; the download follows.
     let plot = b
-        .js("const r = document.getElementById('sess-plot-x').getBoundingClientRect();
-             return { left: r.left + 46, width: r.width - 54, y: r.top + r.height / 2 };")
+        .js(
+            "const r = document.getElementById('sess-plot-x').getBoundingClientRect();
+             return { left: r.left + 46, width: r.width - 54, y: r.top + r.height / 2 };",
+        )
         .await;
     let (left, width, y) = (
         plot["left"].as_f64().expect("left"),
@@ -469,7 +471,10 @@ async fn steps(b: Browser, base: String) {
         .then(PointerAction::Up {
             button: MOUSE_BUTTON_LEFT,
         });
-    b.client.perform_actions(drag).await.expect("drag on the plot");
+    b.client
+        .perform_actions(drag)
+        .await
+        .expect("drag on the plot");
     let trim = b
         .wait_js(
             "const t = window.boothcap.sessionPage.trim;
@@ -504,15 +509,7 @@ async fn steps(b: Browser, base: String) {
         rows.len()
     );
     // Every format downloads with the processing options the form offers.
-    for format in [
-        "json",
-        "kinectlog",
-        "trc",
-        "tum",
-        "rapid",
-        "ply",
-        "pcd",
-    ] {
+    for format in ["json", "kinectlog", "trc", "tum", "rapid", "ply", "pcd"] {
         let url = b
             .js(&format!(
                 "const f = document.getElementById('dl-format'); f.value = {format:?};
@@ -552,7 +549,10 @@ async fn steps(b: Browser, base: String) {
             "the ball in the markers page's preview",
         )
         .await;
-    println!("markers page: the ball covers {} preview pixels", ball["pixels"]);
+    println!(
+        "markers page: the ball covers {} preview pixels",
+        ball["pixels"]
+    );
     let click = MouseActions::new("mouse".to_owned())
         .then(PointerAction::MoveTo {
             duration: None,
@@ -565,7 +565,10 @@ async fn steps(b: Browser, base: String) {
         .then(PointerAction::Up {
             button: MOUSE_BUTTON_LEFT,
         });
-    b.client.perform_actions(click).await.expect("click the ball");
+    b.client
+        .perform_actions(click)
+        .await
+        .expect("click the ball");
     let picked = b
         .wait_js(
             "const m = window.boothcap.markersPage;
@@ -653,7 +656,8 @@ async fn steps(b: Browser, base: String) {
             .js("return document.getElementById('cal-error').textContent")
             .await;
         assert!(
-            note.as_str().is_some_and(|t| t.contains("no calibration API")),
+            note.as_str()
+                .is_some_and(|t| t.contains("no calibration API")),
             "{note}"
         );
     }
@@ -661,7 +665,13 @@ async fn steps(b: Browser, base: String) {
 
     // Tablet in portrait: every page, nothing wider than the screen.
     b.set_viewport(768, 1024).await;
-    for page in ["live", "sessions", &format!("sessions/{id}"), "markers", "calibration"] {
+    for page in [
+        "live",
+        "sessions",
+        &format!("sessions/{id}"),
+        "markers",
+        "calibration",
+    ] {
         b.goto_page(&base, page).await;
         b.js("window.scrollTo(0, 0)").await;
         b.wait_js(
@@ -672,7 +682,11 @@ async fn steps(b: Browser, base: String) {
         // Let the resize observers redraw the views and plots at the new size.
         tokio::time::sleep(Duration::from_millis(500)).await;
         b.assert_fits(&format!("{page} at 768×1024")).await;
-        let name = if page.starts_with("sessions/") { "session" } else { page };
+        let name = if page.starts_with("sessions/") {
+            "session"
+        } else {
+            page
+        };
         b.screenshot(&format!("{name}-768x1024")).await;
     }
     // A missing API (on a branch without it) answers the page's requests with 404s, which the
@@ -865,9 +879,14 @@ impl Browser {
 
     /// Opens a page of the dashboard by its hash route (`live`, `sessions`, `sessions/ID`, ...).
     async fn goto_page(&self, base: &str, page: &str) {
-        self.js(&format!("window.location.hash = '#/{page}';")).await;
+        self.js(&format!("window.location.hash = '#/{page}';"))
+            .await;
         let top = page.split('/').next().unwrap_or(page);
-        let want = if page.starts_with("sessions/") { "session" } else { top };
+        let want = if page.starts_with("sessions/") {
+            "session"
+        } else {
+            top
+        };
         self.wait_js(
             &format!("return document.body.dataset.route === {want:?}"),
             &format!("the {page} page at {base}"),
@@ -1041,7 +1060,10 @@ async fn calibrate_from_page(b: &Browser) {
             "the apply to answer",
         )
         .await;
-    assert_eq!(applied["hidden"], true, "applying the calibration: {applied}");
+    assert_eq!(
+        applied["hidden"], true,
+        "applying the calibration: {applied}"
+    );
     b.wait_js(
         &format!(
             "const row = [...document.querySelectorAll('#hist-body tr')].find((r) => r.dataset.id === String({id}));

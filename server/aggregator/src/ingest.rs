@@ -266,7 +266,11 @@ impl Connection {
             if let Some(config) = self.push.take() {
                 tracing::info!("node {}: pushing markers {:?}", self.node, config.markers);
                 let msg = Control::Config(config);
-                if socket.send(Message::Text(msg.to_json().into())).await.is_err() {
+                if socket
+                    .send(Message::Text(msg.to_json().into()))
+                    .await
+                    .is_err()
+                {
                     return Ok(());
                 }
             }

@@ -229,7 +229,8 @@ pub fn parse_specs(body: &Value) -> Result<Vec<MarkerSpec>, ApiError> {
     }
     let mut specs: Vec<MarkerSpec> = Vec::with_capacity(list.len());
     for (i, item) in list.iter().enumerate() {
-        let spec = parse_spec(item).map_err(|e| ApiError::bad_request(format!("markers[{i}]{e}")))?;
+        let spec =
+            parse_spec(item).map_err(|e| ApiError::bad_request(format!("markers[{i}]{e}")))?;
         if specs.iter().any(|s| s.name == spec.name) {
             return Err(ApiError::bad_request(format!(
                 "markers[{i}].name: {:?} is given twice",
@@ -335,7 +336,9 @@ mod tests {
         );
         check(
             json!({"markers": [{"name": "red", "hue": [170, 10], "sat": [0, 255], "val": [0, 255], "radius_m": 0.03}, "name=g,h=40..80,s=1..2,v=3..4"]}),
-            Ok("name=red,h=170..10,s=0..255,v=0..255,radius_m=0.03;name=g,h=40..80,s=1..2,v=3..4,radius_m=0.02"),
+            Ok(
+                "name=red,h=170..10,s=0..255,v=0..255,radius_m=0.03;name=g,h=40..80,s=1..2,v=3..4,radius_m=0.02",
+            ),
         );
         check(json!([]), Err("at least one marker"));
         check(json!({"markers": [blue], "x": 1}), Err("unknown field `x`"));
@@ -356,7 +359,10 @@ mod tests {
             json!([blue, {"name": "b", "hue": [1, 2], "sat": [0, 1], "val": [0, 1], "radius_m": -1}]),
             Err("markers[1].radius_m: must be above 0"),
         );
-        check(json!([blue, blue]), Err("markers[1].name: \"blue\" is given twice"));
+        check(
+            json!([blue, blue]),
+            Err("markers[1].name: \"blue\" is given twice"),
+        );
         check(
             json!([{"name": "", "hue": [1, 2], "sat": [0, 1], "val": [0, 1]}]),
             Err("markers[0].name"),
