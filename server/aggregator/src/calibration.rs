@@ -46,6 +46,8 @@ const MIN_OBSERVATIONS: usize = 30;
 /// Live coverage: cells of this size, out of a cube of `COVERAGE_CELLS`³ of them (0.8 m).
 const COVERAGE_CELL_M: f64 = 0.2;
 const COVERAGE_CELLS: usize = 4;
+/// How far behind a fused sample's time the cameras are compared, ns.
+const MOVED_LAG_NS: i64 = 100_000_000;
 /// A robot reference point takes the marker's fused position only if it is this recent, ns.
 const FRESH_FUSED_NS: i64 = 500_000_000;
 
@@ -305,9 +307,12 @@ impl Calibrations {
                 latest.insert(s.target.clone(), (s.t_ns, s.position_m));
             }
         }
+        // Evaluated a little behind the fused time: a grid time goes out before every camera's
+        // next frame after it is in (the fuser leads each camera's watermark), and comparing
+        // needs each camera's frames on both sides of the time.
         let mut moved = lock(&self.moved);
         for s in samples.iter().filter(|s| !s.predicted) {
-            moved.evaluate(&s.target, s.t_ns);
+            moved.evaluate(&s.target, s.t_ns - MOVED_LAG_NS);
         }
     }
 
@@ -419,13 +424,42 @@ fn internal(message: impl Into<String>) -> ApiError {
     ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, message)
 }
 
-/// Parses an optional JSON body (empty means `T::default()`), naming what was wrong.
-fn body<T: serde::de::DeserializeOwned + Default>(bytes: &Bytes) -> Result<T, ApiError> {
+/// An optional JSON object body (empty means `{}`) with only the `allowed` fields.
+fn body(
+    bytes: &Bytes,
+    allowed: &[&str],
+) -> Result<serde_json::Map<String, serde_json::Value>, ApiError> {
     if bytes.iter().all(u8::is_ascii_whitespace) {
-        return Ok(T::default());
+        return Ok(serde_json::Map::new());
     }
-    serde_json::from_slice(bytes)
-        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
+    let value: serde_json::Value = serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))?;
+    let serde_json::Value::Object(map) = value else {
+        return Err(ApiError::bad_request(
+            "invalid request body: expected a JSON object",
+        ));
+    };
+    if let Some(k) = map.keys().find(|k| !allowed.contains(&k.as_str())) {
+        return Err(ApiError::bad_request(format!(
+            "unknown field `{k}`; expected one of: {}",
+            allowed.join(", ")
+        )));
+    }
+    Ok(map)
+}
+
+/// An optional string field (`null` counts as missing).
+fn text_field(
+    map: &serde_json::Map<String, serde_json::Value>,
+    name: &str,
+) -> Result<Option<String>, ApiError> {
+    match map.get(name) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(serde_json::Value::String(s)) => Ok(Some(s.clone())),
+        Some(other) => Err(ApiError::bad_request(format!(
+            "field `{name}` must be a string, got {other}"
+        ))),
+    }
 }
 
 /// Stores a record (not active) and returns it.
@@ -622,14 +656,6 @@ async fn apply_one(
     apply(&state, id).await.map(Json)
 }
 
-/// Body of `POST /api/calibrations/wand/start`.
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct WandStart {
-    marker: Option<String>,
-    reference: Option<String>,
-}
-
 fn run_view(run: &WandRun) -> serde_json::Value {
     let end = match run.state {
         RunState::Collecting => now_ns(),
@@ -672,10 +698,11 @@ async fn wand_start(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<(StatusCode, Json<serde_json::Value>), ApiError> {
-    let b: WandStart = body(&bytes)?;
+    let b = body(&bytes, &["marker", "reference"])?;
+    let (b_marker, b_reference) = (text_field(&b, "marker")?, text_field(&b, "reference")?);
     let nodes = state.registry.views(now_ns(), |_| None);
     let connected: Vec<&crate::registry::NodeView> = nodes.iter().filter(|n| n.connected).collect();
-    let marker = match b.marker {
+    let marker = match b_marker {
         Some(m) => {
             check_name("field `marker`", &m).map_err(ApiError::bad_request)?;
             if !connected.is_empty() && !connected.iter().any(|n| n.markers.contains(&m)) {
@@ -690,7 +717,7 @@ async fn wand_start(
             .find_map(|n| n.markers.first().cloned())
             .unwrap_or_else(|| "blue".to_owned()),
     };
-    let reference = match b.reference {
+    let reference = match b_reference {
         Some(r) => {
             check_name("field `reference`", &r).map_err(ApiError::bad_request)?;
             if !nodes.iter().any(|n| n.name == r) {
@@ -899,28 +926,28 @@ async fn robot_points(State(state): State<AppState>) -> Json<serde_json::Value> 
     Json(points_json(&lock(&state.calibrations.robot_points)))
 }
 
-/// Body of `POST /api/calibrations/robot/points`.
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RobotPointBody {
-    robot_m: Option<[f64; 3]>,
-    marker: Option<String>,
-}
-
 async fn robot_point_add(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<(StatusCode, Json<serde_json::Value>), ApiError> {
-    let b: RobotPointBody = body(&bytes)?;
-    let robot_m = b
-        .robot_m
-        .ok_or_else(|| ApiError::bad_request("field `robot_m` ([x, y, z] in metres) is missing"))?;
-    if robot_m.iter().any(|v| !v.is_finite() || v.abs() > 1000.0) {
-        return Err(ApiError::bad_request(
-            "field `robot_m` must be three finite numbers within ±1000 m",
-        ));
-    }
-    let marker = b.marker.unwrap_or_else(|| "blue".to_owned());
+    let b = body(&bytes, &["robot_m", "marker"])?;
+    let robot_m: [f64; 3] = match b.get("robot_m") {
+        None | Some(serde_json::Value::Null) => {
+            return Err(ApiError::bad_request(
+                "field `robot_m` ([x, y, z] in metres) is missing",
+            ));
+        }
+        Some(v) => serde_json::from_value::<[f64; 3]>(v.clone())
+            .ok()
+            .filter(|m| m.iter().all(|x| x.is_finite() && x.abs() <= 1000.0))
+            .ok_or_else(|| {
+                ApiError::bad_request(format!(
+                    "field `robot_m` must be [x, y, z], three numbers in metres within ±1000, \
+                     got {v}"
+                ))
+            })?,
+    };
+    let marker = text_field(&b, "marker")?.unwrap_or_else(|| "blue".to_owned());
     check_name("field `marker`", &marker).map_err(ApiError::bad_request)?;
     let latest = lock(&state.calibrations.latest_fused).get(&marker).copied();
     let booth = match latest {

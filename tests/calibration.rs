@@ -1,0 +1,584 @@
+//! Calibration end to end: an `--uncalibrated` demo calibrated over REST with the marker wand
+//! (poses against the simulator's truth), the default demo calibrated at start-up and reusing
+//! its calibration, a `--calibration` file as a `file` record with a moved camera flagged,
+//! the robot frame from reference points (and path.csv in it), and bad requests answered 4xx.
+
+mod common;
+
+use std::io::BufRead;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use boothcap_geometry::math::{
+    Isometry3, Point3, RowMajor4, Translation3, UnitQuaternion, from_row_major,
+    to_row_major,
+};
+use serde_json::{Value, json};
+use tokio_util::sync::CancellationToken;
+
+/// The tests here each run a simulated booth; one at a time keeps them at full frame rate on a
+/// small machine.
+static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// A `boothcap demo` child process on 127.0.0.1:0, stopped with SIGTERM when dropped.
+struct Demo {
+    child: Child,
+    base: String,
+    stdout: String,
+}
+
+impl Demo {
+    fn start(data_dir: &std::path::Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+            .args(["demo", "--listen", "127.0.0.1:0", "--data-dir"])
+            .arg(data_dir)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn boothcap demo");
+        let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
+        let mut stdout = String::new();
+        let base = loop {
+            let line = lines
+                .next()
+                .expect("the demo prints its dashboard URL")
+                .expect("read");
+            stdout.push_str(&line);
+            stdout.push('\n');
+            if let Some(url) = line.strip_prefix("dashboard: ") {
+                break url.trim_end_matches('/').to_owned();
+            }
+        };
+        Self {
+            child,
+            base,
+            stdout,
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+}
+
+impl Drop for Demo {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+async fn get(c: &reqwest::Client, url: &str) -> (u16, Value) {
+    let r = c.get(url).send().await.expect("GET");
+    let status = r.status().as_u16();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+async fn post(c: &reqwest::Client, url: &str, body: Option<&str>) -> (u16, Value) {
+    let mut req = c.post(url);
+    if let Some(b) = body {
+        req = req
+            .header("content-type", "application/json")
+            .body(b.to_owned());
+    }
+    let r = req.send().await.expect("POST");
+    let status = r.status().as_u16();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+/// Polls `/api/nodes` until `ready` holds for `n` nodes, up to `limit`; returns the last answer.
+async fn wait_nodes_where(
+    c: &reqwest::Client,
+    url: &str,
+    n: usize,
+    limit: Duration,
+    ready: impl Fn(&Value) -> bool,
+) -> (bool, Value) {
+    let started = Instant::now();
+    loop {
+        let (_, nodes) = get(c, url).await;
+        let count = nodes
+            .as_array()
+            .map(|a| a.iter().filter(|x| ready(x)).count())
+            .unwrap_or(0);
+        if count >= n {
+            return (true, nodes);
+        }
+        if started.elapsed() > limit {
+            return (false, nodes);
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+fn pose(v: &Value) -> Isometry3<f64> {
+    let m: RowMajor4 = serde_json::from_value(v.clone()).expect("4x4");
+    from_row_major(&m).expect("rigid")
+}
+
+/// The demo's true poses: simulator camera i of the booth is node `cam{i+1}`.
+fn demo_truth(nodes: usize) -> Vec<Isometry3<f64>> {
+    boothcap_sim::booth(nodes)
+        .cameras
+        .iter()
+        .map(|c| c.booth_from_camera)
+        .collect()
+}
+
+/// Per camera: rotation error (degrees), camera-centre error and RMS error over the work volume
+/// (metres) of `est` against `truth`, with the gauge fixed by the reference camera (index 0).
+fn pose_errors(est: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<(f64, f64, f64)> {
+    let grid: Vec<Point3<f64>> = (0..27)
+        .map(|k| {
+            let f = |d: i32| f64::from(d - 1) * 0.4;
+            Point3::new(f(k % 3), f((k / 3) % 3), 1.2 + f(k / 9))
+        })
+        .collect();
+    est.iter()
+        .zip(truth)
+        .map(|(e, t)| {
+            let aligned = truth[0] * est[0].inverse() * e;
+            let err = aligned.inverse() * t;
+            let centre = (aligned.translation.vector - t.translation.vector).norm();
+            let volume = (grid
+                .iter()
+                .map(|x| (aligned * (t.inverse() * x) - x).norm_squared())
+                .sum::<f64>()
+                / grid.len() as f64)
+                .sqrt();
+            (err.rotation.angle().to_degrees(), centre, volume)
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let demo = Demo::start(dir.path(), &["--uncalibrated"]);
+    assert!(demo.stdout.contains("uncalibrated"), "{}", demo.stdout);
+    let c = reqwest::Client::new();
+    let nodes_url = demo.url("/api/nodes");
+    let (ok, nodes) = wait_nodes_where(&c, &nodes_url, 3, Duration::from_secs(60), |n| {
+        n["connected"] == true && n["fps"].as_f64() > Some(5.0)
+    })
+    .await;
+    assert!(ok, "{nodes}");
+    for n in nodes.as_array().expect("array") {
+        assert_eq!(n["calibrated"], false, "{n}");
+        assert_eq!(n["moved"], false, "{n}");
+        assert!(n["booth_from_camera"].is_null(), "no pose hints: {n}");
+        assert!(n["calibration_residual_m"].is_null(), "{n}");
+    }
+    let (status, list) = get(&c, &demo.url("/api/calibrations")).await;
+    assert_eq!((status, list), (200, json!([])));
+
+    // Bad requests name what is wrong.
+    let bad = [
+        ("/api/calibrations/wand/start", Some(r#"{"marker": 5}"#), 400, "marker"),
+        ("/api/calibrations/wand/start", Some(r#"{"reference": "nope"}"#), 400, "reference"),
+        ("/api/calibrations/wand/start", Some(r#"{"bogus": 1}"#), 400, "bogus"),
+        ("/api/calibrations/wand/start", Some("{not json"), 400, "invalid request body"),
+        ("/api/calibrations/wand/stop", None, 409, "no wand run"),
+        ("/api/calibrations/999/apply", None, 404, "no calibration 999"),
+        ("/api/calibrations/robot/points", Some("{}"), 400, "robot_m"),
+        ("/api/calibrations/robot/points", Some(r#"{"robot_m": [1, 2]}"#), 400, "robot_m"),
+        ("/api/calibrations/robot/points", Some(r#"{"robot_m": [0, 0, 0]}"#), 422, "not seen"),
+        ("/api/calibrations/robot/solve", None, 422, "at least 3"),
+    ];
+    for (path, body, want, says) in bad {
+        let (status, v) = post(&c, &demo.url(path), body).await;
+        assert_eq!(status, want, "{path} {body:?}: {v}");
+        let error = v["error"].as_str().unwrap_or_default();
+        assert!(error.contains(says), "{path} {body:?}: {v}");
+    }
+    let (status, v) = get(&c, &demo.url("/api/calibrations/999")).await;
+    assert_eq!(status, 404, "{v}");
+    assert!(v["error"].is_string());
+
+    // Start, wait for enough time-aligned observations over the volume, stop, apply.
+    let (status, run) = post(
+        &c,
+        &demo.url("/api/calibrations/wand/start"),
+        Some(r#"{"reference": "cam1"}"#),
+    )
+    .await;
+    assert_eq!(status, 201, "{run}");
+    assert_eq!(run["state"], "collecting");
+    assert_eq!(run["marker"], "blue");
+    let (status, v) = post(&c, &demo.url("/api/calibrations/wand/start"), None).await;
+    assert_eq!(status, 409, "{v}");
+    let started = Instant::now();
+    let progress = loop {
+        let (_, run) = get(&c, &demo.url("/api/calibrations/wand")).await;
+        let cameras = run["cameras"].as_array().cloned().unwrap_or_default();
+        let enough = cameras.len() == 3
+            && cameras.iter().all(|c| {
+                c["observations"].as_u64() >= Some(750) && c["coverage"].as_f64() >= Some(0.5)
+            });
+        if enough || started.elapsed() > Duration::from_secs(240) {
+            break run;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
+    println!("wand run before stop: {progress}");
+    assert_eq!(progress["state"], "collecting", "{progress}");
+    let (status, record) = post(&c, &demo.url("/api/calibrations/wand/stop"), None).await;
+    assert_eq!(status, 200, "{record}");
+    assert_eq!(record["kind"], "wand");
+    assert_eq!(record["active"], false);
+    assert_eq!(record["reference"], "cam1");
+    let id = record["id"].as_i64().expect("id");
+    let (_, run) = get(&c, &demo.url("/api/calibrations/wand")).await;
+    assert_eq!(run["state"], "done", "{run}");
+    assert_eq!(run["result"]["id"], id);
+    for cam in record["cameras"].as_array().expect("cameras") {
+        assert!(cam["observations"].as_u64() > Some(500), "{cam}");
+        assert!(cam["rms_residual_m"].as_f64() < Some(0.004), "{cam}");
+        assert!(cam["coverage"].as_f64() > Some(0.2), "{cam}");
+    }
+    let names = ["cam1", "cam2", "cam3"];
+    let est: Vec<Isometry3<f64>> = names.iter().map(|n| pose(&record["poses"][n])).collect();
+    let errors = pose_errors(&est, &demo_truth(3));
+    for (name, (rot_deg, centre_m, volume_m)) in names.iter().zip(&errors) {
+        println!(
+            "{name}: rotation {rot_deg:.4}°, camera centre {:.2} mm, work volume {:.2} mm RMS",
+            centre_m * 1e3,
+            volume_m * 1e3
+        );
+        assert!(*rot_deg < 0.1, "{name}: {rot_deg}°");
+        assert!(*volume_m < 0.002, "{name}: {volume_m} m");
+    }
+
+    let (status, applied) = post(&c, &demo.url(&format!("/api/calibrations/{id}/apply")), None).await;
+    assert_eq!(status, 200, "{applied}");
+    assert_eq!(applied["active"], true);
+    let (ok, nodes) = wait_nodes_where(&c, &nodes_url, 3, Duration::from_secs(10), |n| {
+        n["calibrated"] == true && n["booth_from_camera"].is_array()
+    })
+    .await;
+    assert!(ok, "{nodes}");
+    // The calibrated cameras agree: the residuals settle at millimetres, nothing is moved.
+    let (ok, nodes) = wait_nodes_where(&c, &nodes_url, 3, Duration::from_secs(20), |n| {
+        n["calibration_residual_m"].as_f64() < Some(0.01) && n["moved"] == false
+    })
+    .await;
+    assert!(ok, "{nodes}");
+
+    // A session started now records the calibration; applying during it is refused.
+    let (status, session) = post(
+        &c,
+        &demo.url("/api/sessions"),
+        Some(r#"{"name": "after wand"}"#),
+    )
+    .await;
+    assert_eq!(status, 201, "{session}");
+    assert_eq!(session["calibration_id"], id, "{session}");
+    let (status, v) = post(&c, &demo.url(&format!("/api/calibrations/{id}/apply")), None).await;
+    assert_eq!(status, 409, "{v}");
+    assert!(v["error"].as_str().unwrap_or_default().contains("recording"));
+    let sid = session["id"].as_i64().expect("id");
+    let (status, _) = post(&c, &demo.url(&format!("/api/sessions/{sid}/stop")), None).await;
+    assert_eq!(status, 200);
+    let (_, list) = get(&c, &demo.url("/api/calibrations")).await;
+    assert_eq!(list.as_array().map(Vec::len), Some(1), "{list}");
+    assert_eq!(list[0]["active"], true);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn default_demo_is_calibrated_within_20_s_and_reuses_its_calibration() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let c = reqwest::Client::new();
+    for start in 0..2 {
+        let spawned = Instant::now();
+        let demo = Demo::start(dir.path(), &[]);
+        let (ok, nodes) = wait_nodes_where(
+            &c,
+            &demo.url("/api/nodes"),
+            3,
+            Duration::from_secs(20).saturating_sub(spawned.elapsed()),
+            |n| n["connected"] == true && n["calibrated"] == true,
+        )
+        .await;
+        assert!(ok, "start {start}: calibrated within 20 s: {nodes}");
+        println!(
+            "start {start}: three cameras connected and calibrated {:.1} s after spawn",
+            spawned.elapsed().as_secs_f64()
+        );
+        // Never records by itself; the second start uses the first's calibration again.
+        let (_, sessions) = get(&c, &demo.url("/api/sessions")).await;
+        assert_eq!(sessions, json!([]));
+        let (_, list) = get(&c, &demo.url("/api/calibrations")).await;
+        assert_eq!(list.as_array().map(Vec::len), Some(1), "{list}");
+        assert_eq!(list[0]["kind"], "wand");
+        assert_eq!(list[0]["active"], true);
+        let names = ["cam1", "cam2", "cam3"];
+        let est: Vec<Isometry3<f64>> = names
+            .iter()
+            .map(|n| pose(&list[0]["poses"][n]))
+            .collect();
+        for (name, (rot_deg, centre_m, volume_m)) in names.iter().zip(pose_errors(&est, &demo_truth(3))) {
+            println!(
+                "start-up wand phase, {name}: {rot_deg:.4}°, centre {:.2} mm, work volume {:.2} mm",
+                centre_m * 1e3,
+                volume_m * 1e3
+            );
+            assert!(rot_deg < 0.2 && volume_m < 0.004, "{name}");
+        }
+    }
+}
+
+/// Writes `booth_from_camera` poses as a `--calibration` file.
+fn calibration_file(dir: &std::path::Path, poses: &[(String, Isometry3<f64>)]) -> std::path::PathBuf {
+    let cameras: serde_json::Map<String, Value> = poses
+        .iter()
+        .map(|(n, p)| (n.clone(), json!(to_row_major(p))))
+        .collect();
+    let path = dir.join("calibration.json");
+    std::fs::write(&path, json!({"cameras": cameras}).to_string()).expect("write");
+    path
+}
+
+async fn start_aggregator(config: boothcap_aggregator::Config) -> common::Aggregator {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let shutdown = CancellationToken::new();
+    let task = tokio::spawn(boothcap_aggregator::run(config, listener, shutdown.clone()));
+    let agg = common::Aggregator {
+        addr,
+        shutdown,
+        task,
+    };
+    agg.wait_healthy().await;
+    agg
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_calibration_file_is_a_record_and_a_camera_shifted_5_cm_is_flagged_as_moved() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let truth: Vec<Isometry3<f64>> = boothcap_sim::booth(3)
+        .cameras
+        .iter()
+        .map(|c| c.booth_from_camera)
+        .collect();
+    let mut poses: Vec<(String, Isometry3<f64>)> = truth
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (format!("cam{i}"), *p))
+        .collect();
+    poses[1].1 = Translation3::new(0.05, 0.0, 0.0) * poses[1].1;
+    let mut config = boothcap_aggregator::Config::new(dir.path().join("data"));
+    config.calibration_file = Some(calibration_file(dir.path(), &poses));
+    let agg = start_aggregator(config.clone()).await;
+    let c = reqwest::Client::new();
+    let (_, list) = get(&c, &agg.url("/api/calibrations")).await;
+    assert_eq!(list.as_array().map(Vec::len), Some(1), "{list}");
+    assert_eq!(list[0]["kind"], "file");
+    assert_eq!(list[0]["active"], true);
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
+        .collect();
+    let (ok, answer) = wait_nodes_where(&c, &agg.url("/api/nodes"), 1, Duration::from_secs(90), |n| {
+        n["name"] == "cam1" && n["moved"] == true
+    })
+    .await;
+    assert!(ok, "cam1 flagged as moved: {answer}");
+    for n in answer.as_array().expect("array") {
+        assert_eq!(n["calibrated"], true, "{n}");
+        let residual = n["calibration_residual_m"].as_f64().expect("residual");
+        if n["name"] == "cam1" {
+            assert!((0.035..0.065).contains(&residual), "{n}");
+        } else {
+            assert_eq!(n["moved"], false, "{n}");
+            assert!(residual < 0.01, "{n}");
+        }
+    }
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    agg.stop().await;
+    // The same file at the next start is the same record, not a new one.
+    let agg = start_aggregator(config).await;
+    let (_, list) = get(&c, &agg.url("/api/calibrations")).await;
+    assert_eq!(list.as_array().map(Vec::len), Some(1), "{list}");
+    agg.stop().await;
+}
+
+/// A one-phase scenario file: a still ball at `position_m` seen by two cameras.
+fn still_ball(dir: &std::path::Path, k: usize, position_m: Point3<f64>) -> std::path::PathBuf {
+    let text = format!(
+        "name = \"still\"\nseed = 1\nduration_s = 600.0\n\n[ring]\ncount = 2\nradius_m = 2.0\n\
+         height_above_target_m = 0.6\ntarget_m = [0.0, 0.0, 1.2]\n\n[motion]\nkind = \"static\"\n\
+         position_m = [{}, {}, {}]\n",
+        position_m.x, position_m.y, position_m.z
+    );
+    let path = dir.join(format!("still{k}.toml"));
+    std::fs::write(&path, text).expect("write");
+    path
+}
+
+/// Reads `/ws/live` until two fused, not predicted samples of `blue` in a row lie within 1 cm
+/// of `p_booth` (the track has settled there); returns the last.
+async fn wait_fused_at(agg: &common::Aggregator, p_booth: &Point3<f64>) -> Point3<f64> {
+    use futures_util::StreamExt;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("{}/ws/live", agg.ws()))
+        .await
+        .expect("live");
+    let mut near = 0;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while Instant::now() < deadline {
+        let Ok(Some(Ok(msg))) = tokio::time::timeout(Duration::from_secs(5), ws.next()).await
+        else {
+            continue;
+        };
+        let tokio_tungstenite::tungstenite::Message::Text(text) = msg else {
+            continue;
+        };
+        let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+        if v["type"] != "sample" || v["target"] != "blue" || v["predicted"] != false {
+            continue;
+        }
+        let x = Point3::new(
+            v["x_m"].as_f64().unwrap_or(f64::NAN),
+            v["y_m"].as_f64().unwrap_or(f64::NAN),
+            v["z_m"].as_f64().unwrap_or(f64::NAN),
+        );
+        near = if (x - p_booth).norm() < 0.01 { near + 1 } else { 0 };
+        if near >= 2 {
+            return x;
+        }
+    }
+    panic!("the marker was never fused near {p_booth}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_frame() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    // A plain aggregator: the simulated nodes' pose hints place them in the booth frame.
+    let agg = common::Aggregator::start(&dir.path().join("data"), None).await;
+    let c = reqwest::Client::new();
+    let robot_from_booth = Isometry3::from_parts(
+        Translation3::new(1.2, -0.4, 0.3),
+        UnitQuaternion::from_euler_angles(0.02, -0.03, 1.9),
+    );
+    let booth_points = [
+        Point3::new(0.0, 0.0, 1.2),
+        Point3::new(0.3, 0.0, 1.1),
+        Point3::new(0.0, 0.25, 1.35),
+        Point3::new(-0.2, -0.2, 1.25),
+    ];
+    let points_url = agg.url("/api/calibrations/robot/points");
+    let mut running: Option<(CancellationToken, Vec<_>)> = None;
+    for (k, p) in booth_points.iter().enumerate() {
+        if let Some((stop, nodes)) = running.take() {
+            stop.cancel();
+            for n in nodes {
+                let _ = n.await;
+            }
+        }
+        let file = still_ball(dir.path(), k, *p);
+        let stop = CancellationToken::new();
+        let nodes: Vec<_> = (0..2)
+            .map(|i| {
+                let mut o = boothcap_node::NodeOptions::new(
+                    &format!("cam{i}"),
+                    &agg.ws(),
+                    &format!("sim-file:{}:{i}", file.display()),
+                );
+                o.sim_cameras = 2;
+                tokio::spawn(boothcap_node::run(o, stop.clone()))
+            })
+            .collect();
+        wait_fused_at(&agg, p).await;
+        let robot_m = robot_from_booth * p;
+        let body = json!({"robot_m": [robot_m.x, robot_m.y, robot_m.z], "marker": "blue"});
+        let (status, v) = post(&c, &points_url, Some(&body.to_string())).await;
+        assert_eq!(status, 201, "{v}");
+        let points = v["points"].as_array().expect("points");
+        assert_eq!(points.len(), k + 1, "{v}");
+        let booth: [f64; 3] =
+            serde_json::from_value(points[k]["booth_m"].clone()).expect("booth_m");
+        assert!((Point3::from(booth) - p).norm() < 0.01, "{v}");
+        if k == 1 {
+            // Two points are not enough.
+            let (status, v) = post(&c, &agg.url("/api/calibrations/robot/solve"), None).await;
+            assert_eq!(status, 422, "{v}");
+            assert!(v["error"].as_str().unwrap_or_default().contains("at least 3"), "{v}");
+        }
+        running = Some((stop, nodes));
+    }
+    let (_, listed) = get(&c, &points_url).await;
+    assert_eq!(listed["points"].as_array().map(Vec::len), Some(4));
+    let (status, record) = post(&c, &agg.url("/api/calibrations/robot/solve"), None).await;
+    assert_eq!(status, 200, "{record}");
+    assert_eq!(record["kind"], "robot");
+    assert_eq!(record["active"], true);
+    let est = pose(&record["robot_from_booth"]);
+    let err = est.inverse() * robot_from_booth;
+    let rms = record["robot_rms_m"].as_f64().expect("rms");
+    println!(
+        "robot frame from 4 points: {:.3}°, {:.2} mm, rms {:.2} mm",
+        err.rotation.angle().to_degrees(),
+        err.translation.vector.norm() * 1e3,
+        rms * 1e3
+    );
+    assert!(err.rotation.angle().to_degrees() < 0.5, "{record}");
+    assert!(err.translation.vector.norm() < 0.005, "{record}");
+    assert!(rms < 0.003, "{record}");
+
+    // A session recorded now has its path in the robot frame: the ball sits at robot_from_booth
+    // times its booth position.
+    let (status, session) = post(&c, &agg.url("/api/sessions"), Some(r#"{"name": "robot"}"#)).await;
+    assert_eq!(status, 201, "{session}");
+    assert_eq!(session["calibration_id"], record["id"]);
+    let sid = session["id"].as_i64().expect("id");
+    wait_fused_at(&agg, &booth_points[3]).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{sid}/stop")), None).await;
+    assert_eq!(status, 200);
+    let csv = c
+        .get(agg.url(&format!("/api/sessions/{sid}/path.csv")))
+        .send()
+        .await
+        .expect("csv")
+        .text()
+        .await
+        .expect("text");
+    let (header, rows) = common::parse_csv(&csv);
+    assert_eq!(header.join(","), common::PATH_HEADER);
+    assert!(!rows.is_empty(), "{csv}");
+    let want = robot_from_booth * booth_points[3];
+    for row in &rows {
+        let x: Vec<f64> = row[2..5].iter().map(|v| v.parse().expect("number")).collect();
+        assert!((Point3::new(x[0], x[1], x[2]) - want).norm() < 0.01, "{row:?} vs {want}");
+    }
+    let r = c.delete(&points_url).send().await.expect("delete");
+    assert_eq!(r.status().as_u16(), 200);
+    let (_, listed) = get(&c, &points_url).await;
+    assert_eq!(listed, json!({"points": []}));
+    if let Some((stop, nodes)) = running.take() {
+        stop.cancel();
+        for n in nodes {
+            let _ = n.await;
+        }
+    }
+    agg.stop().await;
+}
