@@ -10,8 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use boothcap_geometry::math::{
-    Isometry3, Point3, RowMajor4, Translation3, UnitQuaternion, from_row_major,
-    to_row_major,
+    Isometry3, Point3, RowMajor4, Translation3, UnitQuaternion, from_row_major, to_row_major,
 };
 use serde_json::{Value, json};
 use tokio_util::sync::CancellationToken;
@@ -186,15 +185,50 @@ async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
 
     // Bad requests name what is wrong.
     let bad = [
-        ("/api/calibrations/wand/start", Some(r#"{"marker": 5}"#), 400, "marker"),
-        ("/api/calibrations/wand/start", Some(r#"{"reference": "nope"}"#), 400, "reference"),
-        ("/api/calibrations/wand/start", Some(r#"{"bogus": 1}"#), 400, "bogus"),
-        ("/api/calibrations/wand/start", Some("{not json"), 400, "invalid request body"),
+        (
+            "/api/calibrations/wand/start",
+            Some(r#"{"marker": 5}"#),
+            400,
+            "marker",
+        ),
+        (
+            "/api/calibrations/wand/start",
+            Some(r#"{"reference": "nope"}"#),
+            400,
+            "reference",
+        ),
+        (
+            "/api/calibrations/wand/start",
+            Some(r#"{"bogus": 1}"#),
+            400,
+            "bogus",
+        ),
+        (
+            "/api/calibrations/wand/start",
+            Some("{not json"),
+            400,
+            "invalid request body",
+        ),
         ("/api/calibrations/wand/stop", None, 409, "no wand run"),
-        ("/api/calibrations/999/apply", None, 404, "no calibration 999"),
+        (
+            "/api/calibrations/999/apply",
+            None,
+            404,
+            "no calibration 999",
+        ),
         ("/api/calibrations/robot/points", Some("{}"), 400, "robot_m"),
-        ("/api/calibrations/robot/points", Some(r#"{"robot_m": [1, 2]}"#), 400, "robot_m"),
-        ("/api/calibrations/robot/points", Some(r#"{"robot_m": [0, 0, 0]}"#), 422, "not seen"),
+        (
+            "/api/calibrations/robot/points",
+            Some(r#"{"robot_m": [1, 2]}"#),
+            400,
+            "robot_m",
+        ),
+        (
+            "/api/calibrations/robot/points",
+            Some(r#"{"robot_m": [0, 0, 0]}"#),
+            422,
+            "not seen",
+        ),
         ("/api/calibrations/robot/solve", None, 422, "at least 3"),
     ];
     for (path, body, want, says) in bad {
@@ -258,10 +292,16 @@ async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
             volume_m * 1e3
         );
         assert!(*rot_deg < 0.1, "{name}: {rot_deg}°");
+        assert!(*centre_m < 0.002, "{name}: camera centre {centre_m} m");
         assert!(*volume_m < 0.002, "{name}: {volume_m} m");
     }
 
-    let (status, applied) = post(&c, &demo.url(&format!("/api/calibrations/{id}/apply")), None).await;
+    let (status, applied) = post(
+        &c,
+        &demo.url(&format!("/api/calibrations/{id}/apply")),
+        None,
+    )
+    .await;
     assert_eq!(status, 200, "{applied}");
     assert_eq!(applied["active"], true);
     let (ok, nodes) = wait_nodes_where(&c, &nodes_url, 3, Duration::from_secs(10), |n| {
@@ -285,9 +325,19 @@ async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
     .await;
     assert_eq!(status, 201, "{session}");
     assert_eq!(session["calibration_id"], id, "{session}");
-    let (status, v) = post(&c, &demo.url(&format!("/api/calibrations/{id}/apply")), None).await;
+    let (status, v) = post(
+        &c,
+        &demo.url(&format!("/api/calibrations/{id}/apply")),
+        None,
+    )
+    .await;
     assert_eq!(status, 409, "{v}");
-    assert!(v["error"].as_str().unwrap_or_default().contains("recording"));
+    assert!(
+        v["error"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("recording")
+    );
     let sid = session["id"].as_i64().expect("id");
     let (status, _) = post(&c, &demo.url(&format!("/api/sessions/{sid}/stop")), None).await;
     assert_eq!(status, 200);
@@ -325,11 +375,10 @@ async fn default_demo_is_calibrated_within_20_s_and_reuses_its_calibration() {
         assert_eq!(list[0]["kind"], "wand");
         assert_eq!(list[0]["active"], true);
         let names = ["cam1", "cam2", "cam3"];
-        let est: Vec<Isometry3<f64>> = names
-            .iter()
-            .map(|n| pose(&list[0]["poses"][n]))
-            .collect();
-        for (name, (rot_deg, centre_m, volume_m)) in names.iter().zip(pose_errors(&est, &demo_truth(3))) {
+        let est: Vec<Isometry3<f64>> = names.iter().map(|n| pose(&list[0]["poses"][n])).collect();
+        for (name, (rot_deg, centre_m, volume_m)) in
+            names.iter().zip(pose_errors(&est, &demo_truth(3)))
+        {
             println!(
                 "start-up wand phase, {name}: {rot_deg:.4}°, centre {:.2} mm, work volume {:.2} mm",
                 centre_m * 1e3,
@@ -341,7 +390,10 @@ async fn default_demo_is_calibrated_within_20_s_and_reuses_its_calibration() {
 }
 
 /// Writes `booth_from_camera` poses as a `--calibration` file.
-fn calibration_file(dir: &std::path::Path, poses: &[(String, Isometry3<f64>)]) -> std::path::PathBuf {
+fn calibration_file(
+    dir: &std::path::Path,
+    poses: &[(String, Isometry3<f64>)],
+) -> std::path::PathBuf {
     let cameras: serde_json::Map<String, Value> = poses
         .iter()
         .map(|(n, p)| (n.clone(), json!(to_row_major(p))))
@@ -394,9 +446,13 @@ async fn a_calibration_file_is_a_record_and_a_camera_shifted_5_cm_is_flagged_as_
     let nodes: Vec<_> = (0..3)
         .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
         .collect();
-    let (ok, answer) = wait_nodes_where(&c, &agg.url("/api/nodes"), 1, Duration::from_secs(90), |n| {
-        n["name"] == "cam1" && n["moved"] == true
-    })
+    let (ok, answer) = wait_nodes_where(
+        &c,
+        &agg.url("/api/nodes"),
+        1,
+        Duration::from_secs(90),
+        |n| n["name"] == "cam1" && n["moved"] == true,
+    )
     .await;
     assert!(ok, "cam1 flagged as moved: {answer}");
     for n in answer.as_array().expect("array") {
@@ -460,7 +516,11 @@ async fn wait_fused_at(agg: &common::Aggregator, p_booth: &Point3<f64>) -> Point
             v["y_m"].as_f64().unwrap_or(f64::NAN),
             v["z_m"].as_f64().unwrap_or(f64::NAN),
         );
-        near = if (x - p_booth).norm() < 0.01 { near + 1 } else { 0 };
+        near = if (x - p_booth).norm() < 0.01 {
+            near + 1
+        } else {
+            0
+        };
         if near >= 2 {
             return x;
         }
@@ -521,7 +581,13 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
             // Two points are not enough.
             let (status, v) = post(&c, &agg.url("/api/calibrations/robot/solve"), None).await;
             assert_eq!(status, 422, "{v}");
-            assert!(v["error"].as_str().unwrap_or_default().contains("at least 3"), "{v}");
+            assert!(
+                v["error"]
+                    .as_str()
+                    .unwrap_or_default()
+                    .contains("at least 3"),
+                "{v}"
+            );
         }
         running = Some((stop, nodes));
     }
@@ -567,8 +633,14 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
     assert!(!rows.is_empty(), "{csv}");
     let want = robot_from_booth * booth_points[3];
     for row in &rows {
-        let x: Vec<f64> = row[2..5].iter().map(|v| v.parse().expect("number")).collect();
-        assert!((Point3::new(x[0], x[1], x[2]) - want).norm() < 0.01, "{row:?} vs {want}");
+        let x: Vec<f64> = row[2..5]
+            .iter()
+            .map(|v| v.parse().expect("number"))
+            .collect();
+        assert!(
+            (Point3::new(x[0], x[1], x[2]) - want).norm() < 0.01,
+            "{row:?} vs {want}"
+        );
     }
     let r = c.delete(&points_url).send().await.expect("delete");
     assert_eq!(r.status().as_u16(), 200);

@@ -181,7 +181,12 @@ fn startup_wand(
     let poses: BTreeMap<String, _> = cal
         .cameras
         .iter()
-        .map(|c| (c.name.clone(), booth_from_reference * c.reference_from_camera))
+        .map(|c| {
+            (
+                c.name.clone(),
+                booth_from_reference * c.reference_from_camera,
+            )
+        })
         .collect();
     Ok(NewRecord {
         kind: "wand",

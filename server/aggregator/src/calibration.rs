@@ -547,9 +547,8 @@ pub async fn restore(
         let mine = rec.poses();
         mine.len() == poses.len()
             && poses.iter().all(|(n, p)| {
-                mine.get(n).is_some_and(|q| {
-                    (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-9
-                })
+                mine.get(n)
+                    .is_some_and(|q| (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-9)
             })
     };
     if let Some(poses) = file {
@@ -580,9 +579,9 @@ pub async fn restore(
         return Ok(());
     }
     if let Some(new) = initial {
-        let covers = active.as_ref().is_some_and(|a| {
-            new.poses.keys().all(|n| a.poses.contains_key(n))
-        });
+        let covers = active
+            .as_ref()
+            .is_some_and(|a| new.poses.keys().all(|n| a.poses.contains_key(n)));
         if let (true, Some(a)) = (covers, &active) {
             install(state, a);
             tracing::info!(
@@ -880,7 +879,10 @@ async fn solve(
         .unwrap_or_else(|e| e.into_inner())
         .clone();
     for c in &cal.cameras {
-        poses.insert(c.name.clone(), booth_from_reference * c.reference_from_camera);
+        poses.insert(
+            c.name.clone(),
+            booth_from_reference * c.reference_from_camera,
+        );
     }
     let new = NewRecord {
         kind: "wand",
@@ -1128,7 +1130,11 @@ mod tests {
         assert!(rms < 1e-9);
         let err = est.inverse() * robot_from_booth;
         assert!(err.translation.vector.norm() < 1e-9 && err.rotation.angle() < 1e-9);
-        assert!(solve_robot(&points[..2]).unwrap_err().contains("at least 3"));
+        assert!(
+            solve_robot(&points[..2])
+                .unwrap_err()
+                .contains("at least 3")
+        );
         let line: Vec<RobotPoint> = (0..4)
             .map(|k| RobotPoint {
                 booth_m: [0.1 * k as f64, 0.0, 1.0],

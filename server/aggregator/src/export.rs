@@ -341,7 +341,9 @@ pub async fn session_robot_frame(
         .session_calibration(id)
         .await?
         .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
-        .and_then(|v| serde_json::from_value::<[[f64; 4]; 4]>(v.get("robot_from_booth")?.clone()).ok())
+        .and_then(|v| {
+            serde_json::from_value::<[[f64; 4]; 4]>(v.get("robot_from_booth")?.clone()).ok()
+        })
         .and_then(|m| from_row_major(&m)))
 }
 
