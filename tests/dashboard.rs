@@ -440,6 +440,7 @@ async fn steps(b: Browser, base: String) {
         .await;
     println!("comparison with the second take: {compared}");
     assert_eq!(compared["paths"], 2, "both paths overlaid: {compared}");
+    b.js("window.scrollTo(0, 0)").await;
     b.screenshot("session-1280x800").await;
 
     // Trim by dragging across the x plot from 25 % to 75 % of its width; the download follows.

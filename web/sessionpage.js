@@ -218,7 +218,7 @@ export class SessionPage {
     ctx.font = '11px system-ui, sans-serif';
     ctx.textBaseline = 'middle';
     ctx.textAlign = 'right';
-    const labels = [...cams, 'predicted'];
+    const labels = [...cams, 'pred.'];
     labels.forEach((name, i) => {
       ctx.fillStyle = '#9aa0a8';
       ctx.fillText(name, left - 4, i * rowH + rowH / 2 + 2);
