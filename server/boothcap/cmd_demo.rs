@@ -115,18 +115,24 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             None,
         )));
     }
-    println!(
-        "boothcap demo: {} simulated cameras, {}",
+    // The banner is for a person at a terminal: if whoever reads stdout has gone away, the demo
+    // keeps running (println! would panic on the closed pipe).
+    let banner = format!(
+        "boothcap demo: {} simulated cameras, {}\ndashboard: http://{addr}/\ndata: {}\n\
+         press Ctrl-C to stop\n",
         args.nodes,
         if args.uncalibrated {
             "uncalibrated (calibrate them with the wand from the dashboard)"
         } else {
             "calibrated"
-        }
+        },
+        args.data_dir.display()
     );
-    println!("dashboard: http://{addr}/");
-    println!("data: {}", args.data_dir.display());
-    println!("press Ctrl-C to stop");
+    {
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        let _ = out.write_all(banner.as_bytes()).and_then(|()| out.flush());
+    }
     let result = aggregator.await;
     nodes_stop.cancel();
     for n in nodes {
