@@ -15,6 +15,7 @@ use crate::scenario::{
     SimCapsule, SimMarker, exposure_phase_ns,
 };
 use crate::scene::Scene;
+use crate::tool::{Attitude, SimTool};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
 use boothcap_vision::camera::Intrinsics;
 use std::f64::consts::TAU;
@@ -137,6 +138,7 @@ fn static_scenarios(n: usize) -> Vec<Scenario> {
                 markers: vec![SimMarker::blue(&scene.lighting)],
                 motion: Motion::Static { position_m: ball },
                 body: Vec::new(),
+                tool: None,
                 noise: NoiseModel::kinect_v2(),
                 seed: SEED ^ (0x100 + phase_index as u64),
                 scene,
@@ -184,6 +186,7 @@ fn dynamic_scenarios(n: usize) -> Vec<Scenario> {
                 markers: vec![SimMarker::blue(&scene.lighting)],
                 motion,
                 body: Vec::new(),
+                tool: None,
                 noise: NoiseModel::kinect_v2(),
                 seed: SEED ^ (0x200 + phase_index as u64),
                 scene: scene.clone(),
@@ -260,6 +263,7 @@ fn occlusion_scenario(n: usize) -> Scenario {
             period_ns: 7_000_000_000,
         },
         body,
+        tool: None,
         noise: NoiseModel::kinect_v2(),
         seed: SEED ^ 0x300,
         scene,
@@ -341,8 +345,9 @@ fn booth_scenario(n: usize) -> Scenario {
             rgb: COVERALL_RGB,
             radius_m: 0.04,
             a: elbow,
-            // The hand grips the gun behind and below the ball.
-            b: Anchor::tool(-facing * 0.1 - Vector3::z() * 0.06),
+            // The hand grips the gun behind and below the ball (tool frame: x towards the
+            // panel, z up).
+            b: Anchor::tool(Vector3::new(-0.1, 0.0, -0.06)),
         },
     ];
     // Cameras on the painter's side: azimuths spread over 150° about the direction the painter
@@ -365,10 +370,7 @@ fn booth_scenario(n: usize) -> Scenario {
             camera(i, eye, tool_mean, Intrinsics::kinect_v1())
         })
         .collect();
-    let markers = vec![
-        SimMarker::blue(&scene.lighting),
-        SimMarker::trigger_led(&scene.lighting, -facing * 0.05 + Vector3::z() * 0.025),
-    ];
+    let (markers, tool) = booth_gun(&scene, facing.y.atan2(facing.x));
     Scenario {
         name: "booth".to_owned(),
         phase: Phase::named("booth"),
@@ -376,12 +378,65 @@ fn booth_scenario(n: usize) -> Scenario {
         markers,
         motion,
         body,
+        tool: Some(tool),
         noise: NoiseModel::kinect_v2(),
         seed: SEED ^ 0x400,
         scene,
         start_ns: DEFAULT_START_NS,
         duration_ns: LONG_DURATION_NS,
     }
+}
+
+/// The tool-frame positions of the `booth` gun's balls (x along the nozzle towards the panel,
+/// y to the painter's left, z up; metres from the blue ball, the tool point): a triangle about
+/// 13 cm a side on the gun's top, non-collinear so the gun's orientation follows from them.
+pub const BOOTH_GUN_MARKERS_TOOL_M: [(&str, [f64; 3]); 3] = [
+    ("blue", [0.0, 0.0, 0.0]),
+    ("magenta", [-0.11, 0.065, -0.01]),
+    ("yellow", [-0.11, -0.065, 0.01]),
+];
+
+/// The `booth` gun's nozzle tip (TCP) in its tool frame: 8 cm in front of the blue ball and
+/// 5 cm below it, so the tip sprays from about 17 cm off the panel.
+pub const BOOTH_GUN_TCP_TOOL_M: [f64; 3] = [0.08, 0.0, -0.05];
+
+/// The name of the `booth` gun as a rigid body.
+pub const BOOTH_GUN: &str = "gun";
+
+/// The `booth` gun: blue, magenta and yellow 2 cm balls (hues 114, 155 and 26 in OpenCV's
+/// 0–179, apart from each other, from the green trigger LED's 65 and from skin and the
+/// coverall, which are too little saturated), the trigger LED on its back, and its
+/// orientation: pointing at the panel (`yaw_rad` about the vertical) with a painter's wrist
+/// motion, ±12° of yaw, ±8° of pitch and ±10° of roll over a few seconds each.
+fn booth_gun(scene: &Scene, yaw_rad: f64) -> (Vec<SimMarker>, SimTool) {
+    let mut markers: Vec<SimMarker> = BOOTH_GUN_MARKERS_TOOL_M
+        .iter()
+        .map(|(name, offset)| {
+            let rgb = match *name {
+                "blue" => [28, 64, 205],
+                "magenta" => [205, 40, 170],
+                _ => [215, 190, 30],
+            };
+            SimMarker::new(*name, rgb, 0.02, &scene.lighting).at_offset(Vector3::from(*offset))
+        })
+        .collect();
+    // Second, where the trigger LED has always been in this scenario's marker list.
+    markers.insert(
+        1,
+        SimMarker::trigger_led(&scene.lighting, Vector3::new(-0.05, 0.0, 0.025)),
+    );
+    let tool = SimTool {
+        name: BOOTH_GUN.to_owned(),
+        attitude: Attitude {
+            rest_rad: [yaw_rad, 0.0, 0.0],
+            amplitude_rad: [12f64.to_radians(), 8f64.to_radians(), 10f64.to_radians()],
+            period_ns: [3_700_000_000, 2_900_000_000, 5_300_000_000],
+            phase_rad: [0.0, 1.0, 2.0],
+        },
+        tcp_tool_m: Vector3::from(BOOTH_GUN_TCP_TOOL_M),
+        pivot: false,
+    };
+    (markers, tool)
 }
 
 /// Length of the `wand` scenario: 30 s, what a user spends waving a wand in a booth.
@@ -416,6 +471,7 @@ fn wand_scenario(n: usize) -> Scenario {
             period_ns: WAND_DURATION_NS,
         },
         body: Vec::new(),
+        tool: None,
         noise: NoiseModel::kinect_v2(),
         seed: SEED ^ 0x500,
         scene,

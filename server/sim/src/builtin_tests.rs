@@ -159,6 +159,8 @@ fn body_colours_are_outside_every_marker_spec() {
     let specs = [
         SimMarker::blue(&lighting).spec,
         SimMarker::trigger_led(&lighting, Vector3::zeros()).spec,
+        SimMarker::new("magenta", [205, 40, 170], 0.02, &lighting).spec,
+        SimMarker::new("yellow", [215, 190, 30], 0.02, &lighting).spec,
     ];
     let (dark, bright) = lighting.shade_range();
     for rgb in [COVERALL_RGB, SKIN_RGB] {
@@ -258,5 +260,73 @@ fn builtin_frames_and_render_time() {
             colour.width,
             colour.height
         );
+    }
+}
+
+#[test]
+fn booth_gun_turns_and_its_balls_are_told_apart() {
+    let s = builtin("booth", 3).expect("booth").remove(0);
+    let names: Vec<&str> = s.markers.iter().map(|m| m.name.as_str()).collect();
+    assert_eq!(names, ["blue", "trigger", "magenta", "yellow"]);
+    let tool = s.tool.as_ref().expect("the booth gun turns");
+    // Each ball's colour, at every shading, lies in its own spec and in no other's.
+    let lighting = &s.scene.lighting;
+    let (dark, bright) = lighting.shade_range();
+    for m in &s.markers {
+        for step in 0..=10 {
+            let k = dark + (bright.min(1.0) - dark) * f64::from(step) / 10.0;
+            let c = m.rgb.map(|c| (f64::from(c) * k).round().clamp(0.0, 255.0) as u8);
+            let (h, sat, v) = rgb_to_hsv(c[0], c[1], c[2]);
+            for other in &s.markers {
+                assert_eq!(
+                    other.spec.contains_hsv(h, sat, v),
+                    other.name == m.name,
+                    "{} at shade {k:.2} vs {}",
+                    m.name,
+                    other.name
+                );
+            }
+        }
+    }
+    // The balls sit 12–14 cm apart, and the ground truth's pose carries them.
+    let t = s.frame_time_true_ns(0, 40);
+    let pose = s.tool_pose_at(t).expect("pose");
+    let positions = s.marker_positions_at(t);
+    for (name, offset) in crate::builtin::BOOTH_GUN_MARKERS_TOOL_M {
+        let p = positions.iter().find(|(n, _)| n == name).expect("marker").1;
+        assert!((pose * Point3::from(Vector3::from(offset)) - p).norm() < 1e-12);
+    }
+    let d = |a: usize, b: usize| (positions[a].1 - positions[b].1).norm();
+    for (a, b) in [(0, 2), (0, 3), (2, 3)] {
+        assert!((0.12..0.14).contains(&d(a, b)), "{a}-{b}: {}", d(a, b));
+    }
+    let r = Renderer::new(&s, 0).expect("renderer");
+    let truth = r.ground_truth(t);
+    assert_eq!(truth.booth_from_tool, Some(pose));
+    assert_eq!(truth.tcp_m, Some(tool.tcp_booth_m(&pose)));
+    // The gun turns by tens of degrees over the run, smoothly.
+    let n = s.frame_count(0);
+    let rest = s.tool_pose_at(s.start_ns).expect("pose").rotation;
+    let mut widest = 0f64;
+    let mut prev = rest;
+    for k in 0..n {
+        let q = s.tool_pose_at(s.frame_time_true_ns(0, k)).expect("pose").rotation;
+        widest = widest.max(q.angle_to(&rest));
+        assert!(q.angle_to(&prev) < 2f64.to_radians());
+        prev = q;
+    }
+    assert!(widest > 15f64.to_radians(), "{}", widest.to_degrees());
+    // Every camera sees each of the three balls most of the time.
+    for cam in 0..s.cameras.len() {
+        let r = Renderer::new(&s, cam).expect("renderer");
+        for i in [0, 2, 3] {
+            let seen = (0..n)
+                .step_by(3)
+                .filter(|&k| r.ground_truth(s.frame_time_true_ns(cam, k)).visible[i])
+                .count() as f64
+                / n.div_ceil(3) as f64;
+            println!("camera {cam} sees {} {seen:.3}", s.markers[i].name);
+            assert!(seen > 0.5, "camera {cam}, {}: {seen}", s.markers[i].name);
+        }
     }
 }

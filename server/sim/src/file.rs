@@ -320,6 +320,7 @@ impl ScenarioFile {
                 markers: markers.clone(),
                 motion,
                 body: Vec::new(),
+                tool: None,
                 noise: self.noise.clone(),
                 seed: self.seed ^ (0x100 * (i as u64 + 1)),
                 scene: scene.clone(),

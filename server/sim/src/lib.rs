@@ -16,6 +16,7 @@ pub mod recorded;
 pub mod render;
 pub mod scenario;
 pub mod scene;
+pub mod tool;
 
 pub use builtin::{BUILTIN, builtin};
 pub use file::ScenarioFile;
@@ -26,6 +27,7 @@ pub use render::{GroundTruth, Renderer};
 pub use scenario::{
     Anchor, CameraModel, Phase, Scenario, SimCamera, SimCapsule, SimColourCamera, SimMarker, booth,
 };
+pub use tool::{Attitude, SimTool};
 pub use scene::{Capsule, Lighting, Material, Scene, SceneBox, ScenePlane};
 
 /// Everything that can go wrong when setting up a simulation; each variant names the bad input.

@@ -5,7 +5,10 @@
 use crate::SimError;
 use crate::motion::Motion;
 use crate::noise::{NoiseModel, mix64};
-use crate::scenario::{Scenario, SimCamera, SimCapsule, SimMarker, body_at, marker_positions};
+use crate::scenario::{
+    Scenario, SimCamera, SimCapsule, SimMarker, body_at, marker_positions, tool_pose,
+};
+use crate::tool::SimTool;
 use crate::scene::{Capsule, Lighting, Scene, ray_sphere};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_vision::image::{ColorImage, DepthImage};
@@ -43,6 +46,11 @@ pub struct GroundTruth {
     /// Whether the painter sprays (the trigger LED is lit).
     pub trigger_on: bool,
     pub booth_from_camera: Isometry3<f64>,
+    /// `booth_from_tool` (the tool point and the tool's orientation) when the scenario's tool
+    /// turns ([`crate::Scenario::tool`]).
+    pub booth_from_tool: Option<Isometry3<f64>>,
+    /// The TCP (nozzle tip) in the booth frame when the scenario's tool turns.
+    pub tcp_m: Option<Point3<f64>>,
 }
 
 /// Renders one camera of a scenario.
@@ -65,6 +73,7 @@ pub struct Renderer {
     camera_from_booth: Isometry3<f64>,
     markers: Vec<SimMarker>,
     motion: Motion,
+    tool: Option<SimTool>,
     body: Vec<SimCapsule>,
     /// The static scene, for visibility ray casts.
     scene: Scene,
@@ -280,6 +289,7 @@ impl Renderer {
             camera_from_booth,
             markers: scenario.markers.clone(),
             motion: scenario.motion.clone(),
+            tool: scenario.tool.clone(),
             body: scenario.body.clone(),
             scene: scenario.scene.clone(),
             noise,
@@ -411,7 +421,7 @@ impl Renderer {
 
         // The body first, into a z-buffer over the static scene, so it hides what is behind it.
         let mut z_buffer = std::mem::take(&mut self.z_buffer);
-        let body = body_at(&self.body, &self.motion, t_true_ns);
+        let body = body_at(&self.body, &self.motion, self.tool.as_ref(), t_true_ns);
         if !body.is_empty() {
             z_buffer.clear();
             z_buffer.extend_from_slice(&self.bg_z_m);
@@ -445,9 +455,9 @@ impl Renderer {
         };
         let at_times: Vec<Vec<(String, Point3<f64>)>> = blur_times
             .iter()
-            .map(|&t| marker_positions(&self.markers, &self.motion, t))
+            .map(|&t| marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t))
             .collect();
-        let mut balls: Vec<Ball> = marker_positions(&self.markers, &self.motion, t_true_ns)
+        let mut balls: Vec<Ball> = marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns)
             .into_iter()
             .enumerate()
             .zip(&self.markers)
@@ -481,9 +491,10 @@ impl Renderer {
 
     /// What is true at `t_true_ns`.
     pub fn ground_truth(&self, t_true_ns: i64) -> GroundTruth {
-        let markers = marker_positions(&self.markers, &self.motion, t_true_ns);
+        let markers = marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns);
         let trigger_on = self.motion.spraying_at(t_true_ns).unwrap_or(false);
-        let body = body_at(&self.body, &self.motion, t_true_ns);
+        let body = body_at(&self.body, &self.motion, self.tool.as_ref(), t_true_ns);
+        let booth_from_tool = tool_pose(&self.motion, self.tool.as_ref(), t_true_ns);
         let visible = markers
             .iter()
             .zip(&self.markers)
@@ -499,6 +510,12 @@ impl Renderer {
             visible,
             trigger_on,
             booth_from_camera: self.camera.booth_from_camera,
+            booth_from_tool,
+            tcp_m: self
+                .tool
+                .as_ref()
+                .zip(booth_from_tool)
+                .map(|(tool, pose)| tool.tcp_booth_m(&pose)),
         }
     }
 

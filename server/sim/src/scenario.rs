@@ -6,7 +6,8 @@ use crate::SimError;
 use crate::motion::Motion;
 use crate::noise::{NoiseModel, mix64};
 use crate::scene::{Capsule, Lighting, Scene};
-use boothcap_geometry::math::{Isometry3, Point3, Vector3, look_at};
+use crate::tool::SimTool;
+use boothcap_geometry::math::{Isometry3, Point3, UnitQuaternion, Vector3, look_at};
 use boothcap_vision::camera::Intrinsics;
 use boothcap_vision::hsv::rgb_to_hsv;
 use boothcap_vision::marker::MarkerSpec;
@@ -231,8 +232,9 @@ pub struct SimMarker {
     pub radius_m: f64,
     /// An HSV spec that the rendered ball satisfies under the scene's lighting.
     pub spec: MarkerSpec,
-    /// The ball's centre relative to the tool point (`Scenario::motion`), booth frame; the
-    /// simulated tool does not rotate.
+    /// The ball's centre relative to the tool point (`Scenario::motion`), in the tool frame of
+    /// `Scenario::tool` (it turns with the tool), or in the booth frame for a tool that does
+    /// not turn.
     pub offset_m: Vector3<f64>,
     /// A trigger LED: rendered (lit) only while the painter sprays ([`Scenario::trigger_on_at`]).
     pub trigger_led: bool,
@@ -334,13 +336,22 @@ impl Anchor {
         }
     }
 
-    /// Where the point is when the tool is at `tool_m`.
-    pub fn position_at(&self, tool_m: &Point3<f64>, t_true_ns: i64) -> Point3<f64> {
+    /// Where the point is when the tool is at `tool_m`, turned by `tool_rotation`: a point
+    /// that follows the tool fully (`tool_weight` 1, a hand) has its offset in the tool frame
+    /// and turns with it; others keep a booth-frame offset.
+    pub fn position_at(
+        &self,
+        tool_m: &Point3<f64>,
+        tool_rotation: Option<&UnitQuaternion<f64>>,
+        t_true_ns: i64,
+    ) -> Point3<f64> {
         let own = self.path.position_at(t_true_ns);
+        let offset_m = match tool_rotation {
+            Some(r) if self.tool_weight == 1.0 => r * self.offset_m,
+            _ => self.offset_m,
+        };
         Point3::from(
-            tool_m.coords * self.tool_weight
-                + own.coords * (1.0 - self.tool_weight)
-                + self.offset_m,
+            tool_m.coords * self.tool_weight + own.coords * (1.0 - self.tool_weight) + offset_m,
         )
     }
 }
@@ -386,8 +397,11 @@ pub struct Scenario {
     pub cameras: Vec<SimCamera>,
     /// Marker balls on the tool, each at its offset from the tool point `motion`.
     pub markers: Vec<SimMarker>,
-    /// The path of the tool point.
+    /// The path of the tool point (of the TCP for a pivoting tool).
     pub motion: Motion,
+    /// How the tool turns; `None`: it keeps the booth's orientation and markers' offsets are
+    /// booth-frame vectors.
+    pub tool: Option<SimTool>,
     /// The painter's body: capsules that occlude the markers and the scene.
     pub body: Vec<SimCapsule>,
     pub noise: NoiseModel,
@@ -404,7 +418,18 @@ pub struct Scenario {
 impl Scenario {
     /// Every marker's centre at true time `t_true_ns`, booth frame.
     pub fn marker_positions_at(&self, t_true_ns: i64) -> Vec<(String, Point3<f64>)> {
-        marker_positions(&self.markers, &self.motion, t_true_ns)
+        marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns)
+    }
+
+    /// `booth_from_tool` at `t_true_ns` for a scenario whose tool turns.
+    pub fn tool_pose_at(&self, t_true_ns: i64) -> Option<Isometry3<f64>> {
+        tool_pose(&self.motion, self.tool.as_ref(), t_true_ns)
+    }
+
+    /// The TCP (nozzle tip) in the booth frame at `t_true_ns`, for a scenario whose tool turns.
+    pub fn tcp_at(&self, t_true_ns: i64) -> Option<Point3<f64>> {
+        let tool = self.tool.as_ref()?;
+        Some(tool.tcp_booth_m(&self.tool_pose_at(t_true_ns)?))
     }
 
     /// Whether the painter sprays at `t_true_ns` (the trigger LED is lit): during raster
@@ -415,7 +440,7 @@ impl Scenario {
 
     /// The painter's capsules at `t_true_ns`, booth frame.
     pub fn body_at(&self, t_true_ns: i64) -> Vec<Capsule> {
-        body_at(&self.body, &self.motion, t_true_ns)
+        body_at(&self.body, &self.motion, self.tool.as_ref(), t_true_ns)
     }
 
     /// How many frames camera `camera` captures in `duration_ns` (0 for a bad index).
@@ -444,26 +469,55 @@ impl Scenario {
     pub const WORK_CENTRE_M: [f64; 3] = [0.0, 0.0, 1.2];
 }
 
-/// Every marker's centre at `t_true_ns`, booth frame: the tool point plus the marker's offset.
+/// `booth_from_tool` at `t_true_ns` for a tool that turns.
+pub(crate) fn tool_pose(
+    motion: &Motion,
+    tool: Option<&SimTool>,
+    t_true_ns: i64,
+) -> Option<Isometry3<f64>> {
+    Some(tool?.booth_from_tool(&motion.position_at(t_true_ns), t_true_ns))
+}
+
+/// Every marker's centre at `t_true_ns`, booth frame: the tool point plus the marker's offset
+/// (turned with the tool when it turns).
 pub(crate) fn marker_positions(
     markers: &[SimMarker],
     motion: &Motion,
+    tool: Option<&SimTool>,
     t_true_ns: i64,
 ) -> Vec<(String, Point3<f64>)> {
-    let p = motion.position_at(t_true_ns);
-    markers
-        .iter()
-        .map(|m| (m.name.clone(), p + m.offset_m))
-        .collect()
+    match tool_pose(motion, tool, t_true_ns) {
+        Some(pose) => markers
+            .iter()
+            .map(|m| (m.name.clone(), pose * Point3::from(m.offset_m)))
+            .collect(),
+        None => {
+            let p = motion.position_at(t_true_ns);
+            markers
+                .iter()
+                .map(|m| (m.name.clone(), p + m.offset_m))
+                .collect()
+        }
+    }
 }
 
 /// The body's capsules at `t_true_ns`, booth frame.
-pub(crate) fn body_at(body: &[SimCapsule], motion: &Motion, t_true_ns: i64) -> Vec<Capsule> {
-    let tool = motion.position_at(t_true_ns);
+pub(crate) fn body_at(
+    body: &[SimCapsule],
+    motion: &Motion,
+    tool: Option<&SimTool>,
+    t_true_ns: i64,
+) -> Vec<Capsule> {
+    let pose = tool_pose(motion, tool, t_true_ns);
+    let tool_m = pose.map_or_else(
+        || motion.position_at(t_true_ns),
+        |p| Point3::from(p.translation.vector),
+    );
+    let rotation = pose.map(|p| p.rotation);
     body.iter()
         .map(|c| Capsule {
-            a_m: c.a.position_at(&tool, t_true_ns),
-            b_m: c.b.position_at(&tool, t_true_ns),
+            a_m: c.a.position_at(&tool_m, rotation.as_ref(), t_true_ns),
+            b_m: c.b.position_at(&tool_m, rotation.as_ref(), t_true_ns),
             radius_m: c.radius_m,
         })
         .collect()
@@ -525,6 +579,7 @@ pub fn booth(n_cameras: usize) -> Scenario {
         markers,
         motion: Motion::orbit(centre),
         body: Vec::new(),
+        tool: None,
         noise: NoiseModel::kinect_v2(),
         seed: 0x0B00_7CA9,
         scene,
