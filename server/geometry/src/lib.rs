@@ -13,6 +13,7 @@ pub mod path;
 pub mod plane;
 pub mod ransac;
 pub mod rigid;
+pub mod rigid_body;
 pub mod smoother;
 pub mod trigger;
 pub mod wand;

@@ -98,6 +98,61 @@ pub fn umeyama(
     })
 }
 
+/// Weighted least-squares rotation and translation mapping `src` onto `dst`: minimises
+/// `Σ wᵢ ‖R·srcᵢ + t − dstᵢ‖²` (Umeyama's rigid case with weights, no scale). Weights must be
+/// finite and non-negative with at least three positive.
+pub fn umeyama_weighted(
+    src: &[Point3<f64>],
+    dst: &[Point3<f64>],
+    weights: &[f64],
+) -> Result<Similarity, RigidError> {
+    if src.len() != dst.len() || src.len() != weights.len() {
+        return Err(RigidError::LengthMismatch(src.len(), dst.len().min(weights.len())));
+    }
+    let used = weights.iter().filter(|w| **w > 0.0 && w.is_finite()).count();
+    if used < 3 {
+        return Err(RigidError::TooFewPoints { need: 3, got: used });
+    }
+    let w: Vec<f64> = weights
+        .iter()
+        .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 })
+        .collect();
+    let total: f64 = w.iter().sum();
+    let mean_src: Vector3<f64> =
+        src.iter().zip(&w).map(|(p, w)| p.coords * *w).sum::<Vector3<f64>>() / total;
+    let mean_dst: Vector3<f64> =
+        dst.iter().zip(&w).map(|(p, w)| p.coords * *w).sum::<Vector3<f64>>() / total;
+    let mut spread = 0.0;
+    let mut cov = Matrix3::zeros();
+    for ((s, d), w) in src.iter().zip(dst).zip(&w) {
+        let xs = s.coords - mean_src;
+        let xd = d.coords - mean_dst;
+        spread += w * xs.norm_squared();
+        cov += xd * xs.transpose() * *w;
+    }
+    if spread / total <= f64::EPSILON {
+        return Err(RigidError::Degenerate);
+    }
+    let svd = cov.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(RigidError::Degenerate);
+    };
+    // Points on one line leave the rotation about that line free.
+    if svd.singular_values[1] <= 1e-12 * svd.singular_values[0].max(f64::MIN_POSITIVE) {
+        return Err(RigidError::Degenerate);
+    }
+    let mut s = Matrix3::identity();
+    if u.determinant() * v_t.determinant() < 0.0 {
+        s[(2, 2)] = -1.0;
+    }
+    let r = u * s * v_t;
+    Ok(Similarity {
+        rotation: Rotation3::from_matrix_unchecked(r),
+        translation: mean_dst - r * mean_src,
+        scale: 1.0,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
