@@ -28,6 +28,10 @@ pub struct Args {
     /// Warn (log and /healthz) when the data dir's disk has less free space than this, MB.
     #[arg(long, env = "BOOTHCAP_LOW_DISK_MB", default_value_t = 1024)]
     pub low_disk_mb: u64,
+    /// A tool (rigid body), repeatable: NAME:MARKER=x,y,z;MARKER=x,y,z;MARKER=x,y,z[;tcp=x,y,z]
+    /// with tool-frame metres; stored over a tool of the same name at start-up.
+    #[arg(long = "tool", env = "BOOTHCAP_TOOLS", value_delimiter = '|', value_parser = parse_tool)]
+    pub tools: Vec<boothcap_geometry::rigid_body::ToolDefinition>,
     /// TOML settings file ([aggregator] table; flags and env override it).
     #[arg(long, env = "BOOTHCAP_CONFIG")]
     pub config: Option<PathBuf>,
@@ -41,8 +45,13 @@ impl Args {
         config.calibration_file = self.calibration.clone();
         config.retention_days = self.retention_days;
         config.low_disk_mb = self.low_disk_mb;
+        config.tools = self.tools.clone();
         config
     }
+}
+
+fn parse_tool(text: &str) -> Result<boothcap_geometry::rigid_body::ToolDefinition, String> {
+    boothcap_aggregator::tools::parse_tool_flag(text)
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {

@@ -48,6 +48,11 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let mut config = boothcap_aggregator::Config::new(args.data_dir.clone());
     config.web_dir = args.web_dir.clone();
     config.token = args.token.clone().filter(|t| !t.is_empty());
+    // The simulated gun is a tool, so the dashboard shows its pose.
+    config.tools = boothcap_sim::booth(args.nodes)
+        .tool_definition()
+        .into_iter()
+        .collect();
     let aggregator = tokio::spawn(boothcap_aggregator::run(config, listener, shutdown.clone()));
     let nodes_stop = CancellationToken::new();
     let mut nodes = Vec::new();

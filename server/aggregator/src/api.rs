@@ -119,6 +119,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/sessions/{id}/compare", get(export::compare_sessions))
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
+        .merge(crate::tools::routes())
         .route("/api/{*rest}", axum::routing::any(no_route))
         .route("/ws/{*rest}", axum::routing::any(no_route))
         .route_layer(middleware::from_fn_with_state(

@@ -15,6 +15,7 @@ pub mod maintenance;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
+pub mod tools;
 pub mod web;
 
 use std::collections::BTreeMap;
@@ -70,6 +71,8 @@ pub struct Config {
     pub retention_days: Option<f64>,
     /// Warn (log and `/healthz`) when the data dir's disk has less free space than this, MB.
     pub low_disk_mb: u64,
+    /// Tools (rigid bodies) defined at start-up (`--tool`), stored over any of the same name.
+    pub tools: Vec<boothcap_geometry::rigid_body::ToolDefinition>,
 }
 
 impl Config {
@@ -83,6 +86,7 @@ impl Config {
             max_node_rate_hz: 400.0,
             retention_days: None,
             low_disk_mb: 1024,
+            tools: Vec::new(),
         }
     }
 }
@@ -125,6 +129,8 @@ pub struct Inner {
     /// Sessions a crash interrupted, found at this start-up, each covering the time up to the
     /// start-up: marker batches captured then that nodes resend are stored into them.
     pub backfill: Vec<Recording>,
+    /// Tools (rigid bodies): definitions, pivot runs.
+    pub tools: tools::ToolsState,
 }
 
 impl std::ops::Deref for AppState {
@@ -214,6 +220,10 @@ pub async fn start(
     };
     let storage = Storage::open(&config.data_dir).await?;
     let recovered = storage.recover_interrupted().await?;
+    for tool in &config.tools {
+        storage.put_tool(tool).await?;
+    }
+    let tools = tools::ToolsState::new(storage.tools().await?);
     let started_ns = now_ns();
     if !recovered.is_empty() {
         tracing::warn!(
@@ -248,6 +258,7 @@ pub async fn start(
         session_lock: tokio::sync::Mutex::new(()),
         health,
         backfill,
+        tools,
     }));
     let fusion = tokio::spawn(pipeline::fusion_task(state.clone(), fusion_rx));
     let ticker = tokio::spawn(live::node_ticker(state.clone()));

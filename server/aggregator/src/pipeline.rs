@@ -111,6 +111,7 @@ impl FramePeriods {
 /// Runs until the input channel closes.
 pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
     let mut fuser = Fuser::new(state.config.fusion.clone());
+    let mut tools = state.tools.stage();
     let mut periods = FramePeriods::default();
     let max_wait_ns = state.config.fusion.max_wait_ns;
     let mut drains: Vec<(i64, i64, oneshot::Sender<()>)> = Vec::new();
@@ -127,7 +128,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
                     let lead_ns = periods.lead_ns(&node, t_ns);
                     fuser.watermark(&node, t_ns + lead_ns, now);
                     let out = fuser.advance(now);
-                    route(&state, out).await;
+                    route(&state, &mut tools, out).await;
                 }
                 Some(FusionInput::Drain { until_ns, done }) => {
                     drains.push((until_ns, now_ns() + max_wait_ns + 20_000_000, done));
@@ -137,7 +138,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
             _ = tick.tick() => {
                 let now = now_ns();
                 let out = fuser.advance(now);
-                route(&state, out).await;
+                route(&state, &mut tools, out).await;
             }
         }
         if !drains.is_empty() {
@@ -148,7 +149,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
                 if passed || now >= deadline {
                     if !passed {
                         let out = fuser.flush(until_ns);
-                        route(&state, out).await;
+                        route(&state, &mut tools, out).await;
                     }
                     let _ = done.send(());
                 } else {
@@ -160,10 +161,16 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
     }
 }
 
-async fn route(state: &AppState, samples: Vec<FusedSample>) {
+async fn route(
+    state: &AppState,
+    tools: &mut crate::tools::ToolsStage,
+    mut samples: Vec<FusedSample>,
+) {
     if samples.is_empty() {
         return;
     }
+    // Each defined tool's pose joins its tick's marker samples.
+    tools.run(&state.tools, &mut samples);
     for s in &samples {
         state.live.event(sample_json(s));
     }
@@ -234,6 +241,8 @@ pub async fn refuse(state: &AppState, session_id: i64) -> Result<usize, crate::S
         // Nothing to re-fuse from (no raw data or no poses): keep the live samples.
         return Ok(0);
     }
+    let mut smoothed = smoothed;
+    crate::tools::add_to_refused(&state.tools, &mut smoothed);
     state.storage.replace_samples(session_id, &smoothed).await?;
     Ok(smoothed.len())
 }

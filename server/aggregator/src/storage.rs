@@ -1034,3 +1034,90 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
     }
     tx.commit().await
 }
+
+/// A stored tool's JSON columns (the REST contract's shapes).
+#[derive(Serialize, Deserialize)]
+struct ToolMarkerRow {
+    marker: String,
+    tool_m: [f64; 3],
+}
+
+impl Storage {
+    /// Every stored tool (rigid body), by name.
+    pub async fn tools(
+        &self,
+    ) -> Result<Vec<boothcap_geometry::rigid_body::ToolDefinition>, StorageError> {
+        use boothcap_geometry::math::{Point3, Vector3};
+        use boothcap_geometry::rigid_body::{ToolDefinition, ToolMarker};
+        let rows = sqlx::query(
+            "SELECT name, markers, tcp_tool_m, pivot_rms_m FROM tools ORDER BY name",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::new();
+        for row in rows {
+            let name: String = row.try_get("name")?;
+            let markers: String = row.try_get("markers")?;
+            let tcp: String = row.try_get("tcp_tool_m")?;
+            let parsed = serde_json::from_str::<Vec<ToolMarkerRow>>(&markers)
+                .ok()
+                .zip(serde_json::from_str::<[f64; 3]>(&tcp).ok());
+            let Some((markers, tcp)) = parsed else {
+                tracing::warn!("stored tool {name:?} is not readable; skipped");
+                continue;
+            };
+            let markers = markers
+                .into_iter()
+                .map(|m| ToolMarker {
+                    marker: m.marker,
+                    tool_m: Point3::from(m.tool_m),
+                })
+                .collect();
+            match ToolDefinition::new(name.clone(), markers, Vector3::from(tcp)) {
+                Ok(mut tool) => {
+                    tool.pivot_rms_m = row.try_get("pivot_rms_m")?;
+                    out.push(tool);
+                }
+                Err(e) => tracing::warn!("stored tool {name:?}: {e}; skipped"),
+            }
+        }
+        Ok(out)
+    }
+
+    /// Stores (inserting or replacing) a tool.
+    pub async fn put_tool(
+        &self,
+        tool: &boothcap_geometry::rigid_body::ToolDefinition,
+    ) -> Result<(), StorageError> {
+        let markers: Vec<ToolMarkerRow> = tool
+            .markers
+            .iter()
+            .map(|m| ToolMarkerRow {
+                marker: m.marker.clone(),
+                tool_m: [m.tool_m.x, m.tool_m.y, m.tool_m.z],
+            })
+            .collect();
+        let tcp = [tool.tcp_tool_m.x, tool.tcp_tool_m.y, tool.tcp_tool_m.z];
+        sqlx::query(
+            "INSERT OR REPLACE INTO tools (name, markers, tcp_tool_m, pivot_rms_m, updated_at_ns) \
+             VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(&tool.name)
+        .bind(serde_json::to_string(&markers).unwrap_or_default())
+        .bind(serde_json::to_string(&tcp).unwrap_or_default())
+        .bind(tool.pivot_rms_m)
+        .bind(crate::now_ns())
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Deletes a tool; returns whether there was one.
+    pub async fn delete_tool(&self, name: &str) -> Result<bool, StorageError> {
+        let done = sqlx::query("DELETE FROM tools WHERE name = ?")
+            .bind(name)
+            .execute(&self.pool)
+            .await?;
+        Ok(done.rows_affected() > 0)
+    }
+}

@@ -6,6 +6,7 @@
 //! in parallel (each camera's frames are independent); fusion then runs in capture-time order.
 
 pub mod plots;
+pub mod rigid_body;
 
 pub use plots::{PlotError, write_plots};
 
@@ -108,6 +109,9 @@ pub struct EvalReport {
     pub latency_ms: Percentiles,
     /// The same observations fused offline with the smoother (what a stopped session holds).
     pub smoothed: ErrorStats,
+    /// The turning tool's orientation and TCP error (scenarios whose tool turns: `booth`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rigid_body: Option<rigid_body::RigidBodyReport>,
 }
 
 /// Error statistics of a fused path against ground truth.
@@ -252,6 +256,7 @@ struct Run {
     per_camera: Vec<(String, u64, u64, Vec<f64>)>,
     centre_depths_m: Vec<f64>,
     smoothed_errors_m: Vec<f64>,
+    rigid: Option<rigid_body::RigidRun>,
 }
 
 /// Runs one scenario through tracking and fusion.
@@ -344,6 +349,15 @@ fn run_one(
         .first()
         .map(|m| m.name.clone())
         .unwrap_or_default();
+    let smoothed_all = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion);
+    let rigid = rigid_body::run(
+        scenario,
+        &fused,
+        &smoothed_all,
+        start_ns,
+        duration_ns,
+        ticks,
+    );
     let errors = fused
         .into_iter()
         .filter(|s| s.target == tool)
@@ -355,7 +369,7 @@ fn run_one(
         })
         .collect();
     let in_range = |t: i64| t >= start_ns && t < start_ns + duration_ns;
-    let smoothed_errors_m = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion)
+    let smoothed_errors_m = smoothed_all
         .into_iter()
         .filter(|s| s.target == tool && in_range(s.t_ns))
         .filter_map(|s| {
@@ -364,6 +378,7 @@ fn run_one(
         })
         .collect();
     Ok(Run {
+        rigid,
         smoothed_errors_m,
         frames: frames.len() as u64,
         ticks,
@@ -400,6 +415,7 @@ pub fn evaluate(
     let mut by_speed = Vec::new();
     let mut cameras: Vec<(String, u64, u64, Vec<f64>)> = Vec::new();
     let mut smoothed = Vec::new();
+    let mut rigid_runs = Vec::new();
     for (k, phase) in phases.iter().enumerate() {
         progress(k, phases.len());
         let run = run_one(&phase.scenario, options, phase.duration_ns, phase.start_ns)?;
@@ -407,6 +423,7 @@ pub fn evaluate(
         ticks += run.ticks;
         latencies.extend(run.latencies_ms);
         smoothed.extend(run.smoothed_errors_m);
+        rigid_runs.extend(run.rigid);
         let errs: Vec<Vector3<f64>> = run.errors.iter().map(|(_, e)| *e).collect();
         if let Some(d) = phase.distance_m {
             let positions: Vec<Vector3<f64>> = run
@@ -475,6 +492,7 @@ pub fn evaluate(
             p99: percentile(&latencies, 0.99),
         },
         smoothed: ErrorStats::of(&smoothed),
+        rigid_body: rigid_body::report(&rigid_runs),
     })
 }
 

@@ -386,6 +386,7 @@ mod tests {
                 p95_m: 0.0,
                 max_m: 0.0,
             },
+            rigid_body: None,
         }
     }
 

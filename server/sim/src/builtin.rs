@@ -274,8 +274,9 @@ fn occlusion_scenario(n: usize) -> Scenario {
 
 /// `booth`: a painter sprays a 0.9 × 0.5 m panel (centre 1.2 m high, turned 20°) in five
 /// horizontal passes with semicircular turnarounds, 0.25 m from its face at 0.5 m/s, down the
-/// panel and back up (20 s a loop). The gun's blue ball rides the path; a green trigger LED on
-/// the gun's back is lit during strokes only. The painter's torso, head and right arm (capsules)
+/// panel and back up (20 s a loop). The gun's blue ball rides the path, magenta and yellow
+/// balls 13 cm behind it make the gun a rigid body (`gun`, see [`booth_gun`]) that turns with
+/// the painter's wrist; a green trigger LED on the gun's back is lit during strokes only. The painter's torso, head and right arm (capsules)
 /// move with the hand and hide the gun from some cameras at times. Registered 640×480 cameras
 /// high on the painter's side of the panel, 2.3 m out and 2.4 m up.
 fn booth_scenario(n: usize) -> Scenario {
@@ -408,7 +409,7 @@ pub const BOOTH_GUN: &str = "gun";
 /// coverall, which are too little saturated), the trigger LED on its back, and its
 /// orientation: pointing at the panel (`yaw_rad` about the vertical) with a painter's wrist
 /// motion, ±12° of yaw, ±8° of pitch and ±10° of roll over a few seconds each.
-fn booth_gun(scene: &Scene, yaw_rad: f64) -> (Vec<SimMarker>, SimTool) {
+pub(crate) fn booth_gun(scene: &Scene, yaw_rad: f64) -> (Vec<SimMarker>, SimTool) {
     let mut markers: Vec<SimMarker> = BOOTH_GUN_MARKERS_TOOL_M
         .iter()
         .map(|(name, offset)| {

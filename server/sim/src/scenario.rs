@@ -426,6 +426,24 @@ impl Scenario {
         tool_pose(&self.motion, self.tool.as_ref(), t_true_ns)
     }
 
+    /// The turning tool as a rigid body: its balls other than the trigger LED at their
+    /// tool-frame offsets, and its TCP; `None` when the tool does not turn or has fewer than
+    /// three such balls.
+    pub fn tool_definition(&self) -> Option<boothcap_geometry::rigid_body::ToolDefinition> {
+        use boothcap_geometry::rigid_body::{ToolDefinition, ToolMarker};
+        let tool = self.tool.as_ref()?;
+        let markers = self
+            .markers
+            .iter()
+            .filter(|m| !m.trigger_led)
+            .map(|m| ToolMarker {
+                marker: m.name.clone(),
+                tool_m: m.offset_m.into(),
+            })
+            .collect();
+        ToolDefinition::new(tool.name.clone(), markers, tool.tcp_tool_m).ok()
+    }
+
     /// The TCP (nozzle tip) in the booth frame at `t_true_ns`, for a scenario whose tool turns.
     pub fn tcp_at(&self, t_true_ns: i64) -> Option<Point3<f64>> {
         let tool = self.tool.as_ref()?;
@@ -542,8 +560,10 @@ pub(crate) fn exposure_phase_ns(i: usize) -> i64 {
 
 /// The demo booth: `n_cameras` registered 640×480 Kinect v1-style cameras at 30 fps on a ring
 /// 2.2–2.4 m around the work volume centre (0, 0, 1.2) m, 1.75–1.85 m high, looking at it; each
-/// with its own clock offset. One blue 2 cm ball orbits the centre at 0.42–0.59 m/s within
-/// ±0.3 m (horizontal) and ±0.15 m (vertical); the part below it never hides it.
+/// with its own clock offset. A gun whose blue 2 cm ball orbits the centre at 0.42–0.59 m/s
+/// within ±0.3 m (horizontal) and ±0.15 m (vertical), turning with a painter's wrist and
+/// carrying magenta and yellow balls 13 cm away (the `booth` scenario's gun, as the rigid body
+/// `gun`); the part below it never hides it.
 pub fn booth(n_cameras: usize) -> Scenario {
     let centre = Point3::from(Vector3::from(Scenario::WORK_CENTRE_M));
     let scene = Scene::booth(2.8, 0.75);
@@ -571,7 +591,10 @@ pub fn booth(n_cameras: usize) -> Scenario {
             }
         })
         .collect();
-    let markers = vec![SimMarker::blue(&scene.lighting)];
+    // The `booth` scenario's gun without its trigger LED (nothing sprays here), pointing
+    // along +x at rest and turning with the painter's wrist.
+    let (mut markers, tool) = crate::builtin::booth_gun(&scene, 0.0);
+    markers.retain(|m| !m.trigger_led);
     Scenario {
         name: "booth".to_owned(),
         phase: Phase::named("demo"),
@@ -579,7 +602,7 @@ pub fn booth(n_cameras: usize) -> Scenario {
         markers,
         motion: Motion::orbit(centre),
         body: Vec::new(),
-        tool: None,
+        tool: Some(tool),
         noise: NoiseModel::kinect_v2(),
         seed: 0x0B00_7CA9,
         scene,

@@ -1,0 +1,467 @@
+//! Tools (rigid bodies) in the aggregator: their definitions (stored in SQLite, from `--tool`
+//! flags, or made over REST from the markers' current fused positions), the fusion post-stage
+//! that adds each tool's pose to every grid tick, pivot calibration runs, and the REST routes
+//! of `/api/tools` (README "Tools").
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::Mutex;
+
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use boothcap_geometry::fusion::FusedSample;
+use boothcap_geometry::math::{Isometry3, Point3, Translation3, Vector3};
+use boothcap_geometry::rigid_body::{
+    RigidBodies, ToolDefinition, ToolMarker, pivot_calibration,
+};
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::watch;
+
+use crate::AppState;
+use crate::api::{ApiError, ApiJson, ApiPath};
+
+/// Grid ticks of fused marker positions kept for defining a tool from them (1 s at 30 Hz).
+const RECENT_TICKS: usize = 30;
+/// Most poses one pivot run keeps (10 minutes at 30 Hz); later ones are not collected.
+pub const PIVOT_MAX_POSES: usize = 18_000;
+
+/// A pivot calibration run in progress.
+#[derive(Debug)]
+struct PivotRun {
+    tool: String,
+    started_ns: i64,
+    poses: Vec<Isometry3<f64>>,
+}
+
+/// The aggregator's tools: the definitions fusion uses, recent fused marker positions, and the
+/// pivot run.
+#[derive(Debug)]
+pub struct ToolsState {
+    definitions: watch::Sender<Vec<ToolDefinition>>,
+    /// The last grid ticks' seen (not predicted) marker positions, newest last.
+    recent: Mutex<VecDeque<(i64, HashMap<String, Point3<f64>>)>>,
+    pivot: Mutex<Option<PivotRun>>,
+}
+
+impl ToolsState {
+    pub fn new(tools: Vec<ToolDefinition>) -> Self {
+        Self {
+            definitions: watch::Sender::new(tools),
+            recent: Mutex::new(VecDeque::with_capacity(RECENT_TICKS)),
+            pivot: Mutex::new(None),
+        }
+    }
+
+    /// The current definitions, by name.
+    pub fn definitions(&self) -> Vec<ToolDefinition> {
+        self.definitions.borrow().clone()
+    }
+
+    /// Adds or replaces (`Some`) or removes (`None`) the tool `name` in the live definitions.
+    fn publish(&self, name: &str, tool: Option<ToolDefinition>) {
+        self.definitions.send_modify(|defs| {
+            defs.retain(|t| t.name != name);
+            defs.extend(tool);
+            defs.sort_by(|a, b| a.name.cmp(&b.name));
+        });
+    }
+
+    /// The fusion task's post-stage for these tools.
+    pub fn stage(&self) -> ToolsStage {
+        let mut rx = self.definitions.subscribe();
+        let bodies = RigidBodies::new(rx.borrow_and_update().clone());
+        ToolsStage { bodies, rx }
+    }
+
+    /// Remembers the fused marker positions of `samples` and collects pivot poses.
+    fn observe(&self, samples: &[FusedSample], tools: &[ToolDefinition]) {
+        let is_tool = |name: &str| tools.iter().any(|t| t.name == name);
+        {
+            let mut recent = self.recent.lock().unwrap_or_else(|e| e.into_inner());
+            for s in samples
+                .iter()
+                .filter(|s| !s.predicted && !is_tool(&s.target))
+            {
+                match recent.back_mut() {
+                    Some((t, map)) if *t == s.t_ns => {
+                        map.insert(s.target.clone(), s.position_m);
+                    }
+                    _ => {
+                        if recent.len() == RECENT_TICKS {
+                            recent.pop_front();
+                        }
+                        recent.push_back((s.t_ns, HashMap::from([(s.target.clone(), s.position_m)])));
+                    }
+                }
+            }
+        }
+        let mut pivot = self.pivot.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(run) = pivot.as_mut() else {
+            return;
+        };
+        let Some(tool) = tools.iter().find(|t| t.name == run.tool) else {
+            return;
+        };
+        for s in samples.iter().filter(|s| s.target == run.tool && !s.predicted) {
+            if run.poses.len() >= PIVOT_MAX_POSES || s.t_ns < run.started_ns {
+                continue;
+            }
+            let Some(q) = s.orientation else { continue };
+            // The tool sample's position is its TCP: the tool frame's origin is behind it.
+            let origin = s.position_m - q * tool.tcp_tool_m;
+            run.poses
+                .push(Isometry3::from_parts(Translation3::from(origin.coords), q));
+        }
+    }
+
+    /// The newest tick at which every one of `markers` was seen, with their positions; or
+    /// the markers missing from the newest tick.
+    fn seen_together(&self, markers: &[String]) -> Result<Vec<(String, Point3<f64>)>, Vec<String>> {
+        let recent = self.recent.lock().unwrap_or_else(|e| e.into_inner());
+        for (_, map) in recent.iter().rev() {
+            let found: Option<Vec<(String, Point3<f64>)>> = markers
+                .iter()
+                .map(|m| map.get(m).map(|p| (m.clone(), *p)))
+                .collect();
+            if let Some(found) = found {
+                return Ok(found);
+            }
+        }
+        let newest = recent.back().map(|(_, m)| m);
+        Err(markers
+            .iter()
+            .filter(|m| newest.is_none_or(|map| !map.contains_key(*m)))
+            .cloned()
+            .collect())
+    }
+}
+
+/// The tools post-stage as the fusion task holds it: follows definition changes.
+#[derive(Debug)]
+pub struct ToolsStage {
+    bodies: RigidBodies,
+    rx: watch::Receiver<Vec<ToolDefinition>>,
+}
+
+impl ToolsStage {
+    /// Adds the tools' samples to a batch of fused samples and feeds the REST side (recent
+    /// positions for `define`, poses for a pivot run).
+    pub fn run(&mut self, tools: &ToolsState, samples: &mut Vec<FusedSample>) {
+        if self.rx.has_changed().unwrap_or(false) {
+            self.bodies.set_tools(self.rx.borrow_and_update().clone());
+        }
+        self.bodies.apply(samples);
+        if !samples.is_empty() {
+            tools.observe(samples, self.bodies.tools());
+        }
+    }
+}
+
+/// Adds the current tools' samples to re-fused (smoothed) marker samples of a session.
+pub fn add_to_refused(tools: &ToolsState, samples: &mut Vec<FusedSample>) {
+    let defs = tools.definitions();
+    if !defs.is_empty() {
+        RigidBodies::new(defs).apply(samples);
+    }
+}
+
+/// Parses a `--tool` flag: `NAME:MARKER=x,y,z;MARKER=x,y,z;MARKER=x,y,z[;tcp=x,y,z]`
+/// (tool-frame metres), e.g. `gun:blue=0,0,0;magenta=-0.11,0.065,-0.01;yellow=-0.11,-0.065,0.01;tcp=0.08,0,-0.05`.
+pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
+    let (name, rest) = text
+        .split_once(':')
+        .ok_or_else(|| format!("tool {text:?}: expected NAME:MARKER=x,y,z;..."))?;
+    let name = name.trim();
+    boothcap_protocol::check_name("tool name", name)?;
+    let mut markers = Vec::new();
+    let mut tcp = Vector3::zeros();
+    for part in rest.split(';').map(str::trim).filter(|p| !p.is_empty()) {
+        let (key, value) = part
+            .split_once('=')
+            .ok_or_else(|| format!("tool {name}: {part:?} is not MARKER=x,y,z"))?;
+        let v: Vec<f64> = value
+            .split(',')
+            .map(|c| c.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| format!("tool {name}: {key}: {value:?} is not x,y,z in metres"))?;
+        let [x, y, z] = v[..] else {
+            return Err(format!("tool {name}: {key}: {value:?} is not x,y,z in metres"));
+        };
+        if key.trim() == "tcp" {
+            tcp = Vector3::new(x, y, z);
+        } else {
+            markers.push(ToolMarker {
+                marker: key.trim().to_owned(),
+                tool_m: Point3::new(x, y, z),
+            });
+        }
+    }
+    ToolDefinition::new(name, markers, tcp).map_err(|e| format!("tool {name}: {e}"))
+}
+
+/// The REST contract's JSON of a tool.
+pub fn tool_json(tool: &ToolDefinition) -> serde_json::Value {
+    json!({
+        "name": tool.name,
+        "markers": tool.markers.iter().map(|m| json!({
+            "marker": m.marker,
+            "tool_m": [m.tool_m.x, m.tool_m.y, m.tool_m.z],
+        })).collect::<Vec<_>>(),
+        "tcp_tool_m": [tool.tcp_tool_m.x, tool.tcp_tool_m.y, tool.tcp_tool_m.z],
+        "pivot_rms_m": tool.pivot_rms_m,
+    })
+}
+
+/// The `/api/tools` routes (merged into the protected API router).
+pub fn routes() -> Router<AppState> {
+    Router::new()
+        .route("/api/tools", get(list))
+        .route("/api/tools/{name}", put(put_tool).delete(delete_tool))
+        .route("/api/tools/{name}/define", post(define))
+        .route("/api/tools/{name}/pivot/start", post(pivot_start))
+        .route("/api/tools/{name}/pivot/stop", post(pivot_stop))
+}
+
+fn unprocessable(message: impl Into<String>) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
+}
+
+fn check_tool_name(name: &str) -> Result<(), ApiError> {
+    boothcap_protocol::check_name("tool name", name).map_err(ApiError::bad_request)
+}
+
+fn finite3(field: &str, v: [f64; 3]) -> Result<Vector3<f64>, ApiError> {
+    if v.iter().all(|c| c.is_finite()) {
+        Ok(Vector3::from(v))
+    } else {
+        Err(ApiError::bad_request(format!("{field}: not finite numbers")))
+    }
+}
+
+async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
+    Json(json!(
+        state
+            .tools
+            .definitions()
+            .iter()
+            .map(tool_json)
+            .collect::<Vec<_>>()
+    ))
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MarkerBody {
+    marker: String,
+    tool_m: [f64; 3],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PutBody {
+    markers: Vec<MarkerBody>,
+    #[serde(default)]
+    tcp_tool_m: Option<[f64; 3]>,
+}
+
+/// Stores a tool, makes fusion use it, and answers it.
+async fn store(state: &AppState, tool: ToolDefinition) -> Result<Json<serde_json::Value>, ApiError> {
+    if tool.markers.iter().any(|m| m.marker == tool.name) {
+        return Err(ApiError::bad_request(format!(
+            "name: the tool {:?} must not be named like one of its markers",
+            tool.name
+        )));
+    }
+    state.storage.put_tool(&tool).await?;
+    let body = tool_json(&tool);
+    state.tools.publish(&tool.name.clone(), Some(tool));
+    Ok(Json(body))
+}
+
+fn definition_error(e: boothcap_geometry::rigid_body::RigidBodyError) -> ApiError {
+    ApiError::bad_request(e.to_string())
+}
+
+async fn put_tool(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+    ApiJson(body): ApiJson<PutBody>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    check_tool_name(&name)?;
+    let mut markers = Vec::new();
+    for (i, m) in body.markers.into_iter().enumerate() {
+        let tool_m = finite3(&format!("markers[{i}].tool_m"), m.tool_m)?;
+        boothcap_protocol::check_name(&format!("markers[{i}].marker"), &m.marker)
+            .map_err(ApiError::bad_request)?;
+        markers.push(ToolMarker {
+            marker: m.marker,
+            tool_m: tool_m.into(),
+        });
+    }
+    let tcp = match body.tcp_tool_m {
+        Some(v) => finite3("tcp_tool_m", v)?,
+        None => Vector3::zeros(),
+    };
+    let tool = ToolDefinition::new(name, markers, tcp).map_err(definition_error)?;
+    store(&state, tool).await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DefineBody {
+    markers: Vec<String>,
+    #[serde(default)]
+    tcp_tool_m: Option<[f64; 3]>,
+}
+
+async fn define(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+    ApiJson(body): ApiJson<DefineBody>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    check_tool_name(&name)?;
+    for (i, m) in body.markers.iter().enumerate() {
+        boothcap_protocol::check_name(&format!("markers[{i}]"), m)
+            .map_err(ApiError::bad_request)?;
+        if body.markers[..i].contains(m) {
+            return Err(ApiError::bad_request(format!("markers: {m:?} is listed twice")));
+        }
+    }
+    if body.markers.len() < boothcap_geometry::rigid_body::MIN_MARKERS {
+        return Err(ApiError::bad_request(format!(
+            "markers: a tool needs at least {} markers, got {}",
+            boothcap_geometry::rigid_body::MIN_MARKERS,
+            body.markers.len()
+        )));
+    }
+    let tcp = match body.tcp_tool_m {
+        Some(v) => finite3("tcp_tool_m", v)?,
+        None => Vector3::zeros(),
+    };
+    let observed = state.tools.seen_together(&body.markers).map_err(|missing| {
+        unprocessable(format!(
+            "markers not seen now: {}; every marker of the tool must be in view of a camera",
+            missing.join(", ")
+        ))
+    })?;
+    let (tool, _) = ToolDefinition::from_observed(name, &observed, tcp).map_err(|e| {
+        unprocessable(format!("cannot define the tool from where its markers are now: {e}"))
+    })?;
+    store(&state, tool).await
+}
+
+async fn delete_tool(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    check_tool_name(&name)?;
+    if !state.storage.delete_tool(&name).await? {
+        return Err(ApiError::not_found(format!("no tool {name:?}")));
+    }
+    state.tools.publish(&name, None);
+    let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
+    if pivot.as_ref().is_some_and(|r| r.tool == name) {
+        *pivot = None;
+    }
+    Ok(StatusCode::NO_CONTENT.into_response())
+}
+
+fn known_tool(state: &AppState, name: &str) -> Result<ToolDefinition, ApiError> {
+    check_tool_name(name)?;
+    state
+        .tools
+        .definitions()
+        .into_iter()
+        .find(|t| t.name == name)
+        .ok_or_else(|| ApiError::not_found(format!("no tool {name:?}")))
+}
+
+async fn pivot_start(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    known_tool(&state, &name)?;
+    let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(run) = pivot.as_ref() {
+        return Err(ApiError::conflict(format!(
+            "a pivot calibration of tool {:?} is running; stop it first",
+            run.tool
+        )));
+    }
+    let started_ns = crate::now_ns();
+    *pivot = Some(PivotRun {
+        tool: name.clone(),
+        started_ns,
+        poses: Vec::new(),
+    });
+    Ok((
+        StatusCode::CREATED,
+        Json(json!({
+            "tool": name,
+            "state": "collecting",
+            "started_at": crate::storage::rfc3339(started_ns),
+        })),
+    )
+        .into_response())
+}
+
+async fn pivot_stop(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let mut tool = known_tool(&state, &name)?;
+    let run = {
+        let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
+        if pivot.as_ref().is_none_or(|r| r.tool != name) {
+            return Err(ApiError::conflict(format!(
+                "no pivot calibration of tool {name:?} is running; POST /api/tools/{name}/pivot/start first"
+            )));
+        }
+        pivot.take()
+    };
+    let poses = run.map(|r| r.poses).unwrap_or_default();
+    let result = tokio::task::spawn_blocking(move || pivot_calibration(&poses))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+        .map_err(|e| unprocessable(e.to_string()))?;
+    tool.tcp_tool_m = result.tcp_tool_m;
+    tool.pivot_rms_m = Some(result.rms_m);
+    let Json(tool_body) = store(&state, tool).await?;
+    let p = result.pivot_booth_m;
+    Ok(Json(json!({
+        "tool": tool_body,
+        "pivot_booth_m": [p.x, p.y, p.z],
+        "rms_m": result.rms_m,
+        "poses": result.poses,
+        "turn_deg": result.turn_deg,
+    })))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tool_flags_parse_or_say_what_is_wrong() {
+        let t = parse_tool_flag(
+            "gun:blue=0,0,0;magenta=-0.11,0.065,-0.01;yellow=-0.11,-0.065,0.01;tcp=0.08,0,-0.05",
+        )
+        .expect("parses");
+        assert_eq!(t.name, "gun");
+        assert_eq!(t.markers.len(), 3);
+        assert_eq!(t.tcp_tool_m, Vector3::new(0.08, 0.0, -0.05));
+        for (text, expect) in [
+            ("gun", "NAME:MARKER"),
+            ("gun:blue=0,0", "x,y,z"),
+            ("gun:blue=0,0,0;red=1,0,0", "at least 3"),
+            ("g un:a=0,0,0", "tool name"),
+            ("gun:a=0,0,0;b=0.1,0,0;c=0.2,0,0", "one line"),
+        ] {
+            let e = parse_tool_flag(text).expect_err(text);
+            assert!(e.contains(expect), "{text}: {e}");
+        }
+    }
+}
