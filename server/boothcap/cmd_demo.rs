@@ -49,7 +49,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     config.web_dir = args.web_dir.clone();
     config.token = args.token.clone().filter(|t| !t.is_empty());
     // The simulated gun is a tool, so the dashboard shows its pose.
-    config.tools = boothcap_sim::booth(args.nodes)
+    config.tools = boothcap_sim::demo_booth(args.nodes)
         .tool_definition()
         .into_iter()
         .collect();
@@ -60,7 +60,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         let mut options = boothcap_node::NodeOptions::new(
             &format!("cam{}", i + 1),
             &format!("ws://{addr}"),
-            &format!("sim:{i}"),
+            &format!("sim:demo:{i}"),
         );
         options.sim_cameras = args.nodes;
         options.sim_camera_model = args.camera_model;

@@ -281,8 +281,16 @@ fn one_target(
     samples: Vec<PathSample>,
     target: Option<&str>,
 ) -> Result<Vec<PathSample>, ExportError> {
+    // Without a choice: a tool (the samples with an orientation) when there is one, so a
+    // robot program follows the gun's measured pose; the first target otherwise.
     let Some(name) = target
         .map(str::to_owned)
+        .or_else(|| {
+            samples
+                .iter()
+                .find(|s| s.orientation.is_some())
+                .map(|s| s.target.clone())
+        })
         .or_else(|| samples.first().map(|s| s.target.clone()))
     else {
         return Ok(samples);

@@ -181,6 +181,7 @@ pub fn open_with_model(
             let cameras = cameras.max(index + 1);
             let scenario = match scenario {
                 None => boothcap_sim::booth(cameras),
+                Some(("demo", None)) => boothcap_sim::demo_booth(cameras),
                 Some((name, phase)) => {
                     let set = boothcap_sim::builtin(name, cameras)?;
                     let labels: Vec<String> = set.iter().map(|s| s.phase.label.clone()).collect();
@@ -273,7 +274,8 @@ type ScenarioChoice<'a> = Option<(&'a str, Option<&'a str>)>;
 /// Splits what follows `sim:`: ``, `K`, `SCENARIO`, `SCENARIO:K`, with `SCENARIO` possibly
 /// `NAME@PHASE`.
 fn parse_sim_arg(arg: &str) -> Result<(ScenarioChoice<'_>, usize), String> {
-    const USAGE: &str = "expected sim, sim:K, sim:SCENARIO or sim:SCENARIO:K (K a camera index)";
+    const USAGE: &str = "expected sim, sim:K, sim:SCENARIO or sim:SCENARIO:K (K a camera index; \
+                         SCENARIO a built-in or `demo`, the demo's turning gun)";
     if arg.is_empty() {
         return Ok((None, 0));
     }

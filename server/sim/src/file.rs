@@ -12,6 +12,7 @@ use crate::scenario::{
     SimMarker, exposure_phase_ns,
 };
 use crate::scene::Scene;
+use crate::tool::{Attitude, SimTool};
 use boothcap_geometry::math::{Point3, Vector3, look_at};
 use serde::Deserialize;
 use std::f64::consts::TAU;
@@ -39,6 +40,9 @@ pub struct ScenarioFile {
     #[serde(default)]
     pub marker: Vec<MarkerFileSpec>,
     pub motion: MotionSpec,
+    /// How the tool turns (markers' `offset_m` are then in the tool frame); default: it does not.
+    #[serde(default)]
+    pub tool: Option<ToolSpec>,
     /// The noise model; omitted fields are the Kinect v2 model's.
     #[serde(default)]
     pub noise: NoiseModel,
@@ -182,6 +186,36 @@ pub enum MotionSpec {
     },
 }
 
+/// A tool that turns: `rest_deg` and a sinusoidal wobble of yaw, pitch and roll (z-y-x),
+/// its TCP in the tool frame, and whether the motion drives the TCP (`pivot`: the gun turns
+/// about its fixed nozzle tip).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ToolSpec {
+    #[serde(default = "default_tool_name")]
+    pub name: String,
+    #[serde(default)]
+    pub rest_deg: [f64; 3],
+    #[serde(default)]
+    pub amplitude_deg: [f64; 3],
+    #[serde(default = "default_wobble_periods")]
+    pub period_s: [f64; 3],
+    #[serde(default)]
+    pub phase_deg: [f64; 3],
+    #[serde(default)]
+    pub tcp_m: [f64; 3],
+    #[serde(default)]
+    pub pivot: bool,
+}
+
+fn default_tool_name() -> String {
+    "gun".to_owned()
+}
+
+fn default_wobble_periods() -> [f64; 3] {
+    [3.7, 2.9, 5.3]
+}
+
 /// One phase: a label and the condition it measures.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -260,6 +294,7 @@ impl ScenarioFile {
         let scene = Scene::booth(self.scene.half_room_m, self.scene.part_top_m);
         let markers = self.markers(&scene)?;
         let motion = self.motion(&read)?;
+        let tool = self.tool()?;
         let phases = if self.phase.is_empty() {
             vec![PhaseSpec {
                 label: None,
@@ -320,7 +355,7 @@ impl ScenarioFile {
                 markers: markers.clone(),
                 motion,
                 body: Vec::new(),
-                tool: None,
+                tool: tool.clone(),
                 noise: self.noise.clone(),
                 seed: self.seed ^ (0x100 * (i as u64 + 1)),
                 scene: scene.clone(),
@@ -330,6 +365,31 @@ impl ScenarioFile {
             start_ns = phase_start_ns + duration_ns;
         }
         Ok(out)
+    }
+
+    fn tool(&self) -> Result<Option<SimTool>, SimError> {
+        let Some(t) = &self.tool else {
+            return Ok(None);
+        };
+        crate::protocol_name_check(&t.name).map_err(|reason| file_error("tool.name", reason))?;
+        finite("tool.rest_deg", &t.rest_deg)?;
+        finite("tool.amplitude_deg", &t.amplitude_deg)?;
+        finite("tool.phase_deg", &t.phase_deg)?;
+        finite("tool.tcp_m", &t.tcp_m)?;
+        for (i, p) in t.period_s.iter().enumerate() {
+            positive(&format!("tool.period_s[{i}]"), *p)?;
+        }
+        Ok(Some(SimTool {
+            name: t.name.clone(),
+            attitude: Attitude {
+                rest_rad: t.rest_deg.map(f64::to_radians),
+                amplitude_rad: t.amplitude_deg.map(f64::to_radians),
+                period_ns: t.period_s.map(|s| (s * 1e9).round() as i64),
+                phase_rad: t.phase_deg.map(f64::to_radians),
+            },
+            tcp_tool_m: Vector3::from(t.tcp_m),
+            pivot: t.pivot,
+        }))
     }
 
     fn markers(&self, scene: &Scene) -> Result<Vec<SimMarker>, SimError> {
@@ -645,6 +705,38 @@ speed_mps = 1.0
                 "[noise]\ncorrelated_variance_fraction = 2.0\n[[phase]]\nspeed_mps = 0.25",
             ),
             "correlated_variance_fraction",
+        );
+    }
+
+    #[test]
+    fn a_tool_table_makes_the_tool_turn() {
+        let text = MINIMAL.replace(
+            "[[phase]]\nspeed_mps = 0.25",
+            "[tool]\nrest_deg = [90.0, 0.0, 0.0]\namplitude_deg = [10.0, 5.0, 5.0]\n\
+             tcp_m = [0.1, 0.0, 0.0]\npivot = true\n\
+             [[marker]]\nname = \"blue\"\nrgb = [28, 64, 205]\noffset_m = [-0.1, 0.0, 0.0]\n\
+             [[phase]]\nspeed_mps = 0.25",
+        );
+        let set = ScenarioFile::parse(&text)
+            .and_then(|f| f.build(no_files))
+            .expect("builds");
+        let s = &set[0];
+        let tool = s.tool.as_ref().expect("tool");
+        assert_eq!(tool.name, "gun");
+        assert!(tool.pivot);
+        // Pivoting: the TCP is on the path, the ball 0.1 m behind it along the tool's x.
+        let t = s.start_ns + 400_000_000;
+        let tcp = s.tcp_at(t).expect("tcp");
+        assert!((tcp - s.motion.position_at(t)).norm() < 1e-12);
+        let ball = s.marker_positions_at(t)[0].1;
+        assert!(((ball - tcp).norm() - 0.2).abs() < 1e-12);
+        check_err(
+            &MINIMAL.replace("[[phase]]\nspeed_mps = 0.25", "[tool]\nperiod_s = [1.0, 0.0, 1.0]\n[[phase]]\nspeed_mps = 0.25"),
+            "tool.period_s[1]",
+        );
+        check_err(
+            &MINIMAL.replace("[[phase]]\nspeed_mps = 0.25", "[tool]\nspin = 1\n[[phase]]\nspeed_mps = 0.25"),
+            "spin",
         );
     }
 

@@ -26,9 +26,26 @@ pub use recorded::{looped_samples, parse_trc_marker, parse_tum_positions};
 pub use render::{GroundTruth, Renderer};
 pub use scenario::{
     Anchor, CameraModel, Phase, Scenario, SimCamera, SimCapsule, SimColourCamera, SimMarker, booth,
+    demo_booth,
 };
 pub use tool::{Attitude, SimTool};
 pub use scene::{Capsule, Lighting, Material, Scene, SceneBox, ScenePlane};
+
+/// A name as boothcap's protocol accepts it (1–64 bytes of letters, digits, `-`, `_`, `.`).
+pub(crate) fn protocol_name_check(name: &str) -> Result<(), String> {
+    if name.is_empty() || name.len() > 64 {
+        return Err("must be 1 to 64 bytes long".to_owned());
+    }
+    if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+    {
+        return Err(format!(
+            "{name:?} may hold only letters, digits, '-', '_' and '.'"
+        ));
+    }
+    Ok(())
+}
 
 /// Everything that can go wrong when setting up a simulation; each variant names the bad input.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -560,10 +560,8 @@ pub(crate) fn exposure_phase_ns(i: usize) -> i64 {
 
 /// The demo booth: `n_cameras` registered 640×480 Kinect v1-style cameras at 30 fps on a ring
 /// 2.2–2.4 m around the work volume centre (0, 0, 1.2) m, 1.75–1.85 m high, looking at it; each
-/// with its own clock offset. A gun whose blue 2 cm ball orbits the centre at 0.42–0.59 m/s
-/// within ±0.3 m (horizontal) and ±0.15 m (vertical), turning with a painter's wrist and
-/// carrying magenta and yellow balls 13 cm away (the `booth` scenario's gun, as the rigid body
-/// `gun`); the part below it never hides it.
+/// with its own clock offset. One blue 2 cm ball orbits the centre at 0.42–0.59 m/s within
+/// ±0.3 m (horizontal) and ±0.15 m (vertical); the part below it never hides it.
 pub fn booth(n_cameras: usize) -> Scenario {
     let centre = Point3::from(Vector3::from(Scenario::WORK_CENTRE_M));
     let scene = Scene::booth(2.8, 0.75);
@@ -591,10 +589,7 @@ pub fn booth(n_cameras: usize) -> Scenario {
             }
         })
         .collect();
-    // The `booth` scenario's gun without its trigger LED (nothing sprays here), pointing
-    // along +x at rest and turning with the painter's wrist.
-    let (mut markers, tool) = crate::builtin::booth_gun(&scene, 0.0);
-    markers.retain(|m| !m.trigger_led);
+    let markers = vec![SimMarker::blue(&scene.lighting)];
     Scenario {
         name: "booth".to_owned(),
         phase: Phase::named("demo"),
@@ -602,13 +597,27 @@ pub fn booth(n_cameras: usize) -> Scenario {
         markers,
         motion: Motion::orbit(centre),
         body: Vec::new(),
-        tool: Some(tool),
+        tool: None,
         noise: NoiseModel::kinect_v2(),
         seed: 0x0B00_7CA9,
         scene,
         start_ns: DEFAULT_START_NS,
         duration_ns: 60_000_000_000,
     }
+}
+
+/// What `boothcap demo` simulates (`sim:demo:K`): [`booth`] with the blue ball on a gun that
+/// turns with a painter's wrist and carries magenta and yellow balls 13 cm away (the `booth`
+/// scenario's gun without its trigger LED, pointing along +x at rest), which the demo tracks
+/// as the rigid body `gun`.
+pub fn demo_booth(n_cameras: usize) -> Scenario {
+    let mut s = booth(n_cameras);
+    let (mut markers, tool) = crate::builtin::booth_gun(&s.scene, 0.0);
+    markers.retain(|m| !m.trigger_led);
+    s.name = "demo".to_owned();
+    s.markers = markers;
+    s.tool = Some(tool);
+    s
 }
 
 #[cfg(test)]

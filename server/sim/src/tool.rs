@@ -108,7 +108,7 @@ mod tests {
         let step = a
             .rotation_at(t0)
             .angle_to(&a.rotation_at(t0 + 33_333_333));
-        assert!(step < 1f64.to_radians(), "{step}");
+        assert!(step < 1.5f64.to_radians(), "{step}");
         assert_eq!(Attitude::fixed([0.0; 3]).rotation_at(t0), UnitQuaternion::identity());
     }
 

@@ -1,0 +1,236 @@
+//! End to end: tools (rigid bodies) over `/api/tools` against a real aggregator and SQLite file,
+//! with two simulated nodes of `scenarios/pivot.toml` (a gun of three balls turned about its
+//! fixed nozzle tip) over real WebSockets. Bad bodies are refused naming the field; a tool
+//! defined from the balls' current fused positions gets a pose per grid tick (quaternion
+//! columns in `path.csv`); its pivot calibration finds the fixed tip; tools survive a restart.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{Aggregator, json, parse_csv, wait_nodes};
+use tokio_util::sync::CancellationToken;
+
+fn pivot_node(
+    name: &str,
+    url: &str,
+    index: usize,
+    stop: &CancellationToken,
+) -> tokio::task::JoinHandle<Result<(), boothcap_node::NodeError>> {
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/pivot.toml");
+    let options = boothcap_node::NodeOptions::new(name, url, &format!("sim-file:{file}:{index}"));
+    tokio::spawn(boothcap_node::run(options, stop.clone()))
+}
+
+async fn send(
+    client: &reqwest::Client,
+    method: reqwest::Method,
+    url: &str,
+    body: Option<serde_json::Value>,
+) -> (u16, serde_json::Value) {
+    let mut r = client.request(method, url);
+    if let Some(b) = body {
+        r = r.json(&b);
+    }
+    let r = r.send().await.expect("request");
+    let status = r.status().as_u16();
+    let text = r.text().await.expect("body");
+    let v = if text.is_empty() {
+        serde_json::Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or_else(|_| panic!("not JSON: {text}"))
+    };
+    (status, v)
+}
+
+fn distance(a: &serde_json::Value, b: &serde_json::Value) -> f64 {
+    (0..3)
+        .map(|i| a[i].as_f64().expect("x") - b[i].as_f64().expect("x"))
+        .map(|d| d * d)
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
+    use reqwest::Method;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let agg = Aggregator::start(&data, None).await;
+    let client = reqwest::Client::new();
+    let tools_url = agg.url("/api/tools");
+    let gun = |rest: &str| agg.url(&format!("/api/tools/gun{rest}"));
+
+    // Nothing defined yet; bad bodies and states are refused with the field or reason named.
+    let (status, list) = send(&client, Method::GET, &tools_url, None).await;
+    assert_eq!((status, list.clone()), (200, serde_json::json!([])), "{list}");
+    let m = |name: &str, x: f64, y: f64| serde_json::json!({"marker": name, "tool_m": [x, y, 0.0]});
+    let bad: Vec<(Method, String, serde_json::Value, u16, &str)> = vec![
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0)]}), 400, "at least 3"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.2, 0.0)]}), 400, "one line"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("a", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "twice"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a b", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "markers[0].marker"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [{"marker": "a", "tool_m": [0.0, 0.0]}]}), 400, "markers[0].tool_m"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)], "tcp": [0, 0, 0]}), 400, "unknown field"),
+        (Method::PUT, gun(""), serde_json::json!({"markers": [m("gun", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "must not be named like"),
+        (Method::PUT, agg.url("/api/tools/g%20un"), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "tool name"),
+        (Method::POST, gun("/define"), serde_json::json!({"markers": ["blue", "magenta"]}), 400, "at least 3"),
+        (Method::POST, gun("/define"), serde_json::json!({"marker": ["blue"]}), 400, "markers"),
+        (Method::POST, gun("/pivot/start"), serde_json::Value::Null, 404, "no tool \"gun\""),
+        (Method::POST, gun("/pivot/stop"), serde_json::Value::Null, 404, "no tool \"gun\""),
+        (Method::DELETE, gun(""), serde_json::Value::Null, 404, "no tool \"gun\""),
+    ];
+    for (method, url, body, want, text) in bad {
+        let body = (!body.is_null()).then_some(body);
+        let (status, answer) = send(&client, method.clone(), &url, body.clone()).await;
+        assert_eq!(status, want, "{method} {url} {body:?}: {answer}");
+        let error = answer["error"].as_str().unwrap_or_default();
+        assert!(error.contains(text), "{method} {url}: {answer}");
+    }
+    // Markers nobody sees cannot define a tool.
+    let (status, answer) = send(
+        &client,
+        Method::POST,
+        &gun("/define"),
+        Some(serde_json::json!({"markers": ["blue", "magenta", "red"]})),
+    )
+    .await;
+    assert_eq!(status, 422, "{answer}");
+    assert!(answer["error"].as_str().unwrap_or_default().contains("red"), "{answer}");
+
+    // Two cameras see the gun turning about its tip.
+    let nodes_stop = CancellationToken::new();
+    let n0 = pivot_node("cam0", &agg.ws(), 0, &nodes_stop);
+    let n1 = pivot_node("cam1", &agg.ws(), 1, &nodes_stop);
+    wait_nodes(&agg, 2).await;
+    tokio::time::sleep(Duration::from_millis(800)).await;
+
+    // Define it from where its balls are now: the tool frame's origin is their centroid.
+    let mut defined = serde_json::Value::Null;
+    for _ in 0..100 {
+        let (status, answer) = send(
+            &client,
+            Method::POST,
+            &gun("/define"),
+            Some(serde_json::json!({"markers": ["blue", "magenta", "yellow"]})),
+        )
+        .await;
+        if status == 200 {
+            defined = answer;
+            break;
+        }
+        assert_eq!(status, 422, "{answer}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    println!("defined {defined}");
+    assert_eq!(defined["name"], "gun", "{defined}");
+    let markers = defined["markers"].as_array().expect("markers");
+    assert_eq!(markers.len(), 3);
+    // The balls are 12.8, 12.8 and 13.1 cm apart on the gun (scenarios/pivot.toml).
+    let p = |i: usize| &markers[i]["tool_m"];
+    for (a, b, want) in [(0, 1, 0.128), (0, 2, 0.128), (1, 2, 0.1315)] {
+        let d = distance(p(a), p(b));
+        assert!((d - want).abs() < 0.01, "{a}-{b}: {d} m");
+    }
+    assert_eq!(defined["tcp_tool_m"], serde_json::json!([0.0, 0.0, 0.0]));
+    assert!(defined["pivot_rms_m"].is_null());
+    let (_, list) = send(&client, Method::GET, &tools_url, None).await;
+    assert_eq!(list, serde_json::json!([defined.clone()]));
+
+    // A pivot run too short to turn is refused, and ends.
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/start"), None).await;
+    assert_eq!(status, 201, "{answer}");
+    assert_eq!(answer["state"], "collecting");
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/start"), None).await;
+    assert_eq!(status, 409, "{answer}");
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
+    assert_eq!(status, 422, "{answer}");
+    assert!(answer["error"].as_str().unwrap_or_default().contains("pivot"), "{answer}");
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
+    assert_eq!(status, 409, "{answer}");
+
+    // A recording while the user turns the gun about its tip: the tool's rows have a quaternion.
+    let (status, session) = send(
+        &client,
+        Method::POST,
+        &agg.url("/api/sessions"),
+        Some(serde_json::json!({"name": "pivot"})),
+    )
+    .await;
+    assert_eq!(status, 201, "{session}");
+    let id = session["id"].as_i64().expect("id");
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/start"), None).await;
+    assert_eq!(status, 201, "{answer}");
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let (status, result) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
+    println!("pivot {result}");
+    assert_eq!(status, 200, "{result}");
+    let (status, stopped) = send(
+        &client,
+        Method::POST,
+        &agg.url(&format!("/api/sessions/{id}/stop")),
+        None,
+    )
+    .await;
+    assert_eq!(status, 200, "{stopped}");
+    nodes_stop.cancel();
+    let _ = n0.await;
+    let _ = n1.await;
+
+    // The tip is held at (0, 0, 1.2) m; the TCP sits 16.1 cm from the balls' centroid.
+    let tip = serde_json::json!([0.0, 0.0, 1.2]);
+    assert!(distance(&result["pivot_booth_m"], &tip) < 0.01, "{result}");
+    let tcp_from_centroid = distance(&result["tool"]["tcp_tool_m"], &serde_json::json!([0, 0, 0]));
+    assert!((tcp_from_centroid - 0.1613).abs() < 0.01, "{result}");
+    let rms_m = result["rms_m"].as_f64().expect("rms_m");
+    assert!(rms_m < 0.01, "{result}");
+    assert!(result["poses"].as_u64().expect("poses") >= 30, "{result}");
+    assert_eq!(result["tool"]["pivot_rms_m"], result["rms_m"]);
+
+    // path.csv: the tool's rows carry unit quaternions, the balls' rows none.
+    let csv = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("GET")
+        .text()
+        .await
+        .expect("text");
+    let (_, rows) = parse_csv(&csv);
+    let gun_rows: Vec<&Vec<String>> = rows.iter().filter(|r| r[1] == "gun").collect();
+    assert!(gun_rows.len() > 60, "{} gun rows", gun_rows.len());
+    for r in &gun_rows {
+        let q: Vec<f64> = r[5..9].iter().map(|c| c.parse().expect("quaternion cell")).collect();
+        let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-6, "{r:?}");
+    }
+    assert!(rows.iter().filter(|r| r[1] == "blue").all(|r| r[5].is_empty()));
+    // The RAPID module is of the tool (with its measured orientation) unless told otherwise.
+    let rapid = reqwest::get(agg.url(&format!("/api/sessions/{id}/export?format=rapid")))
+        .await
+        .expect("GET")
+        .text()
+        .await
+        .expect("text");
+    boothcap_formats::rapid::check_rapid(&rapid).unwrap_or_else(|e| panic!("{e}\n{rapid}"));
+    assert!(rapid.contains("gun"), "{rapid}");
+
+    // Tools are stored: they come back after a restart; a hand definition replaces one, and
+    // a delete removes it.
+    agg.stop().await;
+    let agg = Aggregator::start(&data, None).await;
+    let (_, list) = send(&client, Method::GET, &agg.url("/api/tools"), None).await;
+    assert_eq!(list[0]["tool"], serde_json::Value::Null);
+    assert_eq!(list[0], result["tool"], "{list}");
+    let hand = serde_json::json!({
+        "markers": [m("blue", 0.0, 0.0), m("magenta", -0.11, 0.065), m("yellow", -0.11, -0.065)],
+        "tcp_tool_m": [0.08, 0.0, -0.05],
+    });
+    let (status, put) = send(&client, Method::PUT, &agg.url("/api/tools/gun"), Some(hand)).await;
+    assert_eq!(status, 200, "{put}");
+    assert_eq!(put["tcp_tool_m"], serde_json::json!([0.08, 0.0, -0.05]));
+    assert!(put["pivot_rms_m"].is_null());
+    let (status, _) = send(&client, Method::DELETE, &agg.url("/api/tools/gun"), None).await;
+    assert_eq!(status, 204);
+    let listed = json(&agg.url("/api/tools")).await;
+    assert_eq!(listed, serde_json::json!([]));
+    agg.stop().await;
+}
