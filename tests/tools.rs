@@ -63,22 +63,104 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
 
     // Nothing defined yet; bad bodies and states are refused with the field or reason named.
     let (status, list) = send(&client, Method::GET, &tools_url, None).await;
-    assert_eq!((status, list.clone()), (200, serde_json::json!([])), "{list}");
+    assert_eq!(
+        (status, list.clone()),
+        (200, serde_json::json!([])),
+        "{list}"
+    );
     let m = |name: &str, x: f64, y: f64| serde_json::json!({"marker": name, "tool_m": [x, y, 0.0]});
     let bad: Vec<(Method, String, serde_json::Value, u16, &str)> = vec![
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0)]}), 400, "at least 3"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.2, 0.0)]}), 400, "one line"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("a", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "twice"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a b", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "markers[0].marker"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [{"marker": "a", "tool_m": [0.0, 0.0]}]}), 400, "markers[0].tool_m"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)], "tcp": [0, 0, 0]}), 400, "unknown field"),
-        (Method::PUT, gun(""), serde_json::json!({"markers": [m("gun", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "must not be named like"),
-        (Method::PUT, agg.url("/api/tools/g%20un"), serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}), 400, "tool name"),
-        (Method::POST, gun("/define"), serde_json::json!({"markers": ["blue", "magenta"]}), 400, "at least 3"),
-        (Method::POST, gun("/define"), serde_json::json!({"marker": ["blue"]}), 400, "markers"),
-        (Method::POST, gun("/pivot/start"), serde_json::Value::Null, 404, "no tool \"gun\""),
-        (Method::POST, gun("/pivot/stop"), serde_json::Value::Null, 404, "no tool \"gun\""),
-        (Method::DELETE, gun(""), serde_json::Value::Null, 404, "no tool \"gun\""),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0)]}),
+            400,
+            "at least 3",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.2, 0.0)]}),
+            400,
+            "one line",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("a", 0.0, 0.0), m("a", 0.1, 0.0), m("c", 0.0, 0.1)]}),
+            400,
+            "twice",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("a b", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}),
+            400,
+            "markers[0].marker",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [{"marker": "a", "tool_m": [0.0, 0.0]}]}),
+            400,
+            "markers[0].tool_m",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)], "tcp": [0, 0, 0]}),
+            400,
+            "unknown field",
+        ),
+        (
+            Method::PUT,
+            gun(""),
+            serde_json::json!({"markers": [m("gun", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}),
+            400,
+            "must not be named like",
+        ),
+        (
+            Method::PUT,
+            agg.url("/api/tools/g%20un"),
+            serde_json::json!({"markers": [m("a", 0.0, 0.0), m("b", 0.1, 0.0), m("c", 0.0, 0.1)]}),
+            400,
+            "tool name",
+        ),
+        (
+            Method::POST,
+            gun("/define"),
+            serde_json::json!({"markers": ["blue", "magenta"]}),
+            400,
+            "at least 3",
+        ),
+        (
+            Method::POST,
+            gun("/define"),
+            serde_json::json!({"marker": ["blue"]}),
+            400,
+            "markers",
+        ),
+        (
+            Method::POST,
+            gun("/pivot/start"),
+            serde_json::Value::Null,
+            404,
+            "no tool \"gun\"",
+        ),
+        (
+            Method::POST,
+            gun("/pivot/stop"),
+            serde_json::Value::Null,
+            404,
+            "no tool \"gun\"",
+        ),
+        (
+            Method::DELETE,
+            gun(""),
+            serde_json::Value::Null,
+            404,
+            "no tool \"gun\"",
+        ),
     ];
     for (method, url, body, want, text) in bad {
         let body = (!body.is_null()).then_some(body);
@@ -96,7 +178,10 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     )
     .await;
     assert_eq!(status, 422, "{answer}");
-    assert!(answer["error"].as_str().unwrap_or_default().contains("red"), "{answer}");
+    assert!(
+        answer["error"].as_str().unwrap_or_default().contains("red"),
+        "{answer}"
+    );
 
     // Two cameras see the gun turning about its tip.
     let nodes_stop = CancellationToken::new();
@@ -146,7 +231,13 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     assert_eq!(status, 409, "{answer}");
     let (status, answer) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
     assert_eq!(status, 422, "{answer}");
-    assert!(answer["error"].as_str().unwrap_or_default().contains("pivot"), "{answer}");
+    assert!(
+        answer["error"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("pivot"),
+        "{answer}"
+    );
     let (status, answer) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
     assert_eq!(status, 409, "{answer}");
 
@@ -201,11 +292,18 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     let gun_rows: Vec<&Vec<String>> = rows.iter().filter(|r| r[1] == "gun").collect();
     assert!(gun_rows.len() > 60, "{} gun rows", gun_rows.len());
     for r in &gun_rows {
-        let q: Vec<f64> = r[5..9].iter().map(|c| c.parse().expect("quaternion cell")).collect();
+        let q: Vec<f64> = r[5..9]
+            .iter()
+            .map(|c| c.parse().expect("quaternion cell"))
+            .collect();
         let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
         assert!((norm - 1.0).abs() < 1e-6, "{r:?}");
     }
-    assert!(rows.iter().filter(|r| r[1] == "blue").all(|r| r[5].is_empty()));
+    assert!(
+        rows.iter()
+            .filter(|r| r[1] == "blue")
+            .all(|r| r[5].is_empty())
+    );
     // The RAPID module is of the tool (with its measured orientation) unless told otherwise.
     let rapid = reqwest::get(agg.url(&format!("/api/sessions/{id}/export?format=rapid")))
         .await

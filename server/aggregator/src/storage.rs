@@ -1049,11 +1049,10 @@ impl Storage {
     ) -> Result<Vec<boothcap_geometry::rigid_body::ToolDefinition>, StorageError> {
         use boothcap_geometry::math::{Point3, Vector3};
         use boothcap_geometry::rigid_body::{ToolDefinition, ToolMarker};
-        let rows = sqlx::query(
-            "SELECT name, markers, tcp_tool_m, pivot_rms_m FROM tools ORDER BY name",
-        )
-        .fetch_all(&self.pool)
-        .await?;
+        let rows =
+            sqlx::query("SELECT name, markers, tcp_tool_m, pivot_rms_m FROM tools ORDER BY name")
+                .fetch_all(&self.pool)
+                .await?;
         let mut out = Vec::new();
         for row in rows {
             let name: String = row.try_get("name")?;

@@ -13,9 +13,7 @@ use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use boothcap_geometry::fusion::FusedSample;
 use boothcap_geometry::math::{Isometry3, Point3, Translation3, Vector3};
-use boothcap_geometry::rigid_body::{
-    RigidBodies, ToolDefinition, ToolMarker, pivot_calibration,
-};
+use boothcap_geometry::rigid_body::{RigidBodies, ToolDefinition, ToolMarker, pivot_calibration};
 use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::watch;
@@ -27,6 +25,9 @@ use crate::api::{ApiError, ApiJson, ApiPath};
 const RECENT_TICKS: usize = 30;
 /// Most poses one pivot run keeps (10 minutes at 30 Hz); later ones are not collected.
 pub const PIVOT_MAX_POSES: usize = 18_000;
+
+/// Seen marker positions of one grid tick.
+type Tick = (i64, HashMap<String, Point3<f64>>);
 
 /// A pivot calibration run in progress.
 #[derive(Debug)]
@@ -42,7 +43,7 @@ struct PivotRun {
 pub struct ToolsState {
     definitions: watch::Sender<Vec<ToolDefinition>>,
     /// The last grid ticks' seen (not predicted) marker positions, newest last.
-    recent: Mutex<VecDeque<(i64, HashMap<String, Point3<f64>>)>>,
+    recent: Mutex<VecDeque<Tick>>,
     pivot: Mutex<Option<PivotRun>>,
 }
 
@@ -93,7 +94,8 @@ impl ToolsState {
                         if recent.len() == RECENT_TICKS {
                             recent.pop_front();
                         }
-                        recent.push_back((s.t_ns, HashMap::from([(s.target.clone(), s.position_m)])));
+                        recent
+                            .push_back((s.t_ns, HashMap::from([(s.target.clone(), s.position_m)])));
                     }
                 }
             }
@@ -105,7 +107,10 @@ impl ToolsState {
         let Some(tool) = tools.iter().find(|t| t.name == run.tool) else {
             return;
         };
-        for s in samples.iter().filter(|s| s.target == run.tool && !s.predicted) {
+        for s in samples
+            .iter()
+            .filter(|s| s.target == run.tool && !s.predicted)
+        {
             if run.poses.len() >= PIVOT_MAX_POSES || s.t_ns < run.started_ns {
                 continue;
             }
@@ -188,7 +193,9 @@ pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
             .collect::<Result<_, _>>()
             .map_err(|_| format!("tool {name}: {key}: {value:?} is not x,y,z in metres"))?;
         let [x, y, z] = v[..] else {
-            return Err(format!("tool {name}: {key}: {value:?} is not x,y,z in metres"));
+            return Err(format!(
+                "tool {name}: {key}: {value:?} is not x,y,z in metres"
+            ));
         };
         if key.trim() == "tcp" {
             tcp = Vector3::new(x, y, z);
@@ -237,7 +244,9 @@ fn finite3(field: &str, v: [f64; 3]) -> Result<Vector3<f64>, ApiError> {
     if v.iter().all(|c| c.is_finite()) {
         Ok(Vector3::from(v))
     } else {
-        Err(ApiError::bad_request(format!("{field}: not finite numbers")))
+        Err(ApiError::bad_request(format!(
+            "{field}: not finite numbers"
+        )))
     }
 }
 
@@ -268,7 +277,10 @@ struct PutBody {
 }
 
 /// Stores a tool, makes fusion use it, and answers it.
-async fn store(state: &AppState, tool: ToolDefinition) -> Result<Json<serde_json::Value>, ApiError> {
+async fn store(
+    state: &AppState,
+    tool: ToolDefinition,
+) -> Result<Json<serde_json::Value>, ApiError> {
     if tool.markers.iter().any(|m| m.marker == tool.name) {
         return Err(ApiError::bad_request(format!(
             "name: the tool {:?} must not be named like one of its markers",
@@ -327,7 +339,9 @@ async fn define(
         boothcap_protocol::check_name(&format!("markers[{i}]"), m)
             .map_err(ApiError::bad_request)?;
         if body.markers[..i].contains(m) {
-            return Err(ApiError::bad_request(format!("markers: {m:?} is listed twice")));
+            return Err(ApiError::bad_request(format!(
+                "markers: {m:?} is listed twice"
+            )));
         }
     }
     if body.markers.len() < boothcap_geometry::rigid_body::MIN_MARKERS {
@@ -341,14 +355,19 @@ async fn define(
         Some(v) => finite3("tcp_tool_m", v)?,
         None => Vector3::zeros(),
     };
-    let observed = state.tools.seen_together(&body.markers).map_err(|missing| {
-        unprocessable(format!(
-            "markers not seen now: {}; every marker of the tool must be in view of a camera",
-            missing.join(", ")
-        ))
-    })?;
+    let observed = state
+        .tools
+        .seen_together(&body.markers)
+        .map_err(|missing| {
+            unprocessable(format!(
+                "markers not seen now: {}; every marker of the tool must be in view of a camera",
+                missing.join(", ")
+            ))
+        })?;
     let (tool, _) = ToolDefinition::from_observed(name, &observed, tcp).map_err(|e| {
-        unprocessable(format!("cannot define the tool from where its markers are now: {e}"))
+        unprocessable(format!(
+            "cannot define the tool from where its markers are now: {e}"
+        ))
     })?;
     store(&state, tool).await
 }

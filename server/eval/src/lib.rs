@@ -608,7 +608,12 @@ mod tests {
         still[0].duration_ns = 300_000_000;
         let s = evaluate("static", &still, &options, |_, _| {}).expect("runs");
         assert!(s.rigid_body.is_none());
-        assert!(serde_json::to_value(&s).expect("json").get("rigid_body").is_none());
+        assert!(
+            serde_json::to_value(&s)
+                .expect("json")
+                .get("rigid_body")
+                .is_none()
+        );
     }
 
     #[test]

@@ -107,9 +107,15 @@ pub fn umeyama_weighted(
     weights: &[f64],
 ) -> Result<Similarity, RigidError> {
     if src.len() != dst.len() || src.len() != weights.len() {
-        return Err(RigidError::LengthMismatch(src.len(), dst.len().min(weights.len())));
+        return Err(RigidError::LengthMismatch(
+            src.len(),
+            dst.len().min(weights.len()),
+        ));
     }
-    let used = weights.iter().filter(|w| **w > 0.0 && w.is_finite()).count();
+    let used = weights
+        .iter()
+        .filter(|w| **w > 0.0 && w.is_finite())
+        .count();
     if used < 3 {
         return Err(RigidError::TooFewPoints { need: 3, got: used });
     }
@@ -118,10 +124,18 @@ pub fn umeyama_weighted(
         .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 })
         .collect();
     let total: f64 = w.iter().sum();
-    let mean_src: Vector3<f64> =
-        src.iter().zip(&w).map(|(p, w)| p.coords * *w).sum::<Vector3<f64>>() / total;
-    let mean_dst: Vector3<f64> =
-        dst.iter().zip(&w).map(|(p, w)| p.coords * *w).sum::<Vector3<f64>>() / total;
+    let mean_src: Vector3<f64> = src
+        .iter()
+        .zip(&w)
+        .map(|(p, w)| p.coords * *w)
+        .sum::<Vector3<f64>>()
+        / total;
+    let mean_dst: Vector3<f64> = dst
+        .iter()
+        .zip(&w)
+        .map(|(p, w)| p.coords * *w)
+        .sum::<Vector3<f64>>()
+        / total;
     let mut spread = 0.0;
     let mut cov = Matrix3::zeros();
     for ((s, d), w) in src.iter().zip(dst).zip(&w) {

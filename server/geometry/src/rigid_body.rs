@@ -121,9 +121,7 @@ impl ToolDefinition {
                 return Err(RigidBodyError::DuplicateMarker(m.marker.clone()));
             }
             if !m.tool_m.coords.iter().all(|v| v.is_finite()) {
-                return Err(RigidBodyError::NotFinite(format!(
-                    "markers[{i}].tool_m"
-                )));
+                return Err(RigidBodyError::NotFinite(format!("markers[{i}].tool_m")));
             }
         }
         if !tcp_tool_m.iter().all(|v| v.is_finite()) {
@@ -224,12 +222,14 @@ impl ToolDefinition {
         }
         let fit = umeyama_weighted(&src, &dst, &w).ok()?;
         let rotation = UnitQuaternion::from_rotation_matrix(&fit.rotation);
-        let booth_from_tool =
-            Isometry3::from_parts(Translation3::from(fit.translation), rotation);
-        let (sum, wsum) = src.iter().zip(&dst).zip(&w).fold(
-            (0.0, 0.0),
-            |(s, ws), ((a, b), w)| (s + w * (booth_from_tool * a - b).norm_squared(), ws + w),
-        );
+        let booth_from_tool = Isometry3::from_parts(Translation3::from(fit.translation), rotation);
+        let (sum, wsum) = src
+            .iter()
+            .zip(&dst)
+            .zip(&w)
+            .fold((0.0, 0.0), |(s, ws), ((a, b), w)| {
+                (s + w * (booth_from_tool * a - b).norm_squared(), ws + w)
+            });
         Some(ToolPose {
             booth_from_tool,
             tcp_m: booth_from_tool * Point3::from(self.tcp_tool_m),
@@ -320,7 +320,11 @@ pub fn pivot_calibration(poses: &[Isometry3<f64>]) -> Result<PivotResult, RigidB
         .map_err(|_| RigidBodyError::Solve)?;
     let tcp_tool_m = Vector3::new(x[0], x[1], x[2]);
     let pivot_booth_m = Point3::new(x[3], x[4], x[5]);
-    if !tcp_tool_m.iter().chain(pivot_booth_m.coords.iter()).all(|v| v.is_finite()) {
+    if !tcp_tool_m
+        .iter()
+        .chain(pivot_booth_m.coords.iter())
+        .all(|v| v.is_finite())
+    {
         return Err(RigidBodyError::Solve);
     }
     let rms_m = (poses
@@ -374,7 +378,8 @@ impl RigidBodies {
 
     /// Replaces the tool definitions (a tool defined, changed or deleted).
     pub fn set_tools(&mut self, tools: Vec<ToolDefinition>) {
-        self.last.retain(|name, _| tools.iter().any(|t| &t.name == name));
+        self.last
+            .retain(|name, _| tools.iter().any(|t| &t.name == name));
         self.tools = tools;
     }
 
@@ -454,15 +459,12 @@ impl RigidBodies {
                 Some((t_prev, p_prev, _)) if t_ns > *t_prev && t_ns - t_prev <= VELOCITY_GAP_NS => {
                     (pose.tcp_m - p_prev) / ((t_ns - t_prev) as f64 * 1e-9)
                 }
-                _ => {
-                    used.iter().map(|s| s.velocity_mps).sum::<Vector3<f64>>() / used.len() as f64
-                }
+                _ => used.iter().map(|s| s.velocity_mps).sum::<Vector3<f64>>() / used.len() as f64,
             };
             let mut views: Vec<String> = used.iter().flat_map(|s| s.views.clone()).collect();
             views.sort();
             views.dedup();
-            self.last
-                .insert(tool.name.clone(), (t_ns, pose.tcp_m, q));
+            self.last.insert(tool.name.clone(), (t_ns, pose.tcp_m, q));
             self.stats.poses += 1;
             out.push(FusedSample {
                 t_ns,
@@ -534,7 +536,11 @@ mod tests {
         )
     }
 
-    fn tick_of(tool: &ToolDefinition, t_ns: i64, booth_from_tool: &Isometry3<f64>) -> Vec<FusedSample> {
+    fn tick_of(
+        tool: &ToolDefinition,
+        t_ns: i64,
+        booth_from_tool: &Isometry3<f64>,
+    ) -> Vec<FusedSample> {
         tool.markers
             .iter()
             .map(|m| sample(t_ns, &m.marker, booth_from_tool * m.tool_m, false))
@@ -551,7 +557,10 @@ mod tests {
             let mut samples = tick_of(&tool, t, &truth);
             bodies.apply(&mut samples);
             assert_eq!(samples.len(), 4);
-            let s = samples.iter().find(|s| s.target == "gun").expect("gun sample");
+            let s = samples
+                .iter()
+                .find(|s| s.target == "gun")
+                .expect("gun sample");
             let q = s.orientation.expect("orientation");
             assert!(q.angle_to(&truth.rotation) < 1e-9, "{k}");
             let tcp = truth * Point3::from(tool.tcp_tool_m);
@@ -597,7 +606,8 @@ mod tests {
             let truth = pose(k);
             let mut samples = tick_of(&tool, k as i64 * 33_333_333, &truth);
             for s in &mut samples {
-                s.position_m += Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.001;
+                s.position_m +=
+                    Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.001;
             }
             bodies.apply(&mut samples);
             let q = samples[3].orientation.expect("q");
@@ -654,10 +664,17 @@ mod tests {
         let (a, b) = (def.markers[1].tool_m, def.markers[2].tool_m);
         assert!((a - first).cross(&(b - first)).z > 0.0);
         // The same positions give back the pose of definition.
-        let positions: Vec<(&str, Point3<f64>, f64)> =
-            observed.iter().map(|(n, p)| (n.as_str(), *p, 1.0)).collect();
+        let positions: Vec<(&str, Point3<f64>, f64)> = observed
+            .iter()
+            .map(|(n, p)| (n.as_str(), *p, 1.0))
+            .collect();
         let p = def.pose_from(&positions).expect("pose");
-        assert!(p.booth_from_tool.rotation.angle_to(&booth_from_tool.rotation) < 1e-9);
+        assert!(
+            p.booth_from_tool
+                .rotation
+                .angle_to(&booth_from_tool.rotation)
+                < 1e-9
+        );
     }
 
     #[test]
@@ -667,7 +684,11 @@ mod tests {
             tool_m: Point3::new(x, 0.0, 0.0),
         };
         let err = |r: Result<ToolDefinition, RigidBodyError>| r.expect_err("refused").to_string();
-        let e = err(ToolDefinition::new("t", vec![m("a", 0.0), m("b", 0.1)], Vector3::zeros()));
+        let e = err(ToolDefinition::new(
+            "t",
+            vec![m("a", 0.0), m("b", 0.1)],
+            Vector3::zeros(),
+        ));
         assert!(e.contains("at least 3"), "{e}");
         let e = err(ToolDefinition::new(
             "t",
@@ -689,7 +710,12 @@ mod tests {
         assert!(e.contains("markers[2].tool_m"), "{e}");
     }
 
-    fn pivot_poses(tip_tool: Vector3<f64>, tip_booth: Point3<f64>, amplitude: [f64; 3], noise_m: f64) -> Vec<Isometry3<f64>> {
+    fn pivot_poses(
+        tip_tool: Vector3<f64>,
+        tip_booth: Point3<f64>,
+        amplitude: [f64; 3],
+        noise_m: f64,
+    ) -> Vec<Isometry3<f64>> {
         let mut rng = SplitMix64::new(11);
         (0..120)
             .map(|k| {
@@ -699,7 +725,8 @@ mod tests {
                     amplitude[1] * (0.7 * a).cos(),
                     1.0 + amplitude[2] * (1.3 * a).sin(),
                 );
-                let noise = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * noise_m;
+                let noise =
+                    Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * noise_m;
                 let t = tip_booth.coords - r * tip_tool + noise;
                 Isometry3::from_parts(Translation3::from(t), r)
             })
@@ -731,7 +758,9 @@ mod tests {
             .to_string();
         assert!(e.contains("turned too little"), "{e}");
         let few = pivot_poses(tip_tool, tip_booth, [0.4, 0.4, 0.3], 0.0);
-        let e = pivot_calibration(&few[..5]).expect_err("refused").to_string();
+        let e = pivot_calibration(&few[..5])
+            .expect_err("refused")
+            .to_string();
         assert!(e.contains("at least 10 poses"), "{e}");
     }
 }

@@ -275,7 +275,9 @@ fn booth_gun_turns_and_its_balls_are_told_apart() {
     for m in &s.markers {
         for step in 0..=10 {
             let k = dark + (bright.min(1.0) - dark) * f64::from(step) / 10.0;
-            let c = m.rgb.map(|c| (f64::from(c) * k).round().clamp(0.0, 255.0) as u8);
+            let c = m
+                .rgb
+                .map(|c| (f64::from(c) * k).round().clamp(0.0, 255.0) as u8);
             let (h, sat, v) = rgb_to_hsv(c[0], c[1], c[2]);
             for other in &s.markers {
                 assert_eq!(
@@ -310,7 +312,10 @@ fn booth_gun_turns_and_its_balls_are_told_apart() {
     let mut widest = 0f64;
     let mut prev = rest;
     for k in 0..n {
-        let q = s.tool_pose_at(s.frame_time_true_ns(0, k)).expect("pose").rotation;
+        let q = s
+            .tool_pose_at(s.frame_time_true_ns(0, k))
+            .expect("pose")
+            .rotation;
         widest = widest.max(q.angle_to(&rest));
         assert!(q.angle_to(&prev) < 2f64.to_radians());
         prev = q;

@@ -731,11 +731,17 @@ speed_mps = 1.0
         let ball = s.marker_positions_at(t)[0].1;
         assert!(((ball - tcp).norm() - 0.2).abs() < 1e-12);
         check_err(
-            &MINIMAL.replace("[[phase]]\nspeed_mps = 0.25", "[tool]\nperiod_s = [1.0, 0.0, 1.0]\n[[phase]]\nspeed_mps = 0.25"),
+            &MINIMAL.replace(
+                "[[phase]]\nspeed_mps = 0.25",
+                "[tool]\nperiod_s = [1.0, 0.0, 1.0]\n[[phase]]\nspeed_mps = 0.25",
+            ),
             "tool.period_s[1]",
         );
         check_err(
-            &MINIMAL.replace("[[phase]]\nspeed_mps = 0.25", "[tool]\nspin = 1\n[[phase]]\nspeed_mps = 0.25"),
+            &MINIMAL.replace(
+                "[[phase]]\nspeed_mps = 0.25",
+                "[tool]\nspin = 1\n[[phase]]\nspeed_mps = 0.25",
+            ),
             "spin",
         );
     }

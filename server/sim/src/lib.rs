@@ -28,8 +28,8 @@ pub use scenario::{
     Anchor, CameraModel, Phase, Scenario, SimCamera, SimCapsule, SimColourCamera, SimMarker, booth,
     demo_booth,
 };
-pub use tool::{Attitude, SimTool};
 pub use scene::{Capsule, Lighting, Material, Scene, SceneBox, ScenePlane};
+pub use tool::{Attitude, SimTool};
 
 /// A name as boothcap's protocol accepts it (1–64 bytes of letters, digits, `-`, `_`, `.`).
 pub(crate) fn protocol_name_check(name: &str) -> Result<(), String> {

@@ -8,8 +8,8 @@ use crate::noise::{NoiseModel, mix64};
 use crate::scenario::{
     Scenario, SimCamera, SimCapsule, SimMarker, body_at, marker_positions, tool_pose,
 };
-use crate::tool::SimTool;
 use crate::scene::{Capsule, Lighting, Scene, ray_sphere};
+use crate::tool::SimTool;
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_vision::image::{ColorImage, DepthImage};
 
@@ -457,7 +457,8 @@ impl Renderer {
             .iter()
             .map(|&t| marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t))
             .collect();
-        let mut balls: Vec<Ball> = marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns)
+        let now = marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns);
+        let mut balls: Vec<Ball> = now
             .into_iter()
             .enumerate()
             .zip(&self.markers)

@@ -105,11 +105,12 @@ mod tests {
         assert!((pitch - 0.1 * (TAU * 0.375).sin()).abs() < 1e-12);
         assert!((roll - 0.05 * (TAU * 0.15).sin()).abs() < 1e-12);
         // One 33 ms frame apart, the rotation changes by well under a degree.
-        let step = a
-            .rotation_at(t0)
-            .angle_to(&a.rotation_at(t0 + 33_333_333));
+        let step = a.rotation_at(t0).angle_to(&a.rotation_at(t0 + 33_333_333));
         assert!(step < 1.5f64.to_radians(), "{step}");
-        assert_eq!(Attitude::fixed([0.0; 3]).rotation_at(t0), UnitQuaternion::identity());
+        assert_eq!(
+            Attitude::fixed([0.0; 3]).rotation_at(t0),
+            UnitQuaternion::identity()
+        );
     }
 
     #[test]
