@@ -351,7 +351,11 @@ mod tests {
         let mut s = open("sim:booth:1", 3).expect("booth");
         let frame = s.next_frame().expect("frame").expect("frame");
         assert_eq!((frame.depth.width, frame.depth.height), (640, 480));
-        assert_eq!(s.info().markers.len(), 2);
+        // The gun's blue, magenta and yellow balls and its trigger LED.
+        assert_eq!(s.info().markers.len(), 4);
+        let demo = open("sim:demo:0", 2).expect("demo");
+        let names: Vec<String> = demo.info().markers.iter().map(|m| m.name.clone()).collect();
+        assert_eq!(names, ["blue", "magenta", "yellow"]);
     }
 
     #[test]
