@@ -93,16 +93,18 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             config.initial_calibration = Some(record);
         }
     }
+    // The simulated gun is a tool, so the dashboard shows its pose.
+    let mut scenario = boothcap_sim::demo_booth(args.nodes);
+    config.tools = scenario.tool_definition().into_iter().collect();
     let aggregator = tokio::spawn(boothcap_aggregator::run(config, listener, shutdown.clone()));
     let nodes_stop = CancellationToken::new();
     let mut nodes = Vec::new();
-    let mut scenario = boothcap_sim::booth(args.nodes);
     if let Some(model) = args.camera_model {
         model.apply_all(std::slice::from_mut(&mut scenario));
     }
     let wand = wand_motion(args.nodes)?;
     for (i, name) in names.iter().enumerate() {
-        let mut options = boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim");
+        let mut options = boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim:demo");
         options.sim_cameras = args.nodes;
         options.token = args.token.clone().filter(|t| !t.is_empty());
         let source = boothcap_node::source::SimSource::new(scenario.clone(), i)?

@@ -18,6 +18,7 @@ pub mod moved;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
+pub mod tools;
 pub mod web;
 
 use std::collections::BTreeMap;
@@ -84,6 +85,8 @@ pub struct Config {
     pub initial_calibration: Option<calibration::NewRecord>,
     /// Set while a wand run collects (the demo's simulated painter waves the wand then).
     pub wand_signal: Option<Arc<std::sync::atomic::AtomicBool>>,
+    /// Tools (rigid bodies) defined at start-up (`--tool`), stored over any of the same name.
+    pub tools: Vec<boothcap_geometry::rigid_body::ToolDefinition>,
 }
 
 impl Config {
@@ -101,6 +104,7 @@ impl Config {
             uncalibrated: false,
             initial_calibration: None,
             wand_signal: None,
+            tools: Vec::new(),
         }
     }
 }
@@ -147,6 +151,8 @@ pub struct Inner {
     pub backfill: Vec<Recording>,
     /// The marker list pushed to every node (`/api/markers`).
     pub markers: markers::MarkerConfig,
+    /// Tools (rigid bodies): definitions, pivot runs.
+    pub tools: tools::ToolsState,
 }
 
 impl std::ops::Deref for AppState {
@@ -243,6 +249,10 @@ pub async fn start(
     };
     let storage = Storage::open(&config.data_dir).await?;
     let recovered = storage.recover_interrupted().await?;
+    for tool in &config.tools {
+        storage.put_tool(tool).await?;
+    }
+    let tools = tools::ToolsState::new(storage.tools().await?);
     let started_ns = now_ns();
     if !recovered.is_empty() {
         tracing::warn!(
@@ -279,6 +289,7 @@ pub async fn start(
         health,
         backfill,
         markers: markers::MarkerConfig::load(&config.data_dir),
+        tools,
     }));
     calibration::restore(
         &state,

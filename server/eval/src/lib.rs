@@ -6,6 +6,7 @@
 //! in parallel (each camera's frames are independent); fusion then runs in capture-time order.
 
 pub mod plots;
+pub mod rigid_body;
 
 pub use plots::{PlotError, write_plots};
 
@@ -119,6 +120,9 @@ pub struct EvalReport {
     /// How well the wand phases found the cameras (absent with true poses).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calibration: Option<CalibrationSummary>,
+    /// The turning tool's orientation and TCP error (scenarios whose tool turns: `booth`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rigid_body: Option<rigid_body::RigidBodyReport>,
 }
 
 /// The wand calibrations an evaluation ran, against the simulator's true poses.
@@ -278,6 +282,7 @@ struct Run {
     per_camera: Vec<(String, u64, u64, Vec<f64>)>,
     centre_depths_m: Vec<f64>,
     smoothed_errors_m: Vec<f64>,
+    rigid: Option<rigid_body::RigidRun>,
 }
 
 /// Runs one scenario through tracking and fusion.
@@ -370,6 +375,15 @@ fn run_one(
         .first()
         .map(|m| m.name.clone())
         .unwrap_or_default();
+    let smoothed_all = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion);
+    let rigid = rigid_body::run(
+        scenario,
+        &fused,
+        &smoothed_all,
+        start_ns,
+        duration_ns,
+        ticks,
+    );
     let errors = fused
         .into_iter()
         .filter(|s| s.target == tool)
@@ -381,7 +395,7 @@ fn run_one(
         })
         .collect();
     let in_range = |t: i64| t >= start_ns && t < start_ns + duration_ns;
-    let smoothed_errors_m = boothcap_geometry::smoother::smooth(&all_obs, &options.fusion)
+    let smoothed_errors_m = smoothed_all
         .into_iter()
         .filter(|s| s.target == tool && in_range(s.t_ns))
         .filter_map(|s| {
@@ -390,6 +404,7 @@ fn run_one(
         })
         .collect();
     Ok(Run {
+        rigid,
         smoothed_errors_m,
         frames: frames.len() as u64,
         ticks,
@@ -427,6 +442,7 @@ pub fn evaluate(
     let mut cameras: Vec<(String, u64, u64, Vec<f64>)> = Vec::new();
     let mut smoothed = Vec::new();
     let mut calibrations: Vec<(String, Vec<Isometry3<f64>>, wand::WandReport)> = Vec::new();
+    let mut rigid_runs = Vec::new();
     for (k, phase) in phases.iter().enumerate() {
         progress(k, phases.len());
         let poses = if options.true_poses {
@@ -458,6 +474,7 @@ pub fn evaluate(
         ticks += run.ticks;
         latencies.extend(run.latencies_ms);
         smoothed.extend(run.smoothed_errors_m);
+        rigid_runs.extend(run.rigid);
         let errs: Vec<Vector3<f64>> = run.errors.iter().map(|(_, e)| *e).collect();
         if let Some(d) = phase.distance_m {
             let positions: Vec<Vector3<f64>> = run
@@ -527,6 +544,7 @@ pub fn evaluate(
         },
         smoothed: ErrorStats::of(&smoothed),
         calibration: summarise_calibrations(calibrations.into_iter().map(|(_, _, r)| r)),
+        rigid_body: rigid_body::report(&rigid_runs),
     })
 }
 
@@ -685,6 +703,38 @@ mod tests {
         );
         let err = builtin("nope", 1).expect_err("unknown").to_string();
         assert!(err.contains("static, dynamic, occlusion, booth"), "{err}");
+    }
+
+    #[test]
+    fn booth_gun_orientation_is_within_a_degree() {
+        let options = EvalOptions::default();
+        let mut phases = builtin("booth", 3).expect("builtin");
+        phases[0].duration_ns = 4_000_000_000;
+        let r = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
+        let rb = r.rigid_body.clone().expect("booth has a turning tool");
+        println!("{}", serde_json::to_string(&rb).expect("json"));
+        assert_eq!(rb.tool, "gun");
+        assert!(rb.tracked_fraction > 0.9, "{rb:?}");
+        // The bar (issue #5): within 1° RMS, met on what a stopped session holds (the smoother's
+        // marker samples). Live, each ball's own fusion error (5–12 mm with the built-ins'
+        // free-running exposure phases, see `booth_is_accurate_and_deterministic`) turns
+        // into about 4° on a 13 cm triangle; this only guards against it getting worse.
+        assert!(rb.smoothed_orientation_rms_deg < 1.0, "{rb:?}");
+        assert!(rb.smoothed_tcp_rmse_m < 0.004, "{rb:?}");
+        assert!(rb.orientation_rms_deg < 6.0, "{rb:?}");
+        assert!(rb.tcp_rmse_m < 0.02, "{rb:?}");
+        // A scenario whose tool does not turn reports no rigid body.
+        let mut still = builtin("static", 1).expect("builtin");
+        still.truncate(1);
+        still[0].duration_ns = 300_000_000;
+        let s = evaluate("static", &still, &options, |_, _| {}).expect("runs");
+        assert!(s.rigid_body.is_none());
+        assert!(
+            serde_json::to_value(&s)
+                .expect("json")
+                .get("rigid_body")
+                .is_none()
+        );
     }
 
     #[test]

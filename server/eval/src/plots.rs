@@ -387,6 +387,7 @@ mod tests {
                 max_m: 0.0,
             },
             calibration: None,
+            rigid_body: None,
         }
     }
 

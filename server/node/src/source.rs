@@ -212,6 +212,7 @@ pub fn open_with_model(
             let cameras = cameras.max(index + 1);
             let scenario = match scenario {
                 None => boothcap_sim::booth(cameras),
+                Some(("demo", None)) => boothcap_sim::demo_booth(cameras),
                 Some((name, phase)) => {
                     let set = boothcap_sim::builtin(name, cameras)?;
                     let labels: Vec<String> = set.iter().map(|s| s.phase.label.clone()).collect();
@@ -304,7 +305,8 @@ type ScenarioChoice<'a> = Option<(&'a str, Option<&'a str>)>;
 /// Splits what follows `sim:`: ``, `K`, `SCENARIO`, `SCENARIO:K`, with `SCENARIO` possibly
 /// `NAME@PHASE`.
 fn parse_sim_arg(arg: &str) -> Result<(ScenarioChoice<'_>, usize), String> {
-    const USAGE: &str = "expected sim, sim:K, sim:SCENARIO or sim:SCENARIO:K (K a camera index)";
+    const USAGE: &str = "expected sim, sim:K, sim:SCENARIO or sim:SCENARIO:K (K a camera index; \
+                         SCENARIO a built-in or `demo`, the demo's turning gun)";
     if arg.is_empty() {
         return Ok((None, 0));
     }
@@ -380,7 +382,11 @@ mod tests {
         let mut s = open("sim:booth:1", 3).expect("booth");
         let frame = s.next_frame().expect("frame").expect("frame");
         assert_eq!((frame.depth.width, frame.depth.height), (640, 480));
-        assert_eq!(s.info().markers.len(), 2);
+        // The gun's blue, magenta and yellow balls and its trigger LED.
+        assert_eq!(s.info().markers.len(), 4);
+        let demo = open("sim:demo:0", 2).expect("demo");
+        let names: Vec<String> = demo.info().markers.iter().map(|m| m.name.clone()).collect();
+        assert_eq!(names, ["blue", "magenta", "yellow"]);
     }
 
     #[test]
