@@ -104,7 +104,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let wand = wand_motion(args.nodes)?;
     for (i, name) in names.iter().enumerate() {
-        let mut options = boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim:demo");
+        let mut options =
+            boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim:demo");
         options.sim_cameras = args.nodes;
         options.token = args.token.clone().filter(|t| !t.is_empty());
         let source = boothcap_node::source::SimSource::new(scenario.clone(), i)?

@@ -715,14 +715,11 @@ mod tests {
         println!("{}", serde_json::to_string(&rb).expect("json"));
         assert_eq!(rb.tool, "gun");
         assert!(rb.tracked_fraction > 0.9, "{rb:?}");
-        // The bar (issue #5): within 1° RMS, met on what a stopped session holds (the smoother's
-        // marker samples). Live, each ball's own fusion error (5–12 mm with the built-ins'
-        // free-running exposure phases, see `booth_is_accurate_and_deterministic`) turns
-        // into about 4° on a 13 cm triangle; this only guards against it getting worse.
+        // The bar (issue #5): within 1° RMS, live and in what a stopped session holds.
+        assert!(rb.orientation_rms_deg < 1.0, "{rb:?}");
+        assert!(rb.tcp_rmse_m < 0.004, "{rb:?}");
         assert!(rb.smoothed_orientation_rms_deg < 1.0, "{rb:?}");
         assert!(rb.smoothed_tcp_rmse_m < 0.004, "{rb:?}");
-        assert!(rb.orientation_rms_deg < 6.0, "{rb:?}");
-        assert!(rb.tcp_rmse_m < 0.02, "{rb:?}");
         // A scenario whose tool does not turn reports no rigid body.
         let mut still = builtin("static", 1).expect("builtin");
         still.truncate(1);
