@@ -654,3 +654,120 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
     }
     agg.stop().await;
 }
+
+/// Share of `blue`'s rows in a session's `path.csv` that fuse `camera` with a residual under
+/// 5 mm, and the number of `blue` rows.
+async fn agreeing_share(agg: &common::Aggregator, id: i64, camera: &str) -> (f64, usize) {
+    let csv = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("csv")
+        .text()
+        .await
+        .expect("text");
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|r| r.len() >= 13 && r[1] == "blue")
+        .collect();
+    let agreeing = rows
+        .iter()
+        .filter(|r| r[10].split(';').any(|v| v == camera))
+        .filter(|r| r[11].parse::<f64>().is_ok_and(|res| res < 0.005))
+        .count();
+    (agreeing as f64 / rows.len().max(1) as f64, rows.len())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stopped_session_is_fused_again_with_a_better_calibration() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let good: Vec<(String, Isometry3<f64>)> = boothcap_sim::booth(3)
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("cam{i}"), c.booth_from_camera))
+        .collect();
+    let mut bad = good.clone();
+    bad[1].1 = Translation3::new(0.0, 0.0, 0.03) * bad[1].1;
+    // Recorded with camera 1 placed 3 cm too high.
+    let mut config = boothcap_aggregator::Config::new(dir.path().join("data"));
+    config.calibration_file = Some(calibration_file(dir.path(), &bad));
+    let agg = start_aggregator(config.clone()).await;
+    let c = reqwest::Client::new();
+    let (_, list) = get(&c, &agg.url("/api/calibrations")).await;
+    let bad_id = list[0]["id"].as_i64().expect("id");
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
+        .collect();
+    let (ok, answer) = wait_nodes_where(
+        &c,
+        &agg.url("/api/nodes"),
+        3,
+        Duration::from_secs(90),
+        |n| n["fps"].as_f64().is_some_and(|f| f > 10.0),
+    )
+    .await;
+    assert!(ok, "nodes stream: {answer}");
+    let (status, session) = post(&c, &agg.url("/api/sessions"), Some(r#"{"name": "re-fuse"}"#)).await;
+    assert_eq!(status, 201, "{session}");
+    let id = session["id"].as_i64().expect("id");
+    assert_eq!(session["calibration_id"].as_i64(), Some(bad_id), "{session}");
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{id}/stop")), None).await;
+    assert_eq!(status, 200);
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    let (before, rows_before) = agreeing_share(&agg, id, "cam1").await;
+    agg.stop().await;
+
+    // A better calibration arrives (here the true poses, from another file): a new record.
+    let good_dir = dir.path().join("good");
+    std::fs::create_dir_all(&good_dir).expect("dir");
+    config.calibration_file = Some(calibration_file(&good_dir, &good));
+    let agg = start_aggregator(config).await;
+    let (_, list) = get(&c, &agg.url("/api/calibrations")).await;
+    assert_eq!(list.as_array().map(Vec::len), Some(2), "{list}");
+    let good_id = list[0]["id"].as_i64().expect("id");
+    assert_ne!(good_id, bad_id);
+    let refuse = agg.url(&format!("/api/sessions/{id}/refuse"));
+    for (body, status, says) in [
+        (r#"{"calibration": 1}"#, 400, "unknown field"),
+        (r#"{"calibration_id": "one"}"#, 400, "calibration_id"),
+        ("not json", 400, "body"),
+        (r#"{"calibration_id": 999999}"#, 404, "calibration_id: no calibration 999999"),
+    ] {
+        let (got, answer) = post(&c, &refuse, Some(body)).await;
+        assert_eq!(got, status, "{body}: {answer}");
+        let error = answer["error"].as_str().unwrap_or_default();
+        assert!(error.contains(says), "{body}: {answer}");
+    }
+    // A refused request changed nothing.
+    let (_, kept) = get(&c, &agg.url(&format!("/api/sessions/{id}"))).await;
+    assert_eq!(kept["calibration_id"].as_i64(), Some(bad_id), "{kept}");
+
+    let (status, answer) = post(
+        &c,
+        &refuse,
+        Some(&json!({"calibration_id": good_id}).to_string()),
+    )
+    .await;
+    assert_eq!(status, 200, "{answer}");
+    assert_eq!(answer["calibration_id"].as_i64(), Some(good_id), "{answer}");
+    assert!(answer["samples"].as_u64().is_some_and(|n| n > 30), "{answer}");
+    let (_, session) = get(&c, &agg.url(&format!("/api/sessions/{id}"))).await;
+    assert_eq!(session["calibration_id"].as_i64(), Some(good_id), "{session}");
+    let (after, rows_after) = agreeing_share(&agg, id, "cam1").await;
+    println!(
+        "rows fusing cam1 within 5 mm: {:.0} % of {rows_before} with the shifted pose, \
+         {:.0} % of {rows_after} with the true poses",
+        before * 100.0,
+        after * 100.0
+    );
+    assert!(before < 0.2, "the shifted camera disagrees: {before}");
+    assert!(after > 0.8, "re-fused with the true poses it agrees: {after}");
+    agg.stop().await;
+}

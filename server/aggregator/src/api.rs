@@ -327,11 +327,22 @@ pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> 
     Ok(samples)
 }
 
+/// Body of `POST /api/sessions/{id}/refuse` (optional).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RefuseBody {
+    /// Fuse with this calibration's poses (and robot frame) instead of the session's own; the
+    /// session then records this calibration.
+    calibration_id: Option<i64>,
+}
+
 /// `POST /api/sessions/{id}/refuse`: fuses a stopped session again from its raw observations
-/// (with the smoother and the poses it was recorded with).
+/// (with the smoother), with the poses it was recorded with or, given `{"calibration_id": N}`,
+/// with another calibration's.
 async fn refuse_session(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
+    body: axum::body::Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let session = session_or_404(&state, id).await?;
     if session.status == "recording" {
@@ -339,8 +350,34 @@ async fn refuse_session(
             "session {id} is recording; stop it first"
         )));
     }
+    let body: Option<RefuseBody> = if body.iter().all(u8::is_ascii_whitespace) {
+        None
+    } else {
+        Some(serde_json::from_slice(&body).map_err(|e| {
+            ApiError::bad_request(format!(
+                "body: {e} (expected nothing or {{\"calibration_id\": N}})"
+            ))
+        })?)
+    };
+    let mut calibration_id = session.calibration_id;
+    if let Some(cid) = body.and_then(|b| b.calibration_id) {
+        let row = state
+            .storage
+            .calibration(cid)
+            .await?
+            .ok_or_else(|| ApiError::not_found(format!("calibration_id: no calibration {cid}")))?;
+        state
+            .storage
+            .set_session_calibration(id, cid, &row.body)
+            .await?;
+        calibration_id = Some(cid);
+    }
     let samples = finalise(&state, id).await?;
-    Ok(Json(serde_json::json!({"id": id, "samples": samples})))
+    Ok(Json(serde_json::json!({
+        "id": id,
+        "samples": samples,
+        "calibration_id": calibration_id,
+    })))
 }
 
 async fn get_session(

@@ -769,6 +769,26 @@ impl Storage {
             .map_err(StorageError::from)
     }
 
+    /// Points a stopped session at another calibration: its id and the poses (`calibration`
+    /// JSON) that re-fusing and the exports use.
+    pub async fn set_session_calibration(
+        &self,
+        session_id: i64,
+        calibration_id: i64,
+        calibration_json: &str,
+    ) -> Result<(), StorageError> {
+        sqlx::query(
+            "UPDATE sessions SET calibration_id = ?, calibration = ? \
+             WHERE id = ? AND status != 'recording'",
+        )
+        .bind(calibration_id)
+        .bind(calibration_json)
+        .bind(session_id)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
     /// One calibration.
     pub async fn calibration(&self, id: i64) -> Result<Option<CalibrationRow>, StorageError> {
         let row = sqlx::query(
