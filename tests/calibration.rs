@@ -710,10 +710,19 @@ async fn a_stopped_session_is_fused_again_with_a_better_calibration() {
     )
     .await;
     assert!(ok, "nodes stream: {answer}");
-    let (status, session) = post(&c, &agg.url("/api/sessions"), Some(r#"{"name": "re-fuse"}"#)).await;
+    let (status, session) = post(
+        &c,
+        &agg.url("/api/sessions"),
+        Some(r#"{"name": "re-fuse"}"#),
+    )
+    .await;
     assert_eq!(status, 201, "{session}");
     let id = session["id"].as_i64().expect("id");
-    assert_eq!(session["calibration_id"].as_i64(), Some(bad_id), "{session}");
+    assert_eq!(
+        session["calibration_id"].as_i64(),
+        Some(bad_id),
+        "{session}"
+    );
     tokio::time::sleep(Duration::from_secs(4)).await;
     let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{id}/stop")), None).await;
     assert_eq!(status, 200);
@@ -738,7 +747,11 @@ async fn a_stopped_session_is_fused_again_with_a_better_calibration() {
         (r#"{"calibration": 1}"#, 400, "unknown field"),
         (r#"{"calibration_id": "one"}"#, 400, "calibration_id"),
         ("not json", 400, "body"),
-        (r#"{"calibration_id": 999999}"#, 404, "calibration_id: no calibration 999999"),
+        (
+            r#"{"calibration_id": 999999}"#,
+            404,
+            "calibration_id: no calibration 999999",
+        ),
     ] {
         let (got, answer) = post(&c, &refuse, Some(body)).await;
         assert_eq!(got, status, "{body}: {answer}");
@@ -757,9 +770,16 @@ async fn a_stopped_session_is_fused_again_with_a_better_calibration() {
     .await;
     assert_eq!(status, 200, "{answer}");
     assert_eq!(answer["calibration_id"].as_i64(), Some(good_id), "{answer}");
-    assert!(answer["samples"].as_u64().is_some_and(|n| n > 30), "{answer}");
+    assert!(
+        answer["samples"].as_u64().is_some_and(|n| n > 30),
+        "{answer}"
+    );
     let (_, session) = get(&c, &agg.url(&format!("/api/sessions/{id}"))).await;
-    assert_eq!(session["calibration_id"].as_i64(), Some(good_id), "{session}");
+    assert_eq!(
+        session["calibration_id"].as_i64(),
+        Some(good_id),
+        "{session}"
+    );
     let (after, rows_after) = agreeing_share(&agg, id, "cam1").await;
     println!(
         "rows fusing cam1 within 5 mm: {:.0} % of {rows_before} with the shifted pose, \
@@ -768,6 +788,9 @@ async fn a_stopped_session_is_fused_again_with_a_better_calibration() {
         after * 100.0
     );
     assert!(before < 0.2, "the shifted camera disagrees: {before}");
-    assert!(after > 0.8, "re-fused with the true poses it agrees: {after}");
+    assert!(
+        after > 0.8,
+        "re-fused with the true poses it agrees: {after}"
+    );
     agg.stop().await;
 }

@@ -361,11 +361,10 @@ async fn refuse_session(
     };
     let mut calibration_id = session.calibration_id;
     if let Some(cid) = body.and_then(|b| b.calibration_id) {
-        let row = state
-            .storage
-            .calibration(cid)
-            .await?
-            .ok_or_else(|| ApiError::not_found(format!("calibration_id: no calibration {cid}")))?;
+        let row =
+            state.storage.calibration(cid).await?.ok_or_else(|| {
+                ApiError::not_found(format!("calibration_id: no calibration {cid}"))
+            })?;
         state
             .storage
             .set_session_calibration(id, cid, &row.body)
