@@ -515,9 +515,11 @@ fn observe_unregistered(
 fn sigma_m(m: &BallDepth, blob: &Blob, k: &Intrinsics) -> Vector3<f64> {
     let c = m.centre_m;
     let sigma_axial = axial_sigma_m(m.surface_z_m) / averaging_gain(m.pixels);
-    // Centroid error of a blob shrinks with its size; 0.05 px is the floor the sub-pixel
-    // centroid reaches on clean discs.
-    let sigma_px = (0.5 / f64::from(blob.area_px).sqrt()).clamp(0.05, 0.5);
+    // Centroid noise of a blob shrinks with its size, but what is left (shading, the edge
+    // against the background, partial cover) does not: 0.15 px is the systematic floor measured
+    // on the simulator (0.2–0.3 mm at 1.5 m, 1 mm at 3–4 m). Claiming less makes two cameras'
+    // honest disagreement look like outliers to the fuser.
+    let sigma_px = (0.5 / f64::from(blob.area_px).sqrt()).clamp(0.15, 0.5);
     let lateral = |f: f64, coord: f64| {
         let from_pixels = sigma_px * c.z / f;
         let from_depth = coord / c.z * sigma_axial;
