@@ -483,8 +483,10 @@ async fn node_killed_mid_recording_resends_its_disk_backlog() {
         .find(|(s, _)| *s == r[0].1)
         .map(|(_, t)| *t)
         .expect("frame");
+    // Capture times are in the aggregator's clock through the node's estimated offset, good to
+    // a few milliseconds (more through the proxy on a loaded machine): allow 50 ms.
     assert!(
-        last_of_first >= held_ns + 1_000_000_000 && last_of_first <= killed_ns,
+        last_of_first >= held_ns + 1_000_000_000 && last_of_first <= killed_ns + 50_000_000,
         "the first run ends {:.2} s after the hold (the kill came 2 s after it)\n{text}",
         (last_of_first - held_ns) as f64 * 1e-9
     );
