@@ -821,21 +821,18 @@ impl Storage {
 
     /// Makes calibration `id` the only active one; false when there is no such calibration.
     pub async fn activate_calibration(&self, id: i64) -> Result<bool, StorageError> {
-        let mut tx = self.pool.begin().await?;
-        let exists = sqlx::query("SELECT 1 FROM calibrations WHERE id = ?")
-            .bind(id)
-            .fetch_optional(&mut *tx)
-            .await?
-            .is_some();
-        if !exists {
-            return Ok(false);
-        }
-        sqlx::query("UPDATE calibrations SET active = (id = ?)")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        tx.commit().await?;
-        Ok(true)
+        // One statement, so it takes the write lock at once and waits out the batching writer
+        // (busy_timeout). A transaction that read first and wrote second could not upgrade its
+        // snapshot after the writer had committed, and failed with "database is locked".
+        let done = sqlx::query(
+            "UPDATE calibrations SET active = (id = ?) \
+             WHERE EXISTS (SELECT 1 FROM calibrations WHERE id = ?)",
+        )
+        .bind(id)
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(done.rows_affected() > 0)
     }
 
     /// The highest durable marker-batch sequence number of a node.
