@@ -320,7 +320,13 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     let agg = Aggregator::start(&data, None).await;
     let (_, list) = send(&client, Method::GET, &agg.url("/api/tools"), None).await;
     assert_eq!(list[0]["tool"], serde_json::Value::Null);
-    assert_eq!(list[0], result["tool"], "{list}");
+    // The same tool, to the last few digits (serde_json's default float parsing may differ
+    // from the printed value in the 17th significant digit).
+    assert!(
+        json_close(&list[0], &result["tool"]),
+        "{list} vs {}",
+        result["tool"]
+    );
     let hand = serde_json::json!({
         "markers": [m("blue", 0.0, 0.0), m("magenta", -0.11, 0.065), m("yellow", -0.11, -0.065)],
         "tcp_tool_m": [0.08, 0.0, -0.05],
@@ -334,4 +340,27 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     let listed = json(&agg.url("/api/tools")).await;
     assert_eq!(listed, serde_json::json!([]));
     agg.stop().await;
+}
+
+/// Whether two JSON values are equal, numbers within a relative 1e-12.
+fn json_close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (
+                x.as_f64().unwrap_or(f64::NAN),
+                y.as_f64().unwrap_or(f64::NAN),
+            );
+            (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1e-300)
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| json_close(x, y))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| json_close(v, w)))
+        }
+        _ => a == b,
+    }
 }
