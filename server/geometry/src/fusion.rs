@@ -391,7 +391,9 @@ mod tests {
         let period = 33_333_333;
         f.watermark("a", 0, 0);
         f.watermark("b", 0, 0);
+        // Two observations from a, then one from b: the track is confirmed by the third.
         f.push(obs("a", 1_000_000, 0.0));
+        f.push(obs("a", 2_000_000, 0.0));
         f.watermark("a", 40_000_000, 40_000_000);
         // Camera b has not passed the next grid time yet: only t = 0 may be emitted.
         let out = f.advance(40_000_000);
