@@ -108,8 +108,18 @@ impl SimSource {
         motion: boothcap_sim::Motion,
         flag: Arc<AtomicBool>,
     ) -> Result<Self, SourceError> {
+        // A calibration wand is one ball on a stick, waved with the painter out of the way: the
+        // scenario's first ball alone, no tool that turns, no body (a turning gun and the hand
+        // holding it hide parts of the ball and bias the poses by millimetres).
         let mut scenario = self.scenario.clone();
         scenario.motion = motion;
+        scenario.markers.truncate(1);
+        for m in &mut scenario.markers {
+            m.offset_m = boothcap_geometry::math::Vector3::zeros();
+            m.trigger_led = false;
+        }
+        scenario.tool = None;
+        scenario.body = Vec::new();
         let renderer = Renderer::new(&scenario, self.camera_index)?;
         self.wand_phase = Some((renderer, flag));
         Ok(self)
