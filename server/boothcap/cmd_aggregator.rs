@@ -32,6 +32,16 @@ pub struct Args {
     /// with tool-frame metres; stored over a tool of the same name at start-up.
     #[arg(long = "tool", env = "BOOTHCAP_TOOLS", value_delimiter = '|', value_parser = parse_tool)]
     pub tools: Vec<boothcap_geometry::rigid_body::ToolDefinition>,
+    /// Serve HTTPS and WSS with this PEM certificate chain (needs --tls-key).
+    #[arg(long, env = "BOOTHCAP_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, env = "BOOTHCAP_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Allow this origin (e.g. https://cell-pc:8443) by CORS, repeatable; none: no CORS headers.
+    #[arg(long = "cors-origin", alias = "cors-origins", env = "BOOTHCAP_CORS_ORIGINS",
+          value_delimiter = ',', value_parser = parse_origin)]
+    pub cors_origins: Vec<String>,
     /// TOML settings file ([aggregator] table; flags and env override it).
     #[arg(long, env = "BOOTHCAP_CONFIG")]
     pub config: Option<PathBuf>,
@@ -46,8 +56,28 @@ impl Args {
         config.retention_days = self.retention_days;
         config.low_disk_mb = self.low_disk_mb;
         config.tools = self.tools.clone();
+        config.tls = tls_files(&self.tls_cert, &self.tls_key);
+        config.cors_origins = self.cors_origins.clone();
         config
     }
+}
+
+/// The TLS files when both are given (clap makes each require the other).
+pub fn tls_files(
+    cert: &Option<PathBuf>,
+    key: &Option<PathBuf>,
+) -> Option<boothcap_aggregator::tls::TlsFiles> {
+    match (cert, key) {
+        (Some(cert_pem), Some(key_pem)) => Some(boothcap_aggregator::tls::TlsFiles {
+            cert_pem: cert_pem.clone(),
+            key_pem: key_pem.clone(),
+        }),
+        _ => None,
+    }
+}
+
+fn parse_origin(text: &str) -> Result<String, String> {
+    boothcap_aggregator::cors::parse_origin(text).map(|_| text.to_owned())
 }
 
 fn parse_tool(text: &str) -> Result<boothcap_geometry::rigid_body::ToolDefinition, String> {

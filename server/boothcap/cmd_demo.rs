@@ -46,6 +46,13 @@ pub struct Args {
     /// calibrate them with the wand from the dashboard or REST.
     #[arg(long, env = "BOOTHCAP_UNCALIBRATED")]
     pub uncalibrated: bool,
+    /// Serve HTTPS and WSS with this PEM certificate chain (needs --tls-key); the simulated
+    /// nodes trust the certificates in it and connect to wss://localhost:PORT on loopback.
+    #[arg(long, env = "BOOTHCAP_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, env = "BOOTHCAP_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     /// TOML settings file ([demo] table; flags and env override it).
     #[arg(long, env = "BOOTHCAP_CONFIG")]
     pub config: Option<PathBuf>,
@@ -65,6 +72,15 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let mut config = boothcap_aggregator::Config::new(args.data_dir.clone());
     config.web_dir = args.web_dir.clone();
     config.token = args.token.clone().filter(|t| !t.is_empty());
+    config.tls = crate::cmd_aggregator::tls_files(&args.tls_cert, &args.tls_key);
+    // The nodes in this process reach the aggregator by the name its certificate most likely has.
+    let node_url = match &config.tls {
+        Some(_) if addr.ip().is_loopback() || addr.ip().is_unspecified() => {
+            format!("wss://localhost:{}", addr.port())
+        }
+        Some(_) => format!("wss://{addr}"),
+        None => format!("ws://{addr}"),
+    };
     // The demo's poses come from its calibration, never from the simulator's hints.
     config.pose_hints = false;
     config.uncalibrated = args.uncalibrated;
@@ -105,7 +121,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let wand = wand_motion(args.nodes)?;
     for (i, name) in names.iter().enumerate() {
         let mut options =
-            boothcap_node::NodeOptions::new(name, &format!("ws://{addr}"), "sim:demo");
+            boothcap_node::NodeOptions::new(name, &node_url, "sim:demo");
+        options.ca_pem = args.tls_cert.clone();
         options.sim_cameras = args.nodes;
         options.token = args.token.clone().filter(|t| !t.is_empty());
         let source = boothcap_node::source::SimSource::new(scenario.clone(), i)?
@@ -121,9 +138,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     // The banner is for a person at a terminal: if whoever reads stdout has gone away, the demo
     // keeps running (println! would panic on the closed pipe).
     let banner = format!(
-        "boothcap demo: {} simulated cameras, {}\ndashboard: http://{addr}/\ndata: {}\n\
+        "boothcap demo: {} simulated cameras, {}\ndashboard: {}://{addr}/\ndata: {}\n\
          press Ctrl-C to stop\n",
         args.nodes,
+        if args.tls_cert.is_some() { "https" } else { "http" },
         if args.uncalibrated {
             "uncalibrated (calibrate them with the wand from the dashboard)"
         } else {

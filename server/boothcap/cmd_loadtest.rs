@@ -17,12 +17,16 @@ pub struct Args {
     /// Points of the cloud each node sends once a second (0: none).
     #[arg(long, env = "BOOTHCAP_LOADTEST_CLOUD_POINTS", default_value_t = 0)]
     pub cloud_points: usize,
-    /// A running aggregator (http://HOST:PORT) instead of one in this process.
+    /// A running aggregator (http://HOST:PORT, or https:// for one serving TLS) instead of one
+    /// in this process.
     #[arg(long, env = "BOOTHCAP_LOADTEST_TARGET")]
     pub target: Option<String>,
     /// Bearer token of the target aggregator.
     #[arg(long, env = "BOOTHCAP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// PEM certificate(s) of a private CA to trust for an https:// target.
+    #[arg(long, env = "BOOTHCAP_CA")]
+    pub ca: Option<std::path::PathBuf>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -36,6 +40,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         cloud_points: args.cloud_points,
         target: args.target.clone(),
         token: args.token.clone().filter(|t| !t.is_empty()),
+        ca_pem: args.ca.clone(),
     };
     eprintln!(
         "loadtest: {} nodes x {} Hz for {} s, clouds of {} points, against {}",

@@ -4,7 +4,7 @@ use boothcap_vision::MarkerSpec;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The aggregator, e.g. ws://192.168.1.10:8080.
+    /// The aggregator, e.g. ws://192.168.1.10:8080, or wss://HOST:PORT for one serving TLS.
     #[arg(long, env = "BOOTHCAP_AGGREGATOR")]
     pub aggregator: String,
     /// This node's name (letters, digits, '-', '_', '.').
@@ -37,6 +37,9 @@ pub struct Args {
     /// Most unacknowledged marker batches kept (the oldest are dropped past it).
     #[arg(long, env = "BOOTHCAP_MAX_BACKLOG", default_value_t = 18_000)]
     pub max_backlog: usize,
+    /// PEM certificate(s) of a private CA to trust for a wss:// aggregator, besides the webpki roots.
+    #[arg(long, env = "BOOTHCAP_CA")]
+    pub ca: Option<std::path::PathBuf>,
     /// TOML settings file ([node] table; flags and env override it).
     #[arg(long, env = "BOOTHCAP_CONFIG")]
     pub config: Option<std::path::PathBuf>,
@@ -52,6 +55,12 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     options.backlog_dir = args.backlog_dir;
     anyhow::ensure!(args.max_backlog >= 1, "--max-backlog must be at least 1");
     options.max_backlog = args.max_backlog;
+    anyhow::ensure!(
+        args.ca.is_none() || boothcap_node::tls::is_tls_url(&args.aggregator),
+        "--ca is for a wss:// aggregator, but --aggregator is {:?}",
+        args.aggregator
+    );
+    options.ca_pem = args.ca;
     let shutdown = crate::shutdown::on_signal();
     boothcap_node::run(options, shutdown).await?;
     Ok(())

@@ -105,7 +105,10 @@ pub fn apply(command: clap::Command, argv: &[OsString]) -> Result<clap::Command,
         let long = key.replace('_', "-");
         let Some(arg) = subcommand
             .get_arguments()
-            .find(|a| a.get_long() == Some(long.as_str()))
+            .find(|a| {
+                a.get_long() == Some(long.as_str())
+                    || a.get_all_aliases().is_some_and(|al| al.contains(&long.as_str()))
+            })
         else {
             let known: Vec<String> = subcommand
                 .get_arguments()

@@ -128,15 +128,20 @@ pub fn router(state: AppState) -> Router {
             state.clone(),
             auth::require_token,
         ));
-    Router::new()
+    // start() checked the origins; CORS answers preflights before the token check.
+    let cors = crate::cors::layer(&state.config.cors_origins).ok().flatten();
+    let router = Router::new()
         .route("/healthz", get(healthz))
         .route("/api/login", post(auth::login))
         .merge(protected)
         .fallback(web::static_file)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .layer(CompressionLayer::new())
-        .layer(TraceLayer::new_for_http())
-        .with_state(state)
+        .layer(CompressionLayer::new());
+    let router = match cors {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router.layer(TraceLayer::new_for_http()).with_state(state)
 }
 
 /// Unknown `/api` and `/ws` paths answer in JSON (after the token check, like every API route).

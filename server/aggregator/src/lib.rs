@@ -8,6 +8,7 @@ pub mod auth;
 pub mod bench;
 pub mod calibration;
 pub mod clock;
+pub mod cors;
 pub mod events;
 pub mod export;
 pub mod ingest;
@@ -18,6 +19,7 @@ pub mod moved;
 pub mod pipeline;
 pub mod registry;
 pub mod storage;
+pub mod tls;
 pub mod tools;
 pub mod web;
 
@@ -55,6 +57,10 @@ pub enum AggregatorError {
     Startup(String),
     #[error("calibration file {path}: {why}")]
     Calibration { path: String, why: String },
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
+    #[error("{0}")]
+    Cors(String),
     #[error("server error: {0}")]
     Io(#[from] std::io::Error),
 }
@@ -87,6 +93,10 @@ pub struct Config {
     pub wand_signal: Option<Arc<std::sync::atomic::AtomicBool>>,
     /// Tools (rigid bodies) defined at start-up (`--tool`), stored over any of the same name.
     pub tools: Vec<boothcap_geometry::rigid_body::ToolDefinition>,
+    /// Serve HTTPS and WSS with this certificate and key (`--tls-cert`, `--tls-key`).
+    pub tls: Option<tls::TlsFiles>,
+    /// Origins allowed by CORS (`--cors-origin`); empty: no CORS headers at all.
+    pub cors_origins: Vec<String>,
 }
 
 impl Config {
@@ -105,6 +115,8 @@ impl Config {
             initial_calibration: None,
             wand_signal: None,
             tools: Vec::new(),
+            tls: None,
+            cors_origins: Vec::new(),
         }
     }
 }
@@ -243,6 +255,7 @@ pub async fn start(
     config: Config,
     shutdown: CancellationToken,
 ) -> Result<(AppState, Tasks), AggregatorError> {
+    cors::layer(&config.cors_origins).map_err(AggregatorError::Cors)?;
     let calibration_file = match &config.calibration_file {
         Some(path) => Some(load_calibration(path)?),
         None => None,
@@ -330,20 +343,41 @@ pub async fn run(
     if config.token.is_none() && !addr.ip().is_loopback() {
         return Err(AggregatorError::TokenRequired(addr));
     }
+    // A bad certificate or key stops start-up before anything else is opened.
+    let (listener, tls_listener) = match config.tls.as_ref().map(tls::server_config) {
+        None => (Some(listener), None),
+        Some(tls_config) => (None, Some(tls::TlsListener::new(listener, tls_config?)?)),
+    };
     let (state, tasks) = start(config, shutdown.clone()).await?;
-    tracing::info!("aggregator listening on http://{addr}");
-    let server = axum::serve(
-        listener,
-        app(state.clone()).into_make_service_with_connect_info::<SocketAddr>(),
-    )
-    .with_graceful_shutdown({
+    let app = app(state.clone());
+    let stopping = {
         let state = state.clone();
         async move {
             shutdown.cancelled().await;
             state.registry.cancel_all();
         }
-    });
-    let served = server.await;
+    };
+    let served = match (listener, tls_listener) {
+        (Some(listener), _) => {
+            tracing::info!("aggregator listening on http://{addr}");
+            axum::serve(
+                listener,
+                app.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(stopping)
+            .await
+        }
+        (None, Some(tls_listener)) => {
+            tracing::info!("aggregator listening on https://{addr} (wss:// for WebSockets)");
+            axum::serve(
+                tls_listener,
+                app.into_make_service_with_connect_info::<tls::TlsPeer>(),
+            )
+            .with_graceful_shutdown(stopping)
+            .await
+        }
+        (None, None) => Ok(()),
+    };
     close(state, tasks).await;
     served?;
     Ok(())

@@ -27,6 +27,8 @@ pub struct LoadtestConfig {
     /// `http://HOST:PORT` of a running aggregator; `None` starts one in this process.
     pub target: Option<String>,
     pub token: Option<String>,
+    /// PEM certificates trusted besides the webpki roots for an `https://` or `wss://` target.
+    pub ca_pem: Option<std::path::PathBuf>,
 }
 
 /// Why a load test could not run.
@@ -216,9 +218,13 @@ fn urls(target: &str) -> Result<(String, String), LoadtestError> {
         (format!("http://{rest}"), format!("ws://{rest}"))
     } else if let Some(rest) = t.strip_prefix("ws://") {
         (format!("http://{rest}"), format!("ws://{rest}"))
+    } else if let Some(rest) = t.strip_prefix("https://") {
+        (format!("https://{rest}"), format!("wss://{rest}"))
+    } else if let Some(rest) = t.strip_prefix("wss://") {
+        (format!("https://{rest}"), format!("wss://{rest}"))
     } else {
         return Err(LoadtestError::Config(format!(
-            "--target must be http://HOST:PORT or ws://HOST:PORT, got {target:?}"
+            "--target must be http://, ws://, https:// or wss://HOST:PORT, got {target:?}"
         )));
     };
     Ok((http, ws))
@@ -228,6 +234,7 @@ fn urls(target: &str) -> Result<(String, String), LoadtestError> {
 async fn subscribe(
     ws_base: &str,
     token: Option<&str>,
+    tls: std::sync::Arc<rustls::ClientConfig>,
     stop: CancellationToken,
     latencies: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
     from_ns: std::sync::Arc<std::sync::atomic::AtomicI64>,
@@ -241,8 +248,14 @@ async fn subscribe(
             .map_err(|e| LoadtestError::Live(e.to_string()))?;
         request.headers_mut().insert("authorization", v);
     }
-    let (mut ws, _) = tokio_tungstenite::connect_async(request)
-        .await
+    let connector = if ws_base.starts_with("wss://") {
+        tokio_tungstenite::Connector::Rustls(tls)
+    } else {
+        tokio_tungstenite::Connector::Plain
+    };
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async_tls_with_config(request, None, false, Some(connector))
+            .await
         .map_err(|e| LoadtestError::Live(e.to_string()))?;
     Ok(tokio::spawn(async move {
         loop {
@@ -321,8 +334,14 @@ pub async fn run(
         (None, None) => return Err(LoadtestError::Config("no target".into())),
     };
     let (http_base, ws_base) = urls(&target)?;
+    let tls = boothcap_node::tls::client_config(config.ca_pem.as_deref())
+        .map_err(|e| LoadtestError::Config(e.to_string()))?;
+    let client = reqwest::Client::builder()
+        .use_preconfigured_tls((*tls).clone())
+        .build()
+        .map_err(|e| LoadtestError::Http(format!("HTTP client: {e}")))?;
     let http = Http {
-        client: reqwest::Client::new(),
+        client,
         base: http_base,
         token: config.token.clone(),
     };
@@ -350,6 +369,7 @@ pub async fn run(
     let live = subscribe(
         &ws_base,
         config.token.as_deref(),
+        tls.clone(),
         stop_live.clone(),
         latencies.clone(),
         from_ns.clone(),
@@ -364,6 +384,7 @@ pub async fn run(
             let mut o =
                 SyntheticOptions::new(&format!("load{run_id}-{i:03}"), &ws_base, i, config.nodes);
             o.token = config.token.clone();
+            o.tls = Some(tls.clone());
             o.rate_hz = config.rate_hz;
             o.cloud_points = config.cloud_points;
             SyntheticNode::start(o, nodes_shutdown.clone())

@@ -38,6 +38,8 @@ pub struct SyntheticOptions {
     /// Cameras on the ring.
     pub cameras: usize,
     pub backlog_dir: Option<PathBuf>,
+    /// TLS client settings for a `wss://` URL (`None`: the webpki roots).
+    pub tls: Option<Arc<rustls::ClientConfig>>,
 }
 
 impl SyntheticOptions {
@@ -51,6 +53,7 @@ impl SyntheticOptions {
             index,
             cameras: cameras.max(1),
             backlog_dir: None,
+            tls: None,
         }
     }
 }
@@ -114,6 +117,7 @@ impl SyntheticNode {
         let mut config = UplinkConfig::new(&options.url);
         config.token = options.token.clone();
         config.backlog_dir = options.backlog_dir.clone();
+        config.tls = options.tls.clone();
         // Room for the resend after a reconnect on top of the live rate.
         config.max_send_rate_hz = (options.rate_hz * 1.5).max(300.0);
         let name = options.name.clone();

@@ -7,6 +7,7 @@ pub mod pipe;
 pub mod record;
 pub mod replay;
 pub mod source;
+pub mod tls;
 pub mod uplink;
 
 use std::sync::Arc;
@@ -30,6 +31,8 @@ pub enum NodeError {
     Source(#[from] SourceError),
     #[error("invalid node name: {0}")]
     Name(String),
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
     #[error("no markers to track: pass --marker or use a source that suggests them")]
     NoMarkers,
 }
@@ -54,6 +57,8 @@ pub struct NodeOptions {
     pub record_frames: Option<std::path::PathBuf>,
     /// Keep the backlog of unacknowledged marker batches on disk here too.
     pub backlog_dir: Option<std::path::PathBuf>,
+    /// PEM certificates trusted besides the webpki roots for a `wss://` aggregator (`--ca`).
+    pub ca_pem: Option<std::path::PathBuf>,
 }
 
 impl NodeOptions {
@@ -71,6 +76,7 @@ impl NodeOptions {
             max_backlog: 18_000,
             record_frames: None,
             backlog_dir: None,
+            ca_pem: None,
         }
     }
 }
@@ -99,6 +105,8 @@ pub async fn run_with_source(
     stats: Option<watch::Sender<UplinkStats>>,
 ) -> Result<(), NodeError> {
     check_name("node name", &options.name).map_err(NodeError::Name)?;
+    // A bad CA file is a start-up error, not a retry loop.
+    let tls = tls::client_config(options.ca_pem.as_deref())?;
     let info = source.info();
     let markers = if options.markers.is_empty() {
         info.markers.clone()
@@ -193,6 +201,7 @@ pub async fn run_with_source(
     config.max_backlog = options.max_backlog;
     config.backlog_dir = options.backlog_dir.clone();
     config.node_config = Some(node_config);
+    config.tls = Some(tls);
     uplink::run(config, hello, clock, rx, shutdown.clone(), stats).await;
     shutdown.cancel();
     let _ = tokio::task::spawn_blocking(move || capture_thread.join()).await;

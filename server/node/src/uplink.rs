@@ -10,6 +10,7 @@ use std::time::Duration;
 use boothcap_protocol::{Control, Data, Hello, NodeConfig};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
+use tokio_tungstenite::Connector;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
@@ -35,6 +36,8 @@ pub struct UplinkConfig {
     /// each connect, and replaced by a `Config` the aggregator pushes (once it checks). `None`
     /// ignores pushed configs (a synthetic load generator has no tracker).
     pub node_config: Option<std::sync::Arc<tokio::sync::watch::Sender<NodeConfig>>>,
+    /// TLS client settings for a `wss://` URL; `None` trusts the webpki roots only.
+    pub tls: Option<std::sync::Arc<rustls::ClientConfig>>,
 }
 
 impl UplinkConfig {
@@ -47,6 +50,7 @@ impl UplinkConfig {
             backlog_dir: None,
             max_send_rate_hz: 300.0,
             node_config: None,
+            tls: None,
         }
     }
 }
@@ -58,6 +62,9 @@ pub struct UplinkStats {
     pub resent: u64,
     pub backlog_dropped: u64,
     pub acked_seq: Option<u64>,
+    /// Why the last connection attempt failed or the last connection ended (`None` while
+    /// connected), e.g. a certificate that does not verify.
+    pub last_error: Option<String>,
 }
 
 /// The node's clock, shared with the capture side.
@@ -132,13 +139,17 @@ pub async fn run(
             Ok(Ended::Shutdown) => return,
             Ok(Ended::Lost(why)) => {
                 tracing::warn!("node {}: connection lost: {why}", hello.node);
+                stats.send_modify(|s| s.last_error = Some(why));
                 backoff = Duration::from_millis(200);
             }
-            Err(why) => tracing::warn!(
-                "node {}: cannot connect to {}: {why}",
-                hello.node,
-                config.url
-            ),
+            Err(why) => {
+                tracing::warn!(
+                    "node {}: cannot connect to {}: {why}",
+                    hello.node,
+                    config.url
+                );
+                stats.send_modify(|s| s.last_error = Some(why));
+            }
         }
         if input_done && backlog.is_empty() {
             return;
@@ -203,11 +214,32 @@ async fn session(
     }
     let ws_config =
         WebSocketConfig::default().max_message_size(Some(boothcap_protocol::MAX_MESSAGE_BYTES));
-    let connect = tokio_tungstenite::connect_async_with_config(request, Some(ws_config), true);
+    // The URL's scheme alone decides: a wss:// aggregator is verified or not used at all.
+    let connector = if crate::tls::is_tls_url(&config.url) {
+        let tls = match &config.tls {
+            Some(tls) => tls.clone(),
+            None => crate::tls::client_config(None).map_err(|e| e.to_string())?,
+        };
+        Connector::Rustls(tls)
+    } else {
+        Connector::Plain
+    };
+    let connect = tokio_tungstenite::connect_async_tls_with_config(
+        request,
+        Some(ws_config),
+        true,
+        Some(connector),
+    );
     let (mut ws, _) = tokio::time::timeout(Duration::from_secs(5), connect)
         .await
         .map_err(|_| "timed out".to_owned())?
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| match e {
+            tokio_tungstenite::tungstenite::Error::Tls(tls) => format!(
+                "TLS: {tls} (is the aggregator's certificate, or its CA given with --ca, \
+                 trusted here?)"
+            ),
+            other => other.to_string(),
+        })?;
     ws.send(Message::text(Control::Hello(hello.clone()).to_json()))
         .await
         .map_err(|e| e.to_string())?;
@@ -232,7 +264,10 @@ async fn session(
         }
         other => return Err(format!("expected a welcome, got {other:?}")),
     }
-    stats.send_modify(|s| s.connects += 1);
+    stats.send_modify(|s| {
+        s.connects += 1;
+        s.last_error = None;
+    });
     if let Some(current) = &config.node_config {
         let echo = Control::Config(current.borrow().clone());
         ws.send(Message::text(echo.to_json()))
