@@ -79,6 +79,27 @@ fn ingest_url(url: &str) -> String {
     }
 }
 
+/// A failed connect in words; a certificate that does not verify says so and how to fix it.
+fn connect_error(e: tokio_tungstenite::tungstenite::Error) -> String {
+    use tokio_tungstenite::tungstenite::Error;
+    // tokio-rustls reports handshake failures as I/O errors wrapping the rustls error.
+    let tls = match &e {
+        Error::Tls(t) => Some(t.to_string()),
+        Error::Io(io) => io
+            .get_ref()
+            .and_then(|inner| inner.downcast_ref::<rustls::Error>())
+            .map(|r| r.to_string()),
+        _ => None,
+    };
+    match tls {
+        Some(why) => format!(
+            "TLS: {why} (is the aggregator's certificate, or its CA given with --ca, trusted \
+             here?)"
+        ),
+        None => e.to_string(),
+    }
+}
+
 enum Ended {
     Shutdown,
     /// The connection dropped or was closed; reconnect.
@@ -233,13 +254,7 @@ async fn session(
     let (mut ws, _) = tokio::time::timeout(Duration::from_secs(5), connect)
         .await
         .map_err(|_| "timed out".to_owned())?
-        .map_err(|e| match e {
-            tokio_tungstenite::tungstenite::Error::Tls(tls) => format!(
-                "TLS: {tls} (is the aggregator's certificate, or its CA given with --ca, \
-                 trusted here?)"
-            ),
-            other => other.to_string(),
-        })?;
+        .map_err(connect_error)?;
     ws.send(Message::text(Control::Hello(hello.clone()).to_json()))
         .await
         .map_err(|e| e.to_string())?;
