@@ -339,48 +339,100 @@ pub async fn run(
     listener: TcpListener,
     shutdown: CancellationToken,
 ) -> Result<(), AggregatorError> {
-    let addr = listener.local_addr()?;
-    if config.token.is_none() && !addr.ip().is_loopback() {
-        return Err(AggregatorError::TokenRequired(addr));
+    Server::bind(config, listener, shutdown).await?.serve().await
+}
+
+/// The socket an aggregator serves on: plain HTTP, or TLS-terminated.
+#[derive(Debug)]
+enum Listening {
+    Plain(TcpListener),
+    Tls(tls::TlsListener),
+}
+
+/// A started aggregator (storage open, tasks running) that is about to serve: [`run`] in two
+/// steps, so an in-process test can reach its state (e.g. its storage) while it serves.
+#[derive(Debug)]
+pub struct Server {
+    state: AppState,
+    tasks: Tasks,
+    listening: Listening,
+    addr: SocketAddr,
+    shutdown: CancellationToken,
+}
+
+impl Server {
+    /// Checks the settings (token off loopback, TLS files, CORS origins) and starts everything
+    /// but the HTTP server.
+    pub async fn bind(
+        config: Config,
+        listener: TcpListener,
+        shutdown: CancellationToken,
+    ) -> Result<Self, AggregatorError> {
+        let addr = listener.local_addr()?;
+        if config.token.is_none() && !addr.ip().is_loopback() {
+            return Err(AggregatorError::TokenRequired(addr));
+        }
+        // A bad certificate or key stops start-up before anything else is opened.
+        let listening = match config.tls.as_ref().map(tls::server_config) {
+            None => Listening::Plain(listener),
+            Some(tls_config) => Listening::Tls(tls::TlsListener::new(listener, tls_config?)?),
+        };
+        let (state, tasks) = start(config, shutdown.clone()).await?;
+        Ok(Self {
+            state,
+            tasks,
+            listening,
+            addr,
+            shutdown,
+        })
     }
-    // A bad certificate or key stops start-up before anything else is opened.
-    let (listener, tls_listener) = match config.tls.as_ref().map(tls::server_config) {
-        None => (Some(listener), None),
-        Some(tls_config) => (None, Some(tls::TlsListener::new(listener, tls_config?)?)),
-    };
-    let (state, tasks) = start(config, shutdown.clone()).await?;
-    let app = app(state.clone());
-    let stopping = {
-        let state = state.clone();
-        async move {
-            shutdown.cancelled().await;
-            state.registry.cancel_all();
-        }
-    };
-    let served = match (listener, tls_listener) {
-        (Some(listener), _) => {
-            tracing::info!("aggregator listening on http://{addr}");
-            axum::serve(
-                listener,
-                app.into_make_service_with_connect_info::<SocketAddr>(),
-            )
-            .with_graceful_shutdown(stopping)
-            .await
-        }
-        (None, Some(tls_listener)) => {
-            tracing::info!("aggregator listening on https://{addr} (wss:// for WebSockets)");
-            axum::serve(
-                tls_listener,
-                app.into_make_service_with_connect_info::<tls::TlsPeer>(),
-            )
-            .with_graceful_shutdown(stopping)
-            .await
-        }
-        (None, None) => Ok(()),
-    };
-    close(state, tasks).await;
-    served?;
-    Ok(())
+
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Serves until `shutdown`, then stops a running recording cleanly and flushes storage:
+    /// the one graceful-shutdown path, for plain HTTP and TLS alike.
+    pub async fn serve(self) -> Result<(), AggregatorError> {
+        let Self {
+            state,
+            tasks,
+            listening,
+            addr,
+            shutdown,
+        } = self;
+        let app = app(state.clone());
+        let stopping = {
+            let state = state.clone();
+            async move {
+                shutdown.cancelled().await;
+                state.registry.cancel_all();
+            }
+        };
+        let served = match listening {
+            Listening::Plain(listener) => {
+                tracing::info!("aggregator listening on http://{addr}");
+                axum::serve(
+                    listener,
+                    app.into_make_service_with_connect_info::<SocketAddr>(),
+                )
+                .with_graceful_shutdown(stopping)
+                .await
+            }
+            Listening::Tls(listener) => {
+                tracing::info!("aggregator listening on https://{addr} (wss:// for WebSockets)");
+                axum::serve(
+                    listener,
+                    app.into_make_service_with_connect_info::<tls::TlsPeer>(),
+                )
+                .with_graceful_shutdown(stopping)
+                .await
+            }
+        };
+        close(state, tasks).await;
+        served?;
+        Ok(())
+    }
 }
 
 /// Ends a running recording as `stopped`, then lets the writer commit everything queued.

@@ -847,6 +847,29 @@ impl Storage {
             .map(|s| s as u64))
     }
 
+    /// Fault injection for tests: caps the database at its current size plus `extra_pages` on
+    /// every pooled connection (`PRAGMA max_page_count`), so writes past it fail with
+    /// SQLITE_FULL just as on a full disk; `None` lifts the cap. Returns the current page count.
+    #[doc(hidden)]
+    pub async fn limit_pages_for_tests(&self, extra_pages: Option<u64>) -> Result<u64, StorageError> {
+        // Holding every connection at once reaches each one (the pragma is per connection).
+        let mut conns = Vec::new();
+        for _ in 0..self.pool.options().get_max_connections() {
+            conns.push(self.pool.acquire().await?);
+        }
+        let pages: i64 = sqlx::query_scalar("PRAGMA page_count")
+            .fetch_one(&mut *conns[0])
+            .await?;
+        // SQLite's largest page count: no cap.
+        let cap = extra_pages.map_or(4_294_967_294, |extra| pages as u64 + extra);
+        for conn in &mut conns {
+            sqlx::query(&format!("PRAGMA max_page_count = {cap}"))
+                .execute(&mut **conn)
+                .await?;
+        }
+        Ok(pages as u64)
+    }
+
     /// Starts the batching writer; it ends when every sender is dropped, after a last commit.
     pub fn spawn_writer(
         &self,
