@@ -429,3 +429,77 @@ async fn cors_is_closed_by_default_and_open_only_to_listed_origins() {
         "{err}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_binary_reads_tls_and_cors_from_its_config_file_and_stops_gracefully() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let pki = make_pki(dir.path());
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port();
+    let config = dir.path().join("boothcap.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[aggregator]\nlisten = \"127.0.0.1:{port}\"\ndata_dir = {:?}\ntls_cert = {:?}\n\
+             tls_key = {:?}\ncors_origins = [\"https://cell-pc.example\"]\n",
+            dir.path().join("data"),
+            pki.cert_pem,
+            pki.key_pem
+        ),
+    )
+    .expect("write config");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(["aggregator", "--config"])
+        .arg(&config)
+        .env_remove("BOOTHCAP_TOKEN")
+        .env_remove("BOOTHCAP_TLS_CERT")
+        .env_remove("BOOTHCAP_TLS_KEY")
+        .env_remove("BOOTHCAP_CORS_ORIGINS")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn aggregator");
+    let https = client_trusting(&pki.ca_pem);
+    let base = format!("https://localhost:{port}");
+    let mut healthy = false;
+    for _ in 0..400 {
+        if let Ok(r) = https.get(format!("{base}/healthz")).send().await {
+            healthy = r.status().is_success();
+            if healthy {
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(healthy, "the aggregator serves HTTPS from its config file");
+    let r = https
+        .request(reqwest::Method::OPTIONS, format!("{base}/api/sessions"))
+        .header("origin", "https://cell-pc.example")
+        .header("access-control-request-method", "POST")
+        .send()
+        .await
+        .expect("preflight");
+    assert_eq!(
+        header(&r, "access-control-allow-origin").as_deref(),
+        Some("https://cell-pc.example")
+    );
+    // SIGTERM: the one graceful path, over TLS too.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let mut exited = None;
+    for _ in 0..100 {
+        if let Ok(Some(status)) = child.try_wait() {
+            exited = Some(status);
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let Some(status) = exited else {
+        let _ = child.kill();
+        panic!("the aggregator did not stop within 5 s of SIGTERM");
+    };
+    assert!(status.success(), "clean exit: {status}");
+}
