@@ -141,12 +141,12 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         "boothcap demo: {} simulated cameras, {}\ndashboard: {}://{addr}/\ndata: {}\n\
          press Ctrl-C to stop\n",
         args.nodes,
-        if args.tls_cert.is_some() { "https" } else { "http" },
         if args.uncalibrated {
             "uncalibrated (calibrate them with the wand from the dashboard)"
         } else {
             "calibrated"
         },
+        if args.tls_cert.is_some() { "https" } else { "http" },
         args.data_dir.display()
     );
     {

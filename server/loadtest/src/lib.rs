@@ -470,7 +470,8 @@ pub async fn run(
     }
     let cpu_after = local.as_ref().map(|_| proc::thread_cpu_ns(AGG_THREADS));
     let wall_s = t0.elapsed().as_secs_f64();
-    let stats: Vec<_> = nodes.iter().map(|n| n.stats()).collect();
+    // Read after each node drained, so the last acknowledgements count.
+    let stats: Vec<_> = nodes.iter().map(|n| n.stats_watch()).collect();
     let mut produced = Vec::new();
     let mut backlog_dropped = 0;
     let mut reconnects = 0;
@@ -480,7 +481,7 @@ pub async fn run(
         let p = tokio::time::timeout(Duration::from_secs(30), n.join())
             .await
             .map_err(|_| LoadtestError::Aggregator(format!("node {name} did not drain")))?;
-        let s_end = s;
+        let s_end = s.borrow().clone();
         backlog_dropped += s_end.backlog_dropped;
         reconnects += s_end.connects.saturating_sub(1);
         acked_total += p

@@ -179,6 +179,11 @@ impl SyntheticNode {
             .clone()
     }
 
+    /// The uplink's counters as they change; still readable after [`Self::join`].
+    pub fn stats_watch(&self) -> watch::Receiver<UplinkStats> {
+        self.stats.clone()
+    }
+
     pub fn stats(&self) -> UplinkStats {
         self.stats.borrow().clone()
     }
