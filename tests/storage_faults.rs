@@ -69,7 +69,10 @@ async fn assert_acks_stalled(node: &SyntheticNode, fault: &str) {
     let before = node.stats().acked_seq;
     wait_produced(node, 30).await;
     let after = node.stats().acked_seq;
-    assert_eq!(before, after, "{fault}: no acknowledgement while commits fail");
+    assert_eq!(
+        before, after,
+        "{fault}: no acknowledgement while commits fail"
+    );
     let last = node.produced().last().map(|(s, _)| *s).expect("produced");
     assert!(
         after.is_none_or(|a| a < last),

@@ -136,13 +136,19 @@ async fn a_node_trusting_the_ca_streams_over_wss_and_one_that_does_not_is_refuse
     agg.wait_healthy(&https, &agg.https("/healthz")).await;
 
     // The port speaks TLS only: a plain HTTP request gets no answer from the API.
-    let plain = reqwest::Client::new().get(agg.http("/healthz")).send().await;
+    let plain = reqwest::Client::new()
+        .get(agg.http("/healthz"))
+        .send()
+        .await;
     assert!(
         plain.as_ref().map_or(true, |r| !r.status().is_success()),
         "plain HTTP on the TLS port must not be served: {plain:?}"
     );
     // Without the CA, HTTPS does not verify.
-    let untrusted = reqwest::Client::new().get(agg.https("/healthz")).send().await;
+    let untrusted = reqwest::Client::new()
+        .get(agg.https("/healthz"))
+        .send()
+        .await;
     assert!(untrusted.is_err(), "an untrusted certificate must fail");
 
     let stop = CancellationToken::new();

@@ -120,8 +120,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let wand = wand_motion(args.nodes)?;
     for (i, name) in names.iter().enumerate() {
-        let mut options =
-            boothcap_node::NodeOptions::new(name, &node_url, "sim:demo");
+        let mut options = boothcap_node::NodeOptions::new(name, &node_url, "sim:demo");
         options.ca_pem = args.tls_cert.clone();
         options.sim_cameras = args.nodes;
         options.token = args.token.clone().filter(|t| !t.is_empty());
@@ -146,7 +145,11 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         } else {
             "calibrated"
         },
-        if args.tls_cert.is_some() { "https" } else { "http" },
+        if args.tls_cert.is_some() {
+            "https"
+        } else {
+            "http"
+        },
         args.data_dir.display()
     );
     {

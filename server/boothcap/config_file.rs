@@ -103,13 +103,11 @@ pub fn apply(command: clap::Command, argv: &[OsString]) -> Result<clap::Command,
     let mut defaults: Vec<(String, Vec<String>)> = Vec::new();
     for (key, value) in settings {
         let long = key.replace('_', "-");
-        let Some(arg) = subcommand
-            .get_arguments()
-            .find(|a| {
-                a.get_long() == Some(long.as_str())
-                    || a.get_all_aliases().is_some_and(|al| al.contains(&long.as_str()))
-            })
-        else {
+        let Some(arg) = subcommand.get_arguments().find(|a| {
+            a.get_long() == Some(long.as_str())
+                || a.get_all_aliases()
+                    .is_some_and(|al| al.contains(&long.as_str()))
+        }) else {
             let known: Vec<String> = subcommand
                 .get_arguments()
                 .filter_map(|a| a.get_long())

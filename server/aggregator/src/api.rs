@@ -129,7 +129,9 @@ pub fn router(state: AppState) -> Router {
             auth::require_token,
         ));
     // start() checked the origins; CORS answers preflights before the token check.
-    let cors = crate::cors::layer(&state.config.cors_origins).ok().flatten();
+    let cors = crate::cors::layer(&state.config.cors_origins)
+        .ok()
+        .flatten();
     let router = Router::new()
         .route("/healthz", get(healthz))
         .route("/api/login", post(auth::login))

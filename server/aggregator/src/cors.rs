@@ -52,7 +52,12 @@ mod tests {
     #[test]
     fn origins_are_checked() {
         let check = |text: &str, ok: bool| {
-            assert_eq!(parse_origin(text).is_ok(), ok, "{text}: {:?}", parse_origin(text));
+            assert_eq!(
+                parse_origin(text).is_ok(),
+                ok,
+                "{text}: {:?}",
+                parse_origin(text)
+            );
         };
         check("https://booth.example:8443", true);
         check("http://localhost:3000", true);

@@ -339,7 +339,10 @@ pub async fn run(
     listener: TcpListener,
     shutdown: CancellationToken,
 ) -> Result<(), AggregatorError> {
-    Server::bind(config, listener, shutdown).await?.serve().await
+    Server::bind(config, listener, shutdown)
+        .await?
+        .serve()
+        .await
 }
 
 /// The socket an aggregator serves on: plain HTTP, or TLS-terminated.

@@ -851,7 +851,10 @@ impl Storage {
     /// every pooled connection (`PRAGMA max_page_count`), so writes past it fail with
     /// SQLITE_FULL just as on a full disk; `None` lifts the cap. Returns the current page count.
     #[doc(hidden)]
-    pub async fn limit_pages_for_tests(&self, extra_pages: Option<u64>) -> Result<u64, StorageError> {
+    pub async fn limit_pages_for_tests(
+        &self,
+        extra_pages: Option<u64>,
+    ) -> Result<u64, StorageError> {
         // Holding every connection at once reaches each one (the pragma is per connection).
         let mut conns = Vec::new();
         for _ in 0..self.pool.options().get_max_connections() {

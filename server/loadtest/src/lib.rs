@@ -256,7 +256,7 @@ async fn subscribe(
     let (mut ws, _) =
         tokio_tungstenite::connect_async_tls_with_config(request, None, false, Some(connector))
             .await
-        .map_err(|e| LoadtestError::Live(e.to_string()))?;
+            .map_err(|e| LoadtestError::Live(e.to_string()))?;
     Ok(tokio::spawn(async move {
         loop {
             let msg = tokio::select! {

@@ -54,10 +54,10 @@ pub fn client_config(ca_pem: Option<&Path>) -> Result<Arc<rustls::ClientConfig>,
         }
     }
     let config = rustls::ClientConfig::builder_with_provider(provider())
-    .with_safe_default_protocol_versions()
-    .map_err(|e| TlsError::Config(e.to_string()))?
-    .with_root_certificates(roots)
-    .with_no_client_auth();
+        .with_safe_default_protocol_versions()
+        .map_err(|e| TlsError::Config(e.to_string()))?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
     Ok(Arc::new(config))
 }
 
@@ -80,7 +80,10 @@ mod tests {
         let empty = dir.path().join("empty.pem");
         std::fs::write(&empty, "hello\n").expect("write");
         let e = client_config(Some(&empty)).expect_err("empty");
-        assert!(e.to_string().contains("empty.pem") && e.to_string().contains("no PEM"), "{e}");
+        assert!(
+            e.to_string().contains("empty.pem") && e.to_string().contains("no PEM"),
+            "{e}"
+        );
         assert!(client_config(None).is_ok());
     }
 }
