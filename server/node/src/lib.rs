@@ -3,6 +3,8 @@
 
 pub mod backlog;
 pub mod capture;
+#[cfg(feature = "kinect")]
+pub mod kinect;
 pub mod pipe;
 pub mod record;
 pub mod replay;
@@ -40,7 +42,7 @@ pub struct NodeOptions {
     pub name: String,
     pub aggregator_url: String,
     pub token: Option<String>,
-    /// `sim`, `sim:K`, later `replay:PATH`, `pipe:CMD`, `kinect`.
+    /// `sim`, `sim:K`, `replay:PATH`, `pipe:CMD`, `kinect[:INDEX][:raw]` (see [`source::open`]).
     pub source: String,
     /// Cameras of the simulated booth for `sim:K` sources.
     pub sim_cameras: usize,

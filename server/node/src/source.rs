@@ -1,7 +1,7 @@
 //! Frame sources: where a node's RGB-D frames come from: the simulator (`sim`, `sim:K`,
 //! `sim:SCENARIO[:K]`), recorded frames (`replay:PATH`, in [`crate::replay`]) and another
-//! program's output (`pipe:CMD`, in [`crate::pipe`]); Kinect hardware grows here behind the same
-//! trait.
+//! program's output (`pipe:CMD`, in [`crate::pipe`]) and a Kinect v1 through libfreenect
+//! (`kinect`, in `crate::kinect`, with the cargo feature `kinect`).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,6 +29,8 @@ pub enum SourceError {
     Replay { path: PathBuf, why: String },
     #[error("pipe {command:?}: {why}")]
     Pipe { command: String, why: String },
+    #[error("kinect {index}: {why}")]
+    Kinect { index: usize, why: String },
 }
 
 /// One registered RGB-D frame.
@@ -199,7 +201,10 @@ impl FrameSource for SimSource {
 ///   another, e.g. `sim:static@2.0 m:1`), played in real time;
 /// - `sim-file:PATH` or `sim-file:PATH:K`: camera K of a TOML scenario file's first phase;
 /// - `replay:PATH`: a TUM RGB-D folder or a PCL TIFF sequence, in real time, looping;
-/// - `pipe:CMD`: frames in the raw format of [`crate::pipe`] on the standard output of `sh -c CMD`.
+/// - `pipe:CMD`: frames in the raw format of [`crate::pipe`] on the standard output of `sh -c CMD`;
+/// - `kinect`, `kinect:INDEX`, `kinect:INDEX:raw`: Kinect v1 number INDEX (default 0) through
+///   libfreenect, depth registered to colour by libfreenect or (`raw`) the 11-bit stream mapped
+///   here (only with the cargo feature `kinect`).
 pub fn open(spec: &str, cameras: usize) -> Result<Box<dyn FrameSource>, SourceError> {
     open_with_model(spec, cameras, None)
 }
@@ -287,8 +292,15 @@ pub fn open_with_model(
             }
             Ok(Box::new(crate::pipe::PipeSource::spawn(arg)?))
         }
+        #[cfg(feature = "kinect")]
+        "kinect" => {
+            let (index, mode) = crate::kinect::parse_arg(arg).map_err(|why| bad(&why))?;
+            Ok(Box::new(crate::kinect::KinectSource::open(index, mode)?))
+        }
+        #[cfg(not(feature = "kinect"))]
         "kinect" => Err(bad(
-            "this source is not built yet; use sim, sim:K, sim:SCENARIO:K, replay:PATH or pipe:CMD",
+            "this boothcap was built without Kinect support: build it with `cargo build --release \
+             --features kinect` (needs libfreenect-dev), or feed the camera through pipe:CMD",
         )),
         _ => Err(bad(
             "expected sim, sim:K, sim:SCENARIO[:K], sim-file:PATH[:K], replay:PATH, pipe:CMD or kinect",
@@ -397,6 +409,15 @@ mod tests {
         let demo = open("sim:demo:0", 2).expect("demo");
         let names: Vec<String> = demo.info().markers.iter().map(|m| m.name.clone()).collect();
         assert_eq!(names, ["blue", "magenta", "yellow"]);
+    }
+
+    #[cfg(not(feature = "kinect"))]
+    #[test]
+    fn kinect_without_the_feature_says_how_to_get_it() {
+        let e = open("kinect:0", 1).err().expect("no kinect in this build");
+        let text = e.to_string();
+        assert!(text.contains("--features kinect"), "{text}");
+        assert!(text.contains("libfreenect-dev"), "{text}");
     }
 
     #[test]
