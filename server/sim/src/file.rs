@@ -1,5 +1,5 @@
 //! TOML scenario files: cameras, scene, markers, motion (static, the robot test path, raster
-//! strokes, an orbit, TRC or TUM replays), noise, duration, seed and phases, turned into the
+//! strokes, an orbit, TRC or TUM replays), the painter's body, noise, duration, seed and phases, turned into the
 //! same [`Scenario`]s the built-ins give. Parsing is pure: files a motion refers to are read
 //! through a closure the caller passes, so this crate does no IO.
 
@@ -8,8 +8,8 @@ use crate::motion::Motion;
 use crate::noise::NoiseModel;
 use crate::recorded::{looped_samples, parse_trc_marker, parse_tum_positions};
 use crate::scenario::{
-    CLOCK_OFFSETS_MS, CameraModel, DEFAULT_START_NS, FRAME_JITTER_NS, Phase, Scenario, SimCamera,
-    SimMarker, exposure_phase_ns,
+    Anchor, CLOCK_OFFSETS_MS, CameraModel, DEFAULT_START_NS, FRAME_JITTER_NS, Phase, Scenario,
+    SimCamera, SimCapsule, SimMarker, exposure_phase_ns,
 };
 use crate::scene::Scene;
 use crate::tool::{Attitude, SimTool};
@@ -43,6 +43,9 @@ pub struct ScenarioFile {
     /// How the tool turns (markers' `offset_m` are then in the tool frame); default: it does not.
     #[serde(default)]
     pub tool: Option<ToolSpec>,
+    /// The painter's body: capsules that hide the markers; default none.
+    #[serde(default)]
+    pub body: Vec<CapsuleFileSpec>,
     /// The noise model; omitted fields are the Kinect v2 model's.
     #[serde(default)]
     pub noise: NoiseModel,
@@ -111,6 +114,46 @@ pub struct CameraSpec {
     pub exposure_phase_ms: Option<f64>,
     pub jitter_ms: Option<f64>,
     pub exposure_ms: Option<f64>,
+}
+
+/// One capsule of the painter's body (a segment between two points, and a radius).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CapsuleFileSpec {
+    pub name: String,
+    /// Albedo; default the white coverall. Must not look like any marker under the lighting.
+    #[serde(default = "coverall_rgb")]
+    pub rgb: [u8; 3],
+    pub radius_m: f64,
+    pub a: AnchorFileSpec,
+    pub b: AnchorFileSpec,
+}
+
+fn coverall_rgb() -> [u8; 3] {
+    crate::builtin::COVERALL_RGB
+}
+
+/// An end of a body capsule: `follow · tool(t) + (1 − follow) · (at_m + sway(t)) + offset_m`,
+/// so `follow = 1` is a hand (its `offset_m` then turns with a turning tool), 0 a point on its
+/// own (swaying) path, and 0.5 an elbow halfway between its rest point and the hand.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnchorFileSpec {
+    #[serde(default)]
+    pub at_m: [f64; 3],
+    #[serde(default)]
+    pub follow: f64,
+    #[serde(default)]
+    pub offset_m: [f64; 3],
+    /// Sinusoidal sway about `at_m` (amplitude per axis, booth frame, metres).
+    #[serde(default)]
+    pub sway_m: [f64; 3],
+    #[serde(default = "default_sway_period")]
+    pub sway_period_s: f64,
+}
+
+fn default_sway_period() -> f64 {
+    5.0
 }
 
 /// A camera's clock and exposure; omitted fields are the booth's defaults for its index.
@@ -293,6 +336,7 @@ impl ScenarioFile {
             .map_err(|e| file_error("noise", e.to_string()))?;
         let scene = Scene::booth(self.scene.half_room_m, self.scene.part_top_m);
         let markers = self.markers(&scene)?;
+        let body = self.body(&scene, &markers)?;
         let motion = self.motion(&read)?;
         let tool = self.tool()?;
         let phases = if self.phase.is_empty() {
@@ -354,7 +398,7 @@ impl ScenarioFile {
                 cameras,
                 markers: markers.clone(),
                 motion,
-                body: Vec::new(),
+                body: body.clone(),
                 tool: tool.clone(),
                 noise: self.noise.clone(),
                 seed: self.seed ^ (0x100 * (i as u64 + 1)),
@@ -390,6 +434,77 @@ impl ScenarioFile {
             tcp_tool_m: Vector3::from(t.tcp_m),
             pivot: t.pivot,
         }))
+    }
+
+    fn body(&self, scene: &Scene, markers: &[SimMarker]) -> Result<Vec<SimCapsule>, SimError> {
+        let (dark, bright) = scene.lighting.shade_range();
+        self.body
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let field = |f: &str| format!("body[{i}].{f}");
+                if c.name.trim().is_empty() {
+                    return Err(file_error(field("name"), "must not be empty"));
+                }
+                positive(&field("radius_m"), c.radius_m)?;
+                // Shaded anywhere between the darkest and the brightest side, the capsule must
+                // not pass for a marker, or the tracker would follow the painter's sleeve.
+                for step in 0..=10 {
+                    let k = dark + (bright.min(1.0) - dark) * f64::from(step) / 10.0;
+                    let [r, g, b] = c
+                        .rgb
+                        .map(|v| (f64::from(v) * k).round().clamp(0.0, 255.0) as u8);
+                    let (h, sat, v) = boothcap_vision::hsv::rgb_to_hsv(r, g, b);
+                    if let Some(m) = markers.iter().find(|m| m.spec.contains_hsv(h, sat, v)) {
+                        return Err(file_error(
+                            field("rgb"),
+                            format!(
+                                "{:?} shades to [{r}, {g}, {b}], inside marker {:?}'s colour range",
+                                c.rgb, m.name
+                            ),
+                        ));
+                    }
+                }
+                let anchor = |end: &str, a: &AnchorFileSpec| -> Result<Anchor, SimError> {
+                    let f = |k: &str| field(&format!("{end}.{k}"));
+                    finite(&f("at_m"), &a.at_m)?;
+                    finite(&f("offset_m"), &a.offset_m)?;
+                    finite(&f("sway_m"), &a.sway_m)?;
+                    if !(0.0..=1.0).contains(&a.follow) {
+                        return Err(file_error(
+                            f("follow"),
+                            format!("must be between 0 and 1, got {}", a.follow),
+                        ));
+                    }
+                    positive(&f("sway_period_s"), a.sway_period_s)?;
+                    let path = if a.sway_m == [0.0; 3] {
+                        Motion::Static {
+                            position_m: point(a.at_m),
+                        }
+                    } else {
+                        Motion::Lissajous {
+                            centre_m: point(a.at_m),
+                            amplitude_m: Vector3::from(a.sway_m),
+                            harmonics: [1, 1, 1],
+                            phase_rad: [0.0; 3],
+                            period_ns: (a.sway_period_s * 1e9).round() as i64,
+                        }
+                    };
+                    Ok(Anchor {
+                        path,
+                        tool_weight: a.follow,
+                        offset_m: Vector3::from(a.offset_m),
+                    })
+                };
+                Ok(SimCapsule {
+                    name: c.name.clone(),
+                    rgb: c.rgb,
+                    radius_m: c.radius_m,
+                    a: anchor("a", &c.a)?,
+                    b: anchor("b", &c.b)?,
+                })
+            })
+            .collect()
     }
 
     fn markers(&self, scene: &Scene) -> Result<Vec<SimMarker>, SimError> {
@@ -743,6 +858,90 @@ speed_mps = 1.0
                 "[tool]\nspin = 1\n[[phase]]\nspeed_mps = 0.25",
             ),
             "spin",
+        );
+    }
+
+    const BODY: &str = r#"
+name = "b"
+seed = 2
+duration_s = 1.0
+[[camera]]
+eye_m = [0.0, -2.0, 1.2]
+target_m = [0.0, 0.0, 1.2]
+[motion]
+kind = "static"
+position_m = [0.0, 0.0, 1.2]
+[[body]]
+name = "torso"
+radius_m = 0.15
+a = { at_m = [0.0, -1.0, 0.9] }
+b = { at_m = [0.0, -1.0, 1.5], sway_m = [0.2, 0.0, 0.0], sway_period_s = 2.0 }
+[[body]]
+name = "forearm"
+rgb = [196, 150, 122]
+radius_m = 0.04
+a = { at_m = [0.2, -0.8, 1.3], follow = 0.5 }
+b = { follow = 1.0, offset_m = [0.0, -0.08, -0.02] }
+"#;
+
+    #[test]
+    fn a_body_table_makes_capsules_that_hide_the_ball() {
+        let set = ScenarioFile::parse(BODY)
+            .expect("parses")
+            .build(no_files)
+            .expect("builds");
+        let s = &set[0];
+        assert_eq!(s.body.len(), 2);
+        assert_eq!(s.body[0].rgb, crate::builtin::COVERALL_RGB);
+        assert_eq!(s.body[1].a.tool_weight, 0.5);
+        // The torso's top sways ±0.2 m across the camera's line of sight to the ball and its
+        // foot stands on it, so at the ball's height its axis is never 0.1 m off the line and
+        // its 0.15 m radius always hides the ball.
+        let r = crate::Renderer::new(s, 0).expect("renderer");
+        let capsules = s.body_at(s.start_ns);
+        let hand = capsules[1].b_m;
+        assert!(
+            (hand - Point3::new(0.0, -0.08, 1.18)).norm() < 1e-9,
+            "{hand:?}"
+        );
+        let gt = r.ground_truth(s.start_ns);
+        assert_eq!(gt.visible, vec![false], "the torso hides the ball");
+        // Without the body, the ball is in plain view.
+        let mut bare = s.clone();
+        bare.body.clear();
+        let gt = crate::Renderer::new(&bare, 0)
+            .expect("renderer")
+            .ground_truth(bare.start_ns);
+        assert_eq!(gt.visible, vec![true]);
+    }
+
+    #[test]
+    fn bad_body_fields_are_named() {
+        let bad = |from: &str, to: &str, expect: &str| {
+            assert!(BODY.contains(from), "{from}");
+            check_err(&BODY.replacen(from, to, 1), expect);
+        };
+        bad("radius_m = 0.15", "radius_m = 0.0", "body[0].radius_m");
+        bad(
+            "follow = 0.5",
+            "follow = 1.5",
+            "body[1].a.follow: must be between 0 and 1",
+        );
+        bad(
+            "rgb = [196, 150, 122]",
+            "rgb = [28, 64, 205]",
+            "body[1].rgb: [28, 64, 205] shades to",
+        );
+        bad(
+            "sway_period_s = 2.0",
+            "sway_period_s = 0.0",
+            "body[0].b.sway_period_s",
+        );
+        bad("name = \"torso\"", "name = \" \"", "body[0].name");
+        bad(
+            "a = { at_m",
+            "a = { at = [0, 0, 0], at_m",
+            "unknown field `at`",
         );
     }
 

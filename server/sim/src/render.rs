@@ -104,6 +104,9 @@ pub struct Renderer {
     unit_noise: Vec<f32>,
     /// Per-frame z-buffer (scratch): the static scene's z with the body drawn over it.
     z_buffer: Vec<f32>,
+    /// Scratch of `draw_capsule`'s outline pass, kept between frames: per pixel of a capsule's
+    /// box, whether it covers the centre and the depth behind it.
+    outline_scratch: (Vec<bool>, Vec<f32>),
     /// Per-frame coarse grid of the correlated field (scratch) and one interpolated row of it.
     coarse: Vec<f32>,
     coarse_row: Vec<f32>,
@@ -311,6 +314,7 @@ impl Renderer {
                 Vec::new()
             },
             z_buffer: Vec::new(),
+            outline_scratch: (Vec::new(), Vec::new()),
             coarse: vec![0.0; coarse_cols * coarse_rows],
             coarse_row: vec![0.0; coarse_cols],
             coarse_cols,
@@ -421,6 +425,7 @@ impl Renderer {
 
         // The body first, into a z-buffer over the static scene, so it hides what is behind it.
         let mut z_buffer = std::mem::take(&mut self.z_buffer);
+        let mut scratch = std::mem::take(&mut self.outline_scratch);
         let body = body_at(&self.body, &self.motion, self.tool.as_ref(), t_true_ns);
         if !body.is_empty() {
             z_buffer.clear();
@@ -430,6 +435,7 @@ impl Renderer {
                     capsule,
                     sim.rgb,
                     &mut z_buffer,
+                    &mut scratch,
                     colour_data,
                     depth_data,
                     depth_noise,
@@ -478,6 +484,7 @@ impl Renderer {
             self.draw_ball(ball, z_limit, colour_data, depth_data, depth_noise);
         }
         self.z_buffer = z_buffer;
+        self.outline_scratch = scratch;
 
         if !colour_data.is_empty() && !self.colour_noise.is_empty() {
             let offset = stream.next_index(COLOUR_NOISE_PAD);
@@ -730,14 +737,18 @@ impl Renderer {
     }
 
     /// Draws one body capsule where it is nearer than `z_buffer`: Lambert-shaded colour and
-    /// front-surface depth at each pixel centre (no supersampling: the body's outline needs no
-    /// sub-pixel accuracy, and its rim gets no flying pixels). An empty `colour` or `depth`
-    /// buffer is not drawn.
+    /// front-surface depth at each pixel centre (no colour supersampling: the body's outline
+    /// needs no sub-pixel accuracy). With flying pixels on, a pixel on the outline (its centre
+    /// ray and a 4-neighbour's disagree on hitting the capsule) reads the mean depth of its
+    /// footprint's 2×2 sub-rays over capsule and background, as a time-of-flight sensor mixes
+    /// the two returns. An empty `colour` or `depth` buffer is not drawn.
+    #[allow(clippy::too_many_arguments)]
     fn draw_capsule(
         &self,
         capsule_booth: &Capsule,
         rgb: [u8; 3],
         z_buffer: &mut [f32],
+        (covers, behind_m): &mut (Vec<bool>, Vec<f32>),
         colour: &mut [u8],
         depth: &mut [u16],
         depth_noise: bool,
@@ -752,19 +763,39 @@ impl Renderer {
         };
         let k = &self.camera.intrinsics;
         let origin = Point3::origin();
+        // Depth z of the capsule along the ray through (u, v), pixel units.
+        let z_at = |u: f64, v: f64| {
+            let ray = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+            let ray_norm = ray.norm();
+            let dir = ray / ray_norm;
+            // With z = 1 on `ray`, the depth z is the distance over the ray's length.
+            cap.intersect_unit_ray(&origin, &dir)
+                .map(|(t, normal)| (t / ray_norm, normal, dir))
+        };
+        let flying = self.noise.flying_pixels && !depth.is_empty();
+        let box_w = u1 - u0 + 1;
+        // Per box pixel, for the outline pass: whether the capsule covers its centre, and the
+        // depth behind the capsule there.
+        if flying {
+            let len = box_w * (v1 - v0 + 1);
+            covers.clear();
+            covers.resize(len, false);
+            behind_m.clear();
+            behind_m.resize(len, f32::INFINITY);
+        }
         for v in v0..=v1 {
             for u in u0..=u1 {
                 let i = v * self.width + u;
-                let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
-                let ray_norm = ray.norm();
-                let dir = ray / ray_norm;
-                let Some((t, normal)) = cap.intersect_unit_ray(&origin, &dir) else {
+                let Some((z_m, normal, dir)) = z_at(u as f64, v as f64) else {
                     continue;
                 };
-                // With z = 1 on `ray`, the depth z is the distance over the ray's length.
-                let z_m = t / ray_norm;
                 if z_m >= f64::from(z_buffer[i]) {
                     continue;
+                }
+                if flying {
+                    let b = (v - v0) * box_w + (u - u0);
+                    covers[b] = true;
+                    behind_m[b] = z_buffer[i];
                 }
                 z_buffer[i] = z_m as f32;
                 if !colour.is_empty() {
@@ -777,6 +808,53 @@ impl Renderer {
                 if !depth.is_empty() {
                     let incidence_rad = (-normal.dot(&dir)).clamp(-1.0, 1.0).acos();
                     depth[i] = self.depth_reading(z_m, incidence_rad, i, depth_noise);
+                }
+            }
+        }
+        if !flying {
+            return;
+        }
+        let box_h = v1 - v0 + 1;
+        for bv in 0..box_h {
+            for bu in 0..box_w {
+                let b = bv * box_w + bu;
+                let on_outline = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
+                    .iter()
+                    .any(|(du, dv)| {
+                        let (nu, nv) = (bu as i64 + du, bv as i64 + dv);
+                        nu >= 0
+                            && nv >= 0
+                            && (nu as usize) < box_w
+                            && (nv as usize) < box_h
+                            && covers[nv as usize * box_w + nu as usize] != covers[b]
+                    });
+                if !on_outline {
+                    continue;
+                }
+                let (u, v) = (u0 + bu, v0 + bv);
+                let i = v * self.width + u;
+                // What lies behind the capsule here: the z-buffer before this capsule.
+                let behind = if covers[b] { behind_m[b] } else { z_buffer[i] };
+                if !behind.is_finite() || depth[i] == 0 && !covers[b] {
+                    continue;
+                }
+                let (mut hits, mut z_sum) = (0usize, 0.0f64);
+                for (du, dv) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)] {
+                    let z = match z_at(u as f64 + du, v as f64 + dv) {
+                        Some((z, _, _)) if z < f64::from(behind) => {
+                            hits += 1;
+                            z
+                        }
+                        _ => f64::from(behind),
+                    };
+                    z_sum += z;
+                }
+                if hits == 0 || hits == 4 {
+                    continue;
+                }
+                let z_mix_m = z_sum / 4.0;
+                if self.noise.is_valid(z_mix_m, 0.0) {
+                    depth[i] = self.depth_reading(z_mix_m, 0.0, i, depth_noise);
                 }
             }
         }

@@ -508,3 +508,51 @@ fn frame_grid_has_phase_and_bounded_jitter() {
     cam.frame_jitter_ns = 0;
     assert_eq!(cam.frame_capture_ns(k), k * period + cam.exposure_phase_ns);
 }
+
+#[test]
+fn flying_pixels_hang_between_a_body_capsule_and_the_wall() {
+    // A vertical pole 5 cm thick 1 m in front of the camera, the wall 1.5 m behind it.
+    let mid_air = |noise: NoiseModel| {
+        let mut s = wall_scenario();
+        s.noise = noise;
+        let booth_from_camera = s.cameras[0].booth_from_camera;
+        let end = |y: f64| crate::Anchor::fixed(booth_from_camera * Point3::new(0.0, y, 1.0));
+        s.body = vec![crate::SimCapsule {
+            name: "pole".to_owned(),
+            rgb: crate::builtin::COVERALL_RGB,
+            radius_m: 0.05,
+            a: end(-0.3),
+            b: end(0.3),
+        }];
+        let mut r = Renderer::new(&s, 0).expect("renderer");
+        let (_, depth) = r.render(T0_NS);
+        let k = r.camera().intrinsics;
+        // The pole's outline columns, where rays graze it.
+        let half_width_px = k.fx * 0.05 / (1.0f64 - 0.05f64.powi(2)).sqrt();
+        let (left, right) = (k.cx - half_width_px, k.cx + half_width_px);
+        let mut mid = Vec::new();
+        for (i, &d) in depth.data.iter().enumerate() {
+            let (u, v) = (i % depth.width as usize, i / depth.width as usize);
+            let row_on_pole = (v as f64 - k.cy).abs() < k.fy * 0.25;
+            // Neither on the pole (0.95–1.0 m) nor on the wall (1.5 m).
+            if row_on_pole && d != 0 && d > 1010 && d < 1450 {
+                mid.push((u as f64 - left).abs().min((u as f64 - right).abs()));
+            }
+        }
+        mid
+    };
+    let mid = mid_air(NoiseModel::none());
+    assert!(
+        mid.is_empty(),
+        "no flying pixels without the effect: {mid:?}"
+    );
+    let mid = mid_air(NoiseModel {
+        flying_pixels: true,
+        ..NoiseModel::none()
+    });
+    // Two outline columns over half the image's height, a few pixels wide in all.
+    assert!(mid.len() >= 200, "{} flying pixels", mid.len());
+    for d in &mid {
+        assert!(*d < 1.5, "flying pixel {d:.1} px from the pole's outline");
+    }
+}
