@@ -113,6 +113,9 @@ pub struct PlaneRansacOptions {
     /// Fewest inliers a plane must have to be accepted.
     pub min_inliers: usize,
     pub seed: u64,
+    /// When set, only planes whose normal lies within this angle (radians) of this direction,
+    /// either way round, are hypotheses: a floor is sought near "up", not the biggest wall.
+    pub normal_near: Option<(Vector3<f64>, f64)>,
 }
 
 impl Default for PlaneRansacOptions {
@@ -122,6 +125,7 @@ impl Default for PlaneRansacOptions {
             max_iterations: 500,
             min_inliers: 3,
             seed: 0x91A7_E000,
+            normal_near: None,
         }
     }
 }
@@ -141,6 +145,10 @@ pub fn fit_plane_ransac(
             .filter(|&i| plane.signed_distance_m(&points[i]).abs() <= options.threshold_m)
             .collect()
     };
+    let near = options
+        .normal_near
+        .and_then(|(d, angle)| Some((d.try_normalize(f64::EPSILON)?, angle.cos())));
+    let accepts = |plane: &Plane| near.is_none_or(|(d, cos)| plane.normal.dot(&d).abs() >= cos);
     let mut rng = SplitMix64::new(options.seed);
     let mut best: Option<(Plane, usize)> = None;
     for _ in 0..options.max_iterations.max(1) {
@@ -149,6 +157,9 @@ pub fn fit_plane_ransac(
         let Some(plane) = Plane::through(&points[a], &normal) else {
             continue;
         };
+        if !accepts(&plane) {
+            continue;
+        }
         let count = (0..n)
             .filter(|&i| plane.signed_distance_m(&points[i]).abs() <= options.threshold_m)
             .count();
@@ -191,6 +202,68 @@ pub fn fit_plane_ransac(
         inliers,
         rmse_m,
     })
+}
+
+/// The floor under `points`: of the planes within `options.normal_near` (set it to "up" and the
+/// largest tilt to accept) holding `options.min_inliers` points or more, the lowest along `up`.
+///
+/// Planes are found one after the other by [`fit_plane_ransac`], each on the points the earlier
+/// ones did not explain (at most `max_planes`), so a table top or a part above the floor is
+/// passed over even when it is larger in the clouds. The returned inliers index `points`.
+pub fn fit_floor(
+    points: &[Point3<f64>],
+    up: &Vector3<f64>,
+    max_planes: usize,
+    options: &PlaneRansacOptions,
+) -> Result<PlaneFit, PlaneError> {
+    let up = up.try_normalize(f64::EPSILON).ok_or(PlaneError::Degenerate)?;
+    let mut remaining: Vec<usize> = (0..points.len()).collect();
+    let mut lowest: Option<(f64, PlaneFit)> = None;
+    let mut first_error = None;
+    for k in 0..max_planes.max(1) {
+        let subset: Vec<Point3<f64>> = remaining.iter().map(|&i| points[i]).collect();
+        let fit = match fit_plane_ransac(
+            &subset,
+            &PlaneRansacOptions {
+                seed: options.seed.wrapping_add(k as u64),
+                ..options.clone()
+            },
+        ) {
+            Ok(fit) => fit,
+            Err(e) => {
+                first_error.get_or_insert(e);
+                break;
+            }
+        };
+        let plane = if fit.plane.normal.dot(&up) < 0.0 {
+            fit.plane.flipped()
+        } else {
+            fit.plane
+        };
+        // Height of the plane along up: a point on it is −offset·normal.
+        let height_m = -plane.offset_m * plane.normal.dot(&up);
+        let inliers: Vec<usize> = fit.inliers.iter().map(|&j| remaining[j]).collect();
+        let explained: std::collections::BTreeSet<usize> = inliers.iter().copied().collect();
+        remaining.retain(|i| !explained.contains(i));
+        if lowest.as_ref().is_none_or(|(h, _)| height_m < *h) {
+            lowest = Some((
+                height_m,
+                PlaneFit {
+                    plane,
+                    inliers,
+                    rmse_m: fit.rmse_m,
+                },
+            ));
+        }
+        if remaining.len() < options.min_inliers.max(3) {
+            break;
+        }
+    }
+    match (lowest, first_error) {
+        (Some((_, fit)), _) => Ok(fit),
+        (None, Some(e)) => Err(e),
+        (None, None) => Err(PlaneError::TooFewPoints(points.len())),
+    }
 }
 
 /// The booth frame a floor defines: z along the floor's normal (turned towards `up_hint`), the
@@ -297,6 +370,47 @@ mod tests {
             matches!(err, PlaneError::NoConsensus { needed: 1500, .. }),
             "{err}"
         );
+    }
+
+    #[test]
+    fn floor_is_the_lowest_plane_near_up_not_the_largest() {
+        // The floor (1000 points), a larger table top 0.7 m above it (1500) and a still larger
+        // wall (2000), seen in a frame tilted 4° from the booth's; "up" is the tilted frame's z.
+        let mut pts = noisy_plane(Point3::origin(), Vector3::z(), 1000, 0.003);
+        pts.extend(noisy_plane(
+            Point3::new(0.0, 0.0, 0.7),
+            Vector3::z(),
+            1500,
+            0.003,
+        ));
+        pts.extend(noisy_plane(
+            Point3::new(2.0, 0.0, 1.0),
+            Vector3::x(),
+            2000,
+            0.003,
+        ));
+        let tilted_from_booth = Isometry3::from_parts(
+            Translation3::new(0.1, -0.2, 0.05),
+            UnitQuaternion::from_euler_angles(4f64.to_radians(), 0.0, 0.0),
+        );
+        let pts: Vec<Point3<f64>> = pts.iter().map(|p| tilted_from_booth * p).collect();
+        let options = PlaneRansacOptions {
+            threshold_m: 0.01,
+            min_inliers: 500,
+            normal_near: Some((Vector3::z(), 20f64.to_radians())),
+            ..PlaneRansacOptions::default()
+        };
+        let fit = fit_floor(&pts, &Vector3::z(), 4, &options).expect("floor");
+        let floor_normal = tilted_from_booth.transform_vector(&Vector3::z());
+        assert!(fit.plane.normal.dot(&floor_normal) > (0.2f64).to_radians().cos());
+        assert!(fit.inliers.iter().filter(|&&i| i < 1000).count() >= 990);
+        assert!(fit.inliers.iter().filter(|&&i| i >= 1000).count() < 20);
+        // The largest plane near up is the table; RANSAC alone finds it.
+        let table = fit_plane_ransac(&pts, &options).expect("table");
+        assert!(table.inliers.iter().filter(|&&i| i >= 1000).count() > 1400);
+        // Nothing near up when only the wall is there.
+        let wall: Vec<Point3<f64>> = pts[2500..].to_vec();
+        assert!(fit_floor(&wall, &Vector3::z(), 4, &options).is_err());
     }
 
     #[test]
