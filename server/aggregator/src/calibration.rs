@@ -226,6 +226,8 @@ pub struct Calibrations {
     /// The latest fused (not predicted) position of each target: (t_ns, booth position).
     latest_fused: Mutex<BTreeMap<String, (i64, Point3<f64>)>>,
     moved: Mutex<MovedDetector>,
+    /// The latest cloud of each camera, for the floor fit and ICP refinement.
+    pub clouds: crate::cloud_calibration::LatestClouds,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -247,6 +249,7 @@ impl Calibrations {
             robot_points: Mutex::new(Vec::new()),
             latest_fused: Mutex::new(BTreeMap::new()),
             moved: Mutex::new(MovedDetector::new(MovedOptions::default())),
+            clouds: crate::cloud_calibration::LatestClouds::default(),
         }
     }
 
@@ -416,16 +419,16 @@ fn progress(tracks: &BTreeMap<String, Vec<WandObs>>) -> Vec<CameraStat> {
         .collect()
 }
 
-fn unprocessable(message: impl Into<String>) -> ApiError {
+pub(crate) fn unprocessable(message: impl Into<String>) -> ApiError {
     ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
 }
 
-fn internal(message: impl Into<String>) -> ApiError {
+pub(crate) fn internal(message: impl Into<String>) -> ApiError {
     ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, message)
 }
 
 /// An optional JSON object body (empty means `{}`) with only the `allowed` fields.
-fn body(
+pub(crate) fn body(
     bytes: &Bytes,
     allowed: &[&str],
 ) -> Result<serde_json::Map<String, serde_json::Value>, ApiError> {
@@ -471,7 +474,7 @@ pub async fn store(state: &AppState, new: &NewRecord) -> Result<Record, ApiError
     record(state, id).await
 }
 
-async fn record(state: &AppState, id: i64) -> Result<Record, ApiError> {
+pub(crate) async fn record(state: &AppState, id: i64) -> Result<Record, ApiError> {
     state
         .storage
         .calibration(id)
@@ -632,6 +635,14 @@ pub fn routes() -> Router<AppState> {
                 .delete(robot_points_clear),
         )
         .route("/api/calibrations/robot/solve", post(robot_solve))
+        .route(
+            "/api/calibrations/floor",
+            post(crate::cloud_calibration::floor),
+        )
+        .route(
+            "/api/calibrations/{id}/refine",
+            post(crate::cloud_calibration::refine),
+        )
         .route("/api/calibrations/{id}", get(get_one))
         .route("/api/calibrations/{id}/apply", post(apply_one))
 }

@@ -8,6 +8,7 @@ pub mod auth;
 pub mod bench;
 pub mod calibration;
 pub mod clock;
+pub mod cloud_calibration;
 pub mod events;
 pub mod export;
 pub mod ingest;

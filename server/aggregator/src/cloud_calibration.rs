@@ -1,0 +1,559 @@
+//! Calibrations from the cameras' clouds: the latest cloud of each camera (camera frame), the
+//! booth frame from the floor plane fitted in them (`POST /api/calibrations/floor`) and ICP
+//! refinement of a calibration's poses between overlapping cameras' clouds
+//! (`POST /api/calibrations/{id}/refine`).
+//!
+//! Both produce ordinary calibration records through [`crate::calibration`]'s store and apply
+//! path: a `floor` record (stored and applied, as a robot solve is) and an `icp` record (stored,
+//! applied when the user says so, as a wand record is).
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::State;
+use boothcap_geometry::icp::{IcpMethod, IcpOptions, IcpTarget, estimate_normals, icp};
+use boothcap_geometry::math::{Isometry3, Point3, Vector3, from_row_major};
+use boothcap_geometry::plane::{PlaneRansacOptions, f_from_booth_on_floor, fit_floor};
+use boothcap_protocol::CloudMsg;
+use serde::Serialize;
+
+use crate::api::{ApiError, ApiPath};
+use crate::calibration::{
+    NewRecord, Record, apply, body, internal, record, store, unprocessable,
+};
+use crate::{AppState, now_ns};
+
+/// A camera's cloud is used only if it arrived this recently, ns (clouds come at about 1 Hz).
+const MAX_CLOUD_AGE_NS: i64 = 10_000_000_000;
+/// Floor fit: a point within this of the plane is on it, metres (2 cm voxels of depth noise).
+const FLOOR_THRESHOLD_M: f64 = 0.015;
+/// Floor fit: the fewest points the floor must hold.
+const FLOOR_MIN_INLIERS: usize = 200;
+/// Floor fit: planes searched one after another for the lowest one.
+const FLOOR_MAX_PLANES: usize = 4;
+/// Floor fit: how far the floor's normal may be from the current up by default, degrees.
+const FLOOR_MAX_TILT_DEG: f64 = 30.0;
+/// ICP: pairs farther apart than this are not correspondences by default, metres.
+const ICP_MAX_CORRESPONDENCE_M: f64 = 0.03;
+/// ICP guard: a correction larger than this is refused (a wand calibration is far closer).
+const ICP_MAX_ROTATION_DEG: f64 = 0.5;
+const ICP_MAX_TRANSLATION_M: f64 = 0.01;
+/// ICP guard: the point-to-plane RMS must fall by at least this fraction.
+const ICP_MIN_IMPROVEMENT: f64 = 0.05;
+/// ICP: fewest overlapping points (correspondences at the start) for a camera to be refined.
+const ICP_MIN_OVERLAP: usize = 200;
+
+/// The latest cloud of one camera, in its camera frame.
+#[derive(Clone, Debug)]
+struct CameraCloud {
+    t_ns: i64,
+    points_camera: Vec<Point3<f32>>,
+}
+
+/// The latest cloud of every camera (one per camera: bounded by the number of nodes).
+#[derive(Debug, Default)]
+pub struct LatestClouds {
+    clouds: Mutex<BTreeMap<String, CameraCloud>>,
+}
+
+impl LatestClouds {
+    /// Keeps `cloud` (camera frame, captured at aggregator time `t_ns`) as `node`'s latest.
+    pub fn keep(&self, node: &str, t_ns: i64, cloud: &CloudMsg) {
+        let points_camera = cloud
+            .points
+            .iter()
+            .map(|p| Point3::from(cloud.position_m(p)))
+            .collect();
+        self.clouds
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(
+                node.to_owned(),
+                CameraCloud {
+                    t_ns,
+                    points_camera,
+                },
+            );
+    }
+
+    /// The clouds of `cameras` younger than [`MAX_CLOUD_AGE_NS`] at `now`, in the camera frame.
+    fn recent(&self, cameras: impl Iterator<Item = String>, now: i64) -> BTreeMap<String, CameraCloud> {
+        let clouds = self.clouds.lock().unwrap_or_else(|e| e.into_inner());
+        cameras
+            .filter_map(|name| {
+                let c = clouds.get(&name)?;
+                (now - c.t_ns <= MAX_CLOUD_AGE_NS && !c.points_camera.is_empty())
+                    .then(|| (name, c.clone()))
+            })
+            .collect()
+    }
+}
+
+fn booth_points(cloud: &CameraCloud, booth_from_camera: &Isometry3<f64>) -> Vec<Point3<f64>> {
+    cloud
+        .points_camera
+        .iter()
+        .map(|p| booth_from_camera * p.cast::<f64>())
+        .collect()
+}
+
+/// An optional `[x, y, z]` field in metres.
+fn point_field(
+    map: &serde_json::Map<String, serde_json::Value>,
+    name: &str,
+) -> Result<Option<Point3<f64>>, ApiError> {
+    match map.get(name) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => serde_json::from_value::<[f64; 3]>(v.clone())
+            .ok()
+            .filter(|p| p.iter().all(|x| x.is_finite() && x.abs() <= 1000.0))
+            .map(|p| Some(Point3::from(p)))
+            .ok_or_else(|| {
+                ApiError::bad_request(format!(
+                    "field `{name}` must be [x, y, z], three numbers in metres within ±1000, got {v}"
+                ))
+            }),
+    }
+}
+
+/// An optional number field within `range`.
+fn number_field(
+    map: &serde_json::Map<String, serde_json::Value>,
+    name: &str,
+    range: std::ops::RangeInclusive<f64>,
+) -> Result<Option<f64>, ApiError> {
+    match map.get(name) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => v
+            .as_f64()
+            .filter(|x| range.contains(x))
+            .map(Some)
+            .ok_or_else(|| {
+                ApiError::bad_request(format!(
+                    "field `{name}` must be a number from {} to {}, got {v}",
+                    range.start(),
+                    range.end()
+                ))
+            }),
+    }
+}
+
+fn refuse_while_recording(state: &AppState) -> Result<(), ApiError> {
+    match *state.recording.borrow() {
+        Some(rec) => Err(ApiError::conflict(format!(
+            "session {} is recording; stop it before applying a calibration",
+            rec.session_id
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// The active record, if any.
+async fn active_record(state: &AppState) -> Result<Option<Record>, ApiError> {
+    match state.calibrations.active_id() {
+        Some(id) => Ok(Some(record(state, id).await?)),
+        None => Ok(None),
+    }
+}
+
+/// How the floor fit went, as `POST /api/calibrations/floor` answers it.
+#[derive(Clone, Debug, Serialize)]
+pub struct FloorFit {
+    /// Cameras whose clouds were searched.
+    pub cameras: Vec<String>,
+    pub points: usize,
+    pub inliers: usize,
+    /// RMS distance of the inliers from the floor, metres.
+    pub rms_residual_m: f64,
+    /// Angle between the old booth frame's up and the floor's normal, degrees.
+    pub tilt_corrected_deg: f64,
+    /// Height of the new origin in the old booth frame, metres (the floor was at this z).
+    pub height_corrected_m: f64,
+}
+
+/// `POST /api/calibrations/floor`: the booth frame from the floor in the latest clouds of the
+/// calibrated cameras; a `floor` record, stored and applied.
+pub async fn floor(
+    State(state): State<AppState>,
+    bytes: Bytes,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let b = body(&bytes, &["origin", "x_axis_toward", "max_tilt_deg"])?;
+    let origin = point_field(&b, "origin")?.unwrap_or_else(Point3::origin);
+    let toward = point_field(&b, "x_axis_toward")?;
+    let max_tilt_deg = number_field(&b, "max_tilt_deg", 0.1..=60.0)?.unwrap_or(FLOOR_MAX_TILT_DEG);
+    let x_hint = match toward {
+        Some(p) => p - origin,
+        None => Vector3::x(),
+    };
+    refuse_while_recording(&state)?;
+    let poses = state
+        .calibration
+        .read()
+        .unwrap_or_else(|e| e.into_inner())
+        .clone();
+    if poses.is_empty() {
+        return Err(unprocessable(
+            "no calibrated cameras: calibrate them first (a wand run or a --calibration file)",
+        ));
+    }
+    let clouds = state
+        .calibrations
+        .clouds
+        .recent(poses.keys().cloned(), now_ns());
+    if clouds.is_empty() {
+        return Err(unprocessable(format!(
+            "no clouds yet from the calibrated cameras ({}): nodes send about one a second; \
+             try again shortly",
+            poses.keys().cloned().collect::<Vec<_>>().join(", ")
+        )));
+    }
+    let cameras: Vec<String> = clouds.keys().cloned().collect();
+    let points: Vec<Point3<f64>> = clouds
+        .iter()
+        .flat_map(|(name, c)| booth_points(c, &poses[name]))
+        .collect();
+    let n_points = points.len();
+    let options = PlaneRansacOptions {
+        threshold_m: FLOOR_THRESHOLD_M,
+        max_iterations: 500,
+        min_inliers: FLOOR_MIN_INLIERS,
+        normal_near: Some((Vector3::z(), max_tilt_deg.to_radians())),
+        ..PlaneRansacOptions::default()
+    };
+    let fit = tokio::task::spawn_blocking(move || {
+        fit_floor(&points, &Vector3::z(), FLOOR_MAX_PLANES, &options)
+    })
+    .await
+    .map_err(|e| internal(format!("floor fit panicked: {e}")))?
+    .map_err(|e| {
+        unprocessable(format!(
+            "no floor found in {n_points} points of {}: {e} (a floor is a plane within \
+             {max_tilt_deg}° of the booth's up holding {FLOOR_MIN_INLIERS} points within \
+             {FLOOR_THRESHOLD_M} m)",
+            cameras.join(", ")
+        ))
+    })?;
+    let old_from_new = f_from_booth_on_floor(&fit.plane, &origin, &x_hint, &Vector3::z())
+        .ok_or_else(|| {
+            ApiError::bad_request(
+                "field `x_axis_toward`: the direction from `origin` to it is (nearly) along the \
+                 floor's normal",
+            )
+        })?;
+    let new_from_old = old_from_new.inverse();
+    let active = active_record(&state).await?;
+    let robot_from_booth = active
+        .as_ref()
+        .and_then(|a| a.robot_from_booth.as_ref())
+        .and_then(from_row_major)
+        .map(|r| r * old_from_new);
+    let new = NewRecord {
+        kind: "floor",
+        reference: active.as_ref().and_then(|a| a.reference.clone()),
+        cameras: active
+            .as_ref()
+            .map(|a| a.cameras.clone())
+            .unwrap_or_default(),
+        poses: poses
+            .iter()
+            .map(|(n, p)| (n.clone(), new_from_old * p))
+            .collect(),
+        robot_from_booth,
+        robot_rms_m: active.as_ref().and_then(|a| a.robot_rms_m),
+    };
+    let report = FloorFit {
+        cameras,
+        points: n_points,
+        inliers: fit.inliers.len(),
+        rms_residual_m: fit.rmse_m,
+        tilt_corrected_deg: fit.plane.normal.angle(&Vector3::z()).to_degrees(),
+        height_corrected_m: old_from_new.translation.vector.z,
+    };
+    let rec = store(&state, &new).await?;
+    let rec = apply(&state, rec.id).await?;
+    tracing::info!(
+        "floor frame {}: {} of {} points, rms {:.1} mm, tilt {:.3}°, height {:.1} mm",
+        rec.id,
+        report.inliers,
+        report.points,
+        report.rms_residual_m * 1e3,
+        report.tilt_corrected_deg,
+        report.height_corrected_m * 1e3
+    );
+    Ok(Json(serde_json::json!({ "fit": report, "calibration": rec })))
+}
+
+/// What ICP did to one camera, as `POST /api/calibrations/{id}/refine` answers it.
+#[derive(Clone, Debug, Serialize)]
+pub struct CameraRefinement {
+    pub name: String,
+    /// Whether the refined pose went into the new record.
+    pub accepted: bool,
+    /// Why not, when it was not.
+    pub refused: Option<String>,
+    /// The correction ICP found: its rotation, and how far it moves the camera's cloud
+    /// (centroid of the overlapping points).
+    pub rotation_deg: f64,
+    pub translation_m: f64,
+    /// Share of the camera's points with a reference point within the correspondence distance,
+    /// and the point-to-plane RMS of those pairs, before and after.
+    pub fitness_before: f64,
+    pub fitness: f64,
+    pub rmse_before_m: f64,
+    pub rmse_m: f64,
+    pub iterations: usize,
+}
+
+/// Point-to-plane RMS and count of the pairs within `max_m` of `source` under
+/// `target_from_source` against a target with normals.
+fn plane_rms(
+    source: &[Point3<f64>],
+    target: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    tree: &boothcap_geometry::kdtree::KdTree3,
+    target_from_source: &Isometry3<f64>,
+    max_m: f64,
+) -> (f64, usize) {
+    let mut sum = 0.0;
+    let mut n = 0;
+    for s in source {
+        let p = target_from_source * s;
+        let Some(nb) = tree.nearest(&p) else {
+            continue;
+        };
+        if nb.distance_sq_m2 > max_m * max_m || normals[nb.index].norm_squared() < 0.5 {
+            continue;
+        }
+        sum += (p - target[nb.index]).dot(&normals[nb.index]).powi(2);
+        n += 1;
+    }
+    ((sum / n.max(1) as f64).sqrt(), n)
+}
+
+/// Refines `source` (booth frame, from its starting pose) against the reference's booth-frame
+/// points by point-to-plane ICP; the correction (booth frame) and the report.
+fn refine_camera(
+    name: &str,
+    source: &[Point3<f64>],
+    target: &[Point3<f64>],
+    target_normals: &[Vector3<f64>],
+    max_m: f64,
+) -> (Isometry3<f64>, CameraRefinement) {
+    let mut report = CameraRefinement {
+        name: name.to_owned(),
+        accepted: false,
+        refused: None,
+        rotation_deg: 0.0,
+        translation_m: 0.0,
+        fitness_before: 0.0,
+        fitness: 0.0,
+        rmse_before_m: 0.0,
+        rmse_m: 0.0,
+        iterations: 0,
+    };
+    let mut icp_target = match IcpTarget::new(target, Some(target_normals.to_vec())) {
+        Ok(t) => t,
+        Err(e) => {
+            report.refused = Some(e.to_string());
+            return (Isometry3::identity(), report);
+        }
+    };
+    let (rmse_before, overlap) = plane_rms(
+        source,
+        target,
+        target_normals,
+        icp_target.tree(),
+        &Isometry3::identity(),
+        max_m,
+    );
+    report.rmse_before_m = rmse_before;
+    report.fitness_before = overlap as f64 / source.len().max(1) as f64;
+    if overlap < ICP_MIN_OVERLAP {
+        report.refused = Some(format!(
+            "only {overlap} points overlap the reference's cloud within {max_m} m (need \
+             {ICP_MIN_OVERLAP})"
+        ));
+        return (Isometry3::identity(), report);
+    }
+    let options = IcpOptions {
+        method: IcpMethod::PointToPlane,
+        max_correspondence_m: max_m,
+        max_iterations: 30,
+        ..IcpOptions::default()
+    };
+    let result = match icp(source, &mut icp_target, &Isometry3::identity(), &options) {
+        Ok(r) => r,
+        Err(e) => {
+            report.refused = Some(e.to_string());
+            return (Isometry3::identity(), report);
+        }
+    };
+    let correction = result.target_from_source;
+    let (rmse_after, pairs) = plane_rms(
+        source,
+        target,
+        target_normals,
+        icp_target.tree(),
+        &correction,
+        max_m,
+    );
+    let overlapping: Vec<&Point3<f64>> = source
+        .iter()
+        .filter(|s| {
+            icp_target
+                .tree()
+                .nearest(s)
+                .is_some_and(|nb| nb.distance_sq_m2 <= max_m * max_m)
+        })
+        .collect();
+    let centroid = overlapping.iter().map(|p| p.coords).sum::<Vector3<f64>>()
+        / overlapping.len().max(1) as f64;
+    let centroid = Point3::from(centroid);
+    report.rotation_deg = correction.rotation.angle().to_degrees();
+    report.translation_m = (correction * centroid - centroid).norm();
+    report.fitness = pairs as f64 / source.len().max(1) as f64;
+    report.rmse_m = rmse_after;
+    report.iterations = result.iterations;
+    report.refused = if report.rotation_deg > ICP_MAX_ROTATION_DEG
+        || report.translation_m > ICP_MAX_TRANSLATION_M
+    {
+        Some(format!(
+            "the correction ({:.3}°, {:.1} mm) is larger than ICP is trusted with \
+             ({ICP_MAX_ROTATION_DEG}°, {:.0} mm)",
+            report.rotation_deg,
+            report.translation_m * 1e3,
+            ICP_MAX_TRANSLATION_M * 1e3
+        ))
+    } else if rmse_after > rmse_before * (1.0 - ICP_MIN_IMPROVEMENT) {
+        Some(format!(
+            "the point-to-plane RMS did not fall by {:.0} % ({:.2} → {:.2} mm)",
+            ICP_MIN_IMPROVEMENT * 100.0,
+            rmse_before * 1e3,
+            rmse_after * 1e3
+        ))
+    } else {
+        None
+    };
+    report.accepted = report.refused.is_none();
+    (correction, report)
+}
+
+/// `POST /api/calibrations/{id}/refine`: point-to-plane ICP of each camera's latest cloud
+/// against the reference camera's, in the booth frame of record `id`'s poses; an `icp` record
+/// with the corrections that passed the guard (stored, not applied).
+pub async fn refine(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    bytes: Bytes,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let b = body(&bytes, &["reference", "max_correspondence_m"])?;
+    let base = record(&state, id).await?;
+    let reference = match b.get("reference") {
+        None | Some(serde_json::Value::Null) => base
+            .reference
+            .clone()
+            .or_else(|| base.poses.keys().next().cloned()),
+        Some(serde_json::Value::String(r)) => {
+            if !base.poses.contains_key(r) {
+                return Err(ApiError::bad_request(format!(
+                    "field `reference`: calibration {id} has no pose for {r:?}"
+                )));
+            }
+            Some(r.clone())
+        }
+        Some(other) => {
+            return Err(ApiError::bad_request(format!(
+                "field `reference` must be a string, got {other}"
+            )));
+        }
+    }
+    .ok_or_else(|| unprocessable(format!("calibration {id} has no camera poses")))?;
+    let max_m = number_field(&b, "max_correspondence_m", 0.002..=0.1)?
+        .unwrap_or(ICP_MAX_CORRESPONDENCE_M);
+    let poses: BTreeMap<String, Isometry3<f64>> = base
+        .poses
+        .iter()
+        .filter_map(|(n, m)| Some((n.clone(), from_row_major(m)?)))
+        .collect();
+    let clouds = state
+        .calibrations
+        .clouds
+        .recent(poses.keys().cloned(), now_ns());
+    let Some(reference_cloud) = clouds.get(&reference) else {
+        return Err(unprocessable(format!(
+            "no cloud yet from the reference camera {reference:?}: nodes send about one a \
+             second; try again shortly"
+        )));
+    };
+    if clouds.len() < 2 {
+        return Err(unprocessable(format!(
+            "need clouds from the reference and at least one other camera of calibration {id}; \
+             have {}",
+            clouds.keys().cloned().collect::<Vec<_>>().join(", ")
+        )));
+    }
+    let target = booth_points(reference_cloud, &poses[&reference]);
+    let reference_centre = Point3::from(poses[&reference].translation.vector);
+    let sources: Vec<(String, Vec<Point3<f64>>)> = clouds
+        .iter()
+        .filter(|(n, _)| **n != reference)
+        .map(|(n, c)| (n.clone(), booth_points(c, &poses[n])))
+        .collect();
+    let reports = tokio::task::spawn_blocking(move || {
+        let tree = boothcap_geometry::kdtree::KdTree3::new(&target);
+        let normals = estimate_normals(&target, &tree, 20, &reference_centre);
+        sources
+            .iter()
+            .map(|(name, source)| refine_camera(name, source, &target, &normals, max_m))
+            .collect::<Vec<_>>()
+    })
+    .await
+    .map_err(|e| internal(format!("ICP panicked: {e}")))?;
+    let mut refined = poses.clone();
+    for (correction, report) in &reports {
+        if report.accepted {
+            refined.insert(report.name.clone(), correction * poses[&report.name]);
+        }
+    }
+    let cameras: Vec<CameraRefinement> = reports.into_iter().map(|(_, r)| r).collect();
+    if !cameras.iter().any(|c| c.accepted) {
+        return Ok(Json(serde_json::json!({
+            "reference": reference,
+            "cameras": cameras,
+            "calibration": null,
+        })));
+    }
+    let new = NewRecord {
+        kind: "icp",
+        reference: Some(reference.clone()),
+        cameras: base.cameras.clone(),
+        poses: refined,
+        robot_from_booth: base.robot_from_booth.as_ref().and_then(from_row_major),
+        robot_rms_m: base.robot_rms_m,
+    };
+    let rec = store(&state, &new).await?;
+    tracing::info!(
+        "ICP refinement of calibration {id} as {}: {}",
+        rec.id,
+        cameras
+            .iter()
+            .map(|c| format!(
+                "{} {} ({:.3}°, {:.2} mm, rms {:.2} → {:.2} mm)",
+                c.name,
+                if c.accepted { "refined" } else { "kept" },
+                c.rotation_deg,
+                c.translation_m * 1e3,
+                c.rmse_before_m * 1e3,
+                c.rmse_m * 1e3
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+    Ok(Json(serde_json::json!({
+        "reference": reference,
+        "cameras": cameras,
+        "calibration": rec,
+    })))
+}

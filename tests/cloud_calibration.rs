@@ -1,0 +1,212 @@
+//! Calibrations from live clouds end to end (a real aggregator, simulated nodes over WebSocket):
+//! the booth frame from the floor of a booth whose calibration was tilted (against the
+//! simulator's floor, z = 0), its errors, and ICP refinement of a calibration against the
+//! simulator's true poses.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use boothcap_geometry::math::{
+    Isometry3, Point3, RowMajor4, Translation3, UnitQuaternion, Vector3, from_row_major,
+    to_row_major,
+};
+use serde_json::{Value, json};
+use tokio_util::sync::CancellationToken;
+
+/// The tests here each run a simulated booth; one at a time keeps them at full frame rate.
+static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+async fn post(c: &reqwest::Client, url: &str, body: Option<&str>) -> (u16, Value) {
+    let mut req = c.post(url);
+    if let Some(b) = body {
+        req = req
+            .header("content-type", "application/json")
+            .body(b.to_owned());
+    }
+    let r = req.send().await.expect("POST");
+    let status = r.status().as_u16();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+fn pose(v: &Value) -> Isometry3<f64> {
+    let m: RowMajor4 = serde_json::from_value(v.clone()).expect("4x4");
+    from_row_major(&m).expect("rigid")
+}
+
+/// The simulated booth's true poses, as nodes `cam0`.. name them.
+fn truth(n: usize) -> Vec<(String, Isometry3<f64>)> {
+    boothcap_sim::booth(n)
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("cam{i}"), c.booth_from_camera))
+        .collect()
+}
+
+/// Starts an aggregator whose `--calibration` file holds `poses` (none: uncalibrated).
+async fn aggregator(
+    dir: &std::path::Path,
+    poses: Option<&[(String, Isometry3<f64>)]>,
+) -> common::Aggregator {
+    let mut config = boothcap_aggregator::Config::new(dir.join("data"));
+    config.pose_hints = false;
+    if let Some(poses) = poses {
+        let cameras: serde_json::Map<String, Value> = poses
+            .iter()
+            .map(|(n, p)| (n.clone(), json!(to_row_major(p))))
+            .collect();
+        let path = dir.join("calibration.json");
+        std::fs::write(&path, json!({"cameras": cameras}).to_string()).expect("write");
+        config.calibration_file = Some(path);
+    }
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let shutdown = CancellationToken::new();
+    let task = tokio::spawn(boothcap_aggregator::run(config, listener, shutdown.clone()));
+    let agg = common::Aggregator {
+        addr,
+        shutdown,
+        task,
+    };
+    agg.wait_healthy().await;
+    agg
+}
+
+/// POSTs until the answer is not "no cloud(s) yet" (nodes send a cloud a second), up to 30 s.
+async fn post_when_clouds(c: &reqwest::Client, url: &str, body: Option<&str>) -> (u16, Value) {
+    let started = Instant::now();
+    loop {
+        let (status, v) = post(c, url, body).await;
+        let waiting = status == 422
+            && v["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("no cloud") || e.contains("need clouds"));
+        if !waiting || started.elapsed() > Duration::from_secs(30) {
+            return (status, v);
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+}
+
+fn assert_error(status: u16, v: &Value, want: u16, says: &str) {
+    assert_eq!(status, want, "{v}");
+    let error = v["error"].as_str().unwrap_or_default();
+    assert!(error.contains(says), "wanted {says:?}: {v}");
+}
+
+/// Height above the true floor (booth z = 0) of true floor points put through
+/// `est_booth_from_camera * true_camera_from_booth`: per camera, the largest over a 2 m square.
+fn floor_height_errors(est: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<f64> {
+    est.iter()
+        .zip(truth)
+        .map(|(e, t)| {
+            let est_from_true = e * t.inverse();
+            (0..25)
+                .map(|k| {
+                    let p = Point3::new(f64::from(k % 5) * 0.5 - 1.0, f64::from(k / 5) * 0.5 - 1.0, 0.0);
+                    (est_from_true * p).z.abs()
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
+    let _serial = SERIAL.lock().await;
+    let c = reqwest::Client::new();
+
+    // No calibrated cameras at all.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let agg = aggregator(dir.path(), None).await;
+    let (status, v) = post(&c, &agg.url("/api/calibrations/floor"), None).await;
+    assert_error(status, &v, 422, "no calibrated cameras");
+    agg.stop().await;
+
+    // The booth's true poses, all tilted 3° about a horizontal axis and raised 12 cm.
+    let truth = truth(3);
+    let tilt = Isometry3::from_parts(
+        Translation3::new(0.05, -0.03, 0.12),
+        UnitQuaternion::from_scaled_axis(Vector3::new(1.0, 1.0, 0.0).normalize() * 3f64.to_radians()),
+    );
+    let tilted: Vec<(String, Isometry3<f64>)> =
+        truth.iter().map(|(n, p)| (n.clone(), tilt * p)).collect();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let agg = aggregator(dir.path(), Some(&tilted)).await;
+    let floor_url = agg.url("/api/calibrations/floor");
+    // Calibrated, but no node has sent a cloud.
+    let (status, v) = post(&c, &floor_url, None).await;
+    assert_error(status, &v, 422, "no clouds yet");
+    for (body, says) in [
+        (r#"{"origin": [1, 2]}"#, "origin"),
+        (r#"{"x_axis_toward": "east"}"#, "x_axis_toward"),
+        (r#"{"max_tilt_deg": 90}"#, "max_tilt_deg"),
+        (r#"{"bogus": 1}"#, "bogus"),
+        ("[1]", "JSON object"),
+    ] {
+        let (status, v) = post(&c, &floor_url, Some(body)).await;
+        assert_error(status, &v, 400, says);
+    }
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
+        .collect();
+    common::wait_nodes(&agg, 3).await;
+    let (status, answer) = post_when_clouds(&c, &floor_url, None).await;
+    assert_eq!(status, 200, "{answer}");
+    let fit = &answer["fit"];
+    let record = &answer["calibration"];
+    println!("floor fit: {fit}");
+    assert_eq!(record["kind"], "floor", "{record}");
+    assert_eq!(record["active"], true, "{record}");
+    assert_eq!(fit["cameras"], json!(["cam0", "cam1", "cam2"]), "{fit}");
+    let tilt_deg = fit["tilt_corrected_deg"].as_f64().expect("tilt");
+    assert!((tilt_deg - 3.0).abs() < 0.1, "{fit}");
+    assert!(fit["inliers"].as_u64() > Some(1000), "{fit}");
+    assert!(fit["rms_residual_m"].as_f64() < Some(0.01), "{fit}");
+    let est: Vec<Isometry3<f64>> = truth
+        .iter()
+        .map(|(n, _)| pose(&record["poses"][n]))
+        .collect();
+    let true_poses: Vec<Isometry3<f64>> = truth.iter().map(|(_, p)| *p).collect();
+    let errors = floor_height_errors(&est, &true_poses);
+    let up_errors: Vec<f64> = est
+        .iter()
+        .zip(&true_poses)
+        .map(|(e, t)| (e * t.inverse()).transform_vector(&Vector3::z()).angle(&Vector3::z()))
+        .collect();
+    for ((name, _), (h, a)) in truth.iter().zip(errors.iter().zip(&up_errors)) {
+        println!(
+            "{name}: true floor within {:.2} mm of z = 0 over 2 m × 2 m, up {:.3}° off",
+            h * 1e3,
+            a.to_degrees()
+        );
+        // Tolerance: 3 mm of height and 0.1° of tilt (the tilt was 3°, the height 12 cm).
+        assert!(*h < 0.003, "{name}: {h} m");
+        assert!(a.to_degrees() < 0.1, "{name}: {}°", a.to_degrees());
+    }
+    // The nodes are placed with the new poses at once.
+    let nodes_now = common::json(&agg.url("/api/nodes")).await;
+    for n in nodes_now.as_array().expect("array") {
+        let name = n["name"].as_str().expect("name");
+        let (used, stored) = (pose(&n["booth_from_camera"]), pose(&record["poses"][name]));
+        let diff = (used.to_homogeneous() - stored.to_homogeneous()).abs().max();
+        assert!(diff < 1e-9, "{n}");
+    }
+    // Refused while recording.
+    let (status, session) = post(&c, &agg.url("/api/sessions"), Some("{}")).await;
+    assert_eq!(status, 201, "{session}");
+    let (status, v) = post(&c, &floor_url, None).await;
+    assert_error(status, &v, 409, "recording");
+    let sid = session["id"].as_i64().expect("id");
+    let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{sid}/stop")), None).await;
+    assert_eq!(status, 200);
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    agg.stop().await;
+}
