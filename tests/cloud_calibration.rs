@@ -106,7 +106,11 @@ fn floor_height_errors(est: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<
             let est_from_true = e * t.inverse();
             (0..25)
                 .map(|k| {
-                    let p = Point3::new(f64::from(k % 5) * 0.5 - 1.0, f64::from(k / 5) * 0.5 - 1.0, 0.0);
+                    let p = Point3::new(
+                        f64::from(k % 5) * 0.5 - 1.0,
+                        f64::from(k / 5) * 0.5 - 1.0,
+                        0.0,
+                    );
                     (est_from_true * p).z.abs()
                 })
                 .fold(0.0, f64::max)
@@ -130,7 +134,9 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     let truth = truth(3);
     let tilt = Isometry3::from_parts(
         Translation3::new(0.05, -0.03, 0.12),
-        UnitQuaternion::from_scaled_axis(Vector3::new(1.0, 1.0, 0.0).normalize() * 3f64.to_radians()),
+        UnitQuaternion::from_scaled_axis(
+            Vector3::new(1.0, 1.0, 0.0).normalize() * 3f64.to_radians(),
+        ),
     );
     let tilted: Vec<(String, Isometry3<f64>)> =
         truth.iter().map(|(n, p)| (n.clone(), tilt * p)).collect();
@@ -176,7 +182,11 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     let up_errors: Vec<f64> = est
         .iter()
         .zip(&true_poses)
-        .map(|(e, t)| (e * t.inverse()).transform_vector(&Vector3::z()).angle(&Vector3::z()))
+        .map(|(e, t)| {
+            (e * t.inverse())
+                .transform_vector(&Vector3::z())
+                .angle(&Vector3::z())
+        })
         .collect();
     for ((name, _), (h, a)) in truth.iter().zip(errors.iter().zip(&up_errors)) {
         println!(
@@ -193,17 +203,166 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     for n in nodes_now.as_array().expect("array") {
         let name = n["name"].as_str().expect("name");
         let (used, stored) = (pose(&n["booth_from_camera"]), pose(&record["poses"][name]));
-        let diff = (used.to_homogeneous() - stored.to_homogeneous()).abs().max();
+        let diff = (used.to_homogeneous() - stored.to_homogeneous())
+            .abs()
+            .max();
         assert!(diff < 1e-9, "{n}");
     }
     // Refused while recording.
-    let (status, session) = post(&c, &agg.url("/api/sessions"), Some("{}")).await;
+    let (status, session) = post(&c, &agg.url("/api/sessions"), Some(r#"{"name": "floor"}"#)).await;
     assert_eq!(status, 201, "{session}");
     let (status, v) = post(&c, &floor_url, None).await;
     assert_error(status, &v, 409, "recording");
     let sid = session["id"].as_i64().expect("id");
     let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{sid}/stop")), None).await;
     assert_eq!(status, 200);
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    agg.stop().await;
+}
+
+/// Rotation error (degrees) and RMS error over a 1.2 m cube of the work volume (metres) of
+/// `est` against `truth`.
+fn pose_error(est: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f64) {
+    let grid: Vec<Point3<f64>> = (0..27)
+        .map(|k| {
+            let f = |d: i32| f64::from(d - 1) * 0.6;
+            Point3::new(f(k % 3), f((k / 3) % 3), 1.2 + f(k / 9))
+        })
+        .collect();
+    let volume = (grid
+        .iter()
+        .map(|x| (est * (truth.inverse() * x) - x).norm_squared())
+        .sum::<f64>()
+        / grid.len() as f64)
+        .sqrt();
+    (
+        (est.inverse() * truth).rotation.angle().to_degrees(),
+        volume,
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn icp_refinement_against_the_true_poses() {
+    let _serial = SERIAL.lock().await;
+    let c = reqwest::Client::new();
+    let truth = truth(3);
+    // cam1 off by 0.3° and 6 mm (a poor wand run), cam2 off by a wand run's 0.03° and 0.8 mm.
+    let mut start = truth.clone();
+    start[1].1 = Isometry3::from_parts(
+        Translation3::new(0.004, -0.003, 0.0035),
+        UnitQuaternion::from_scaled_axis(
+            Vector3::new(0.3, -1.0, 0.5).normalize() * 0.3f64.to_radians(),
+        ),
+    ) * start[1].1;
+    start[2].1 = Isometry3::from_parts(
+        Translation3::new(-0.0005, 0.0004, 0.0005),
+        UnitQuaternion::from_scaled_axis(
+            Vector3::new(1.0, 0.2, 0.1).normalize() * 0.03f64.to_radians(),
+        ),
+    ) * start[2].1;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let agg = aggregator(dir.path(), Some(&start)).await;
+    let refine_url = agg.url("/api/calibrations/1/refine");
+    let (status, v) = post(&c, &refine_url, None).await;
+    assert_error(status, &v, 422, "no cloud yet");
+    for (body, want, says) in [
+        (r#"{"reference": "nope"}"#, 400, "reference"),
+        (
+            r#"{"max_correspondence_m": 5}"#,
+            400,
+            "max_correspondence_m",
+        ),
+        (r#"{"method": "icp"}"#, 400, "method"),
+    ] {
+        let (status, v) = post(&c, &refine_url, Some(body)).await;
+        assert_error(status, &v, want, says);
+    }
+    let (status, v) = post(&c, &agg.url("/api/calibrations/99/refine"), None).await;
+    assert_error(status, &v, 404, "no calibration 99");
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
+        .collect();
+    common::wait_nodes(&agg, 3).await;
+    // Three refinements of the same calibration from successive clouds: the guard's verdicts
+    // and what each pose ICP found is worth against the truth (printed; see the README).
+    for run in 0..3 {
+        let (status, answer) =
+            post_when_clouds(&c, &refine_url, Some(r#"{"reference": "cam0"}"#)).await;
+        assert_eq!(status, 200, "{answer}");
+        assert_eq!(answer["reference"], "cam0");
+        let record = &answer["calibration"];
+        let reports = answer["cameras"].as_array().expect("cameras");
+        assert_eq!(reports.len(), 2, "{answer}");
+        for r in reports {
+            let name = r["name"].as_str().expect("name");
+            let i: usize = name[3..].parse().expect("index");
+            let icp_pose = pose(&r["refined_booth_from_camera"]);
+            let (before, found) = (
+                pose_error(&start[i].1, &truth[i].1),
+                pose_error(&icp_pose, &truth[i].1),
+            );
+            let accepted = r["accepted"] == true;
+            println!(
+                "run {run}, {name}: start {:.3}°, {:.2} mm; ICP {:.3}°, {:.2} mm (correction \
+                 {:.3}°, {:.2} mm); point-to-plane rms {:.2} → {:.2} mm, fitness {:.2}; {}",
+                before.0,
+                before.1 * 1e3,
+                found.0,
+                found.1 * 1e3,
+                r["rotation_deg"].as_f64().unwrap_or(f64::NAN),
+                r["translation_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+                r["rmse_before_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+                r["rmse_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+                r["fitness"].as_f64().unwrap_or(f64::NAN),
+                if accepted {
+                    "accepted".to_owned()
+                } else {
+                    format!("refused: {}", r["refused"])
+                }
+            );
+            // The guard: nothing over 0.5° or 1 cm is taken, and a refusal says why.
+            assert_eq!(accepted, r["refused"].is_null(), "{r}");
+            if accepted {
+                assert!(r["rotation_deg"].as_f64() <= Some(0.5), "{r}");
+                assert!(r["translation_m"].as_f64() <= Some(0.01), "{r}");
+                assert!(r["rmse_m"].as_f64() < r["rmse_before_m"].as_f64(), "{r}");
+            }
+            if name == "cam2" {
+                // A wand-quality pose is better than ICP resolves: never "refined".
+                assert!(!accepted, "{r}");
+            } else if accepted {
+                // A pose 0.3° off is brought nearer in rotation, and not made worse in the
+                // work volume (ICP's floor on these clouds is about 0.13°).
+                assert!(found.0 < before.0, "{r}");
+                assert!(found.1 < before.1 * 1.1, "{r}");
+            }
+            if record.is_null() {
+                assert!(!accepted, "{answer}");
+                continue;
+            }
+            // The record holds ICP's pose for an accepted camera and the start for another.
+            let stored = pose(&record["poses"][name]);
+            let want = if accepted { icp_pose } else { start[i].1 };
+            let diff = (stored.to_homogeneous() - want.to_homogeneous())
+                .abs()
+                .max();
+            assert!(diff < 1e-9, "{name}: {record}");
+        }
+        if !record.is_null() {
+            assert_eq!(record["kind"], "icp", "{record}");
+            assert_eq!(record["active"], false, "{record}");
+            let reference = pose(&record["poses"]["cam0"]);
+            let diff = (reference.to_homogeneous() - start[0].1.to_homogeneous())
+                .abs()
+                .max();
+            assert!(diff < 1e-9, "the reference stays: {record}");
+        }
+        tokio::time::sleep(Duration::from_millis(1200)).await;
+    }
     stop.cancel();
     for n in nodes {
         let _ = n.await;

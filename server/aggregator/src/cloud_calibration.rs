@@ -14,15 +14,15 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::State;
 use boothcap_geometry::icp::{IcpMethod, IcpOptions, IcpTarget, estimate_normals, icp};
-use boothcap_geometry::math::{Isometry3, Point3, Vector3, from_row_major};
+use boothcap_geometry::math::{
+    Isometry3, Point3, RowMajor4, Vector3, from_row_major, to_row_major,
+};
 use boothcap_geometry::plane::{PlaneRansacOptions, f_from_booth_on_floor, fit_floor};
 use boothcap_protocol::CloudMsg;
 use serde::Serialize;
 
 use crate::api::{ApiError, ApiPath};
-use crate::calibration::{
-    NewRecord, Record, apply, body, internal, record, store, unprocessable,
-};
+use crate::calibration::{NewRecord, Record, apply, body, internal, record, store, unprocessable};
 use crate::{AppState, now_ns};
 
 /// A camera's cloud is used only if it arrived this recently, ns (clouds come at about 1 Hz).
@@ -36,12 +36,22 @@ const FLOOR_MAX_PLANES: usize = 4;
 /// Floor fit: how far the floor's normal may be from the current up by default, degrees.
 const FLOOR_MAX_TILT_DEG: f64 = 30.0;
 /// ICP: pairs farther apart than this are not correspondences by default, metres.
-const ICP_MAX_CORRESPONDENCE_M: f64 = 0.03;
+const ICP_MAX_CORRESPONDENCE_M: f64 = 0.02;
 /// ICP guard: a correction larger than this is refused (a wand calibration is far closer).
 const ICP_MAX_ROTATION_DEG: f64 = 0.5;
 const ICP_MAX_TRANSLATION_M: f64 = 0.01;
+/// ICP guard: a correction smaller than both of these is within what ICP resolves on 2 cm
+/// voxel clouds (on the simulator it lands 0.03–0.14° and 1–7 mm from the true pose, whatever
+/// it starts from), so it is refused: it would as likely spoil a wand calibration as help it.
+const ICP_MIN_ROTATION_DEG: f64 = 0.2;
+const ICP_MIN_TRANSLATION_M: f64 = 0.003;
+/// ICP guard: the registration with half the correspondence distance must land this close.
+const ICP_MAX_DISAGREEMENT_DEG: f64 = 0.05;
+const ICP_MAX_DISAGREEMENT_M: f64 = 0.001;
 /// ICP guard: the point-to-plane RMS must fall by at least this fraction.
 const ICP_MIN_IMPROVEMENT: f64 = 0.05;
+/// ICP: directions of motion constrained less than this fraction of the best are left alone.
+const ICP_DEGENERATE_RATIO: f64 = 0.1;
 /// ICP: fewest overlapping points (correspondences at the start) for a camera to be refined.
 const ICP_MIN_OVERLAP: usize = 200;
 
@@ -79,7 +89,11 @@ impl LatestClouds {
     }
 
     /// The clouds of `cameras` younger than [`MAX_CLOUD_AGE_NS`] at `now`, in the camera frame.
-    fn recent(&self, cameras: impl Iterator<Item = String>, now: i64) -> BTreeMap<String, CameraCloud> {
+    fn recent(
+        &self,
+        cameras: impl Iterator<Item = String>,
+        now: i64,
+    ) -> BTreeMap<String, CameraCloud> {
         let clouds = self.clouds.lock().unwrap_or_else(|e| e.into_inner());
         cameras
             .filter_map(|name| {
@@ -282,7 +296,9 @@ pub async fn floor(
         report.tilt_corrected_deg,
         report.height_corrected_m * 1e3
     );
-    Ok(Json(serde_json::json!({ "fit": report, "calibration": rec })))
+    Ok(Json(
+        serde_json::json!({ "fit": report, "calibration": rec }),
+    ))
 }
 
 /// What ICP did to one camera, as `POST /api/calibrations/{id}/refine` answers it.
@@ -304,6 +320,22 @@ pub struct CameraRefinement {
     pub rmse_before_m: f64,
     pub rmse_m: f64,
     pub iterations: usize,
+    /// How far the same registration with half the correspondence distance lands from this
+    /// one (rotation, and at the overlap's centroid): infinite when that one failed.
+    #[serde(serialize_with = "finite_or_null")]
+    pub disagreement_deg: f64,
+    #[serde(serialize_with = "finite_or_null")]
+    pub disagreement_m: f64,
+    /// The pose ICP arrived at (row-major `booth_from_camera`), whether accepted or not.
+    pub refined_booth_from_camera: Option<RowMajor4>,
+}
+
+fn finite_or_null<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    if x.is_finite() {
+        s.serialize_f64(*x)
+    } else {
+        s.serialize_none()
+    }
 }
 
 /// Point-to-plane RMS and count of the pairs within `max_m` of `source` under
@@ -352,6 +384,9 @@ fn refine_camera(
         rmse_before_m: 0.0,
         rmse_m: 0.0,
         iterations: 0,
+        disagreement_deg: 0.0,
+        disagreement_m: 0.0,
+        refined_booth_from_camera: None,
     };
     let mut icp_target = match IcpTarget::new(target, Some(target_normals.to_vec())) {
         Ok(t) => t,
@@ -381,6 +416,7 @@ fn refine_camera(
         method: IcpMethod::PointToPlane,
         max_correspondence_m: max_m,
         max_iterations: 30,
+        degenerate_ratio: ICP_DEGENERATE_RATIO,
         ..IcpOptions::default()
     };
     let result = match icp(source, &mut icp_target, &Isometry3::identity(), &options) {
@@ -390,6 +426,17 @@ fn refine_camera(
             return (Isometry3::identity(), report);
         }
     };
+    // The same registration with half the correspondence distance: a correction that depends
+    // on the tuning is fitting the clouds' noise and edges, not the poses.
+    let check = icp(
+        source,
+        &mut icp_target,
+        &Isometry3::identity(),
+        &IcpOptions {
+            max_correspondence_m: max_m / 2.0,
+            ..options.clone()
+        },
+    );
     let correction = result.target_from_source;
     let (rmse_after, pairs) = plane_rms(
         source,
@@ -416,6 +463,18 @@ fn refine_camera(
     report.fitness = pairs as f64 / source.len().max(1) as f64;
     report.rmse_m = rmse_after;
     report.iterations = result.iterations;
+    let (check_deg, check_m) = match &check {
+        Ok(c) => {
+            let d = c.target_from_source.inverse() * correction;
+            (
+                d.rotation.angle().to_degrees(),
+                (c.target_from_source * centroid - correction * centroid).norm(),
+            )
+        }
+        Err(_) => (f64::INFINITY, f64::INFINITY),
+    };
+    report.disagreement_deg = check_deg;
+    report.disagreement_m = check_m;
     report.refused = if report.rotation_deg > ICP_MAX_ROTATION_DEG
         || report.translation_m > ICP_MAX_TRANSLATION_M
     {
@@ -425,6 +484,24 @@ fn refine_camera(
             report.rotation_deg,
             report.translation_m * 1e3,
             ICP_MAX_TRANSLATION_M * 1e3
+        ))
+    } else if report.rotation_deg < ICP_MIN_ROTATION_DEG
+        && report.translation_m < ICP_MIN_TRANSLATION_M
+    {
+        Some(format!(
+            "the correction ({:.3}°, {:.1} mm) is within what ICP resolves on these clouds \
+             ({ICP_MIN_ROTATION_DEG}°, {:.0} mm): the pose is already as good as ICP can tell",
+            report.rotation_deg,
+            report.translation_m * 1e3,
+            ICP_MIN_TRANSLATION_M * 1e3
+        ))
+    } else if check_deg > ICP_MAX_DISAGREEMENT_DEG || check_m > ICP_MAX_DISAGREEMENT_M {
+        Some(format!(
+            "the correction is not stable: with half the correspondence distance ICP lands \
+             {check_deg:.3}° and {:.1} mm away (at most {ICP_MAX_DISAGREEMENT_DEG}° and \
+             {:.1} mm)",
+            check_m * 1e3,
+            ICP_MAX_DISAGREEMENT_M * 1e3
         ))
     } else if rmse_after > rmse_before * (1.0 - ICP_MIN_IMPROVEMENT) {
         Some(format!(
@@ -470,8 +547,8 @@ pub async fn refine(
         }
     }
     .ok_or_else(|| unprocessable(format!("calibration {id} has no camera poses")))?;
-    let max_m = number_field(&b, "max_correspondence_m", 0.002..=0.1)?
-        .unwrap_or(ICP_MAX_CORRESPONDENCE_M);
+    let max_m =
+        number_field(&b, "max_correspondence_m", 0.002..=0.1)?.unwrap_or(ICP_MAX_CORRESPONDENCE_M);
     let poses: BTreeMap<String, Isometry3<f64>> = base
         .poses
         .iter()
@@ -517,7 +594,13 @@ pub async fn refine(
             refined.insert(report.name.clone(), correction * poses[&report.name]);
         }
     }
-    let cameras: Vec<CameraRefinement> = reports.into_iter().map(|(_, r)| r).collect();
+    let cameras: Vec<CameraRefinement> = reports
+        .into_iter()
+        .map(|(correction, mut r)| {
+            r.refined_booth_from_camera = Some(to_row_major(&(correction * poses[&r.name])));
+            r
+        })
+        .collect();
     if !cameras.iter().any(|c| c.accepted) {
         return Ok(Json(serde_json::json!({
             "reference": reference,

@@ -461,7 +461,10 @@ impl Connection {
                     .to_aggregator_ns(cloud.t_capture_ns)
                     .unwrap_or(now);
                 self.keyframe(&cloud, t_ns, pose.as_ref());
-                self.state.calibrations.clouds.keep(&self.node, t_ns, &cloud);
+                self.state
+                    .calibrations
+                    .clouds
+                    .keep(&self.node, t_ns, &cloud);
                 let Some(pose) = pose else {
                     return;
                 };

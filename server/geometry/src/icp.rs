@@ -59,6 +59,10 @@ pub struct IcpOptions {
     pub relative_rmse: f64,
     /// Neighbours used for the PCA normals when the target brings none.
     pub normal_neighbours: usize,
+    /// Point to plane: directions of motion the pairs constrain less than this fraction of the
+    /// best-constrained direction are left where they are (degeneracy-aware ICP), so a cloud
+    /// that overlaps mostly on a floor does not slide along it; 0 turns this off.
+    pub degenerate_ratio: f64,
 }
 
 impl Default for IcpOptions {
@@ -70,6 +74,7 @@ impl Default for IcpOptions {
             transformation_epsilon: 1e-8,
             relative_rmse: 1e-6,
             normal_neighbours: 20,
+            degenerate_ratio: 0.0,
         }
     }
 }
@@ -219,7 +224,11 @@ fn point_to_plane_step(
     target: &[Point3<f64>],
     normals: &[Vector3<f64>],
     pairs: &[(usize, usize, f64)],
+    degenerate_ratio: f64,
 ) -> Option<Isometry3<f64>> {
+    if degenerate_ratio > 0.0 {
+        return point_to_plane_step_constrained(moved, target, normals, pairs, degenerate_ratio);
+    }
     let mut jtj = Matrix6::zeros();
     let mut jtr = Vector6::zeros();
     let mut used = 0;
@@ -244,6 +253,62 @@ fn point_to_plane_step(
     Some(Isometry3::from_parts(
         Translation3::new(x[3], x[4], x[5]),
         UnitQuaternion::from_scaled_axis(omega),
+    ))
+}
+
+/// A point-to-plane step about the pairs' centroid (so rotation and translation are on one
+/// scale) that moves only along the eigenvectors of the normal matrix whose eigenvalue is at
+/// least `ratio` times the largest: a direction the pairs do not constrain stays put.
+fn point_to_plane_step_constrained(
+    moved: &[Point3<f64>],
+    target: &[Point3<f64>],
+    normals: &[Vector3<f64>],
+    pairs: &[(usize, usize, f64)],
+    ratio: f64,
+) -> Option<Isometry3<f64>> {
+    let usable: Vec<&(usize, usize, f64)> = pairs
+        .iter()
+        .filter(|p| normals[p.1].norm_squared() >= 0.5)
+        .collect();
+    if usable.len() < 6 {
+        return None;
+    }
+    let centre = usable
+        .iter()
+        .map(|p| moved[p.0].coords)
+        .sum::<Vector3<f64>>()
+        / usable.len() as f64;
+    let mut jtj = Matrix6::zeros();
+    let mut jtr = Vector6::zeros();
+    for &&(i, j, _) in &usable {
+        let n = normals[j];
+        let p = moved[i];
+        let r = (p - target[j]).dot(&n);
+        let c = (p.coords - centre).cross(&n);
+        let jrow = Vector6::new(c.x, c.y, c.z, n.x, n.y, n.z);
+        jtj += jrow * jrow.transpose();
+        jtr += jrow * r;
+    }
+    let eig = jtj.symmetric_eigen();
+    let largest = eig.eigenvalues.max();
+    if !(largest > 0.0) {
+        return None;
+    }
+    let mut x = Vector6::zeros();
+    for k in 0..6 {
+        let lambda = eig.eigenvalues[k];
+        if lambda >= ratio * largest {
+            let v = eig.eigenvectors.column(k);
+            x -= v * (v.dot(&jtr) / lambda);
+        }
+    }
+    // p' = centre + R (p − centre) + t  ⇒  translation = centre − R centre + t.
+    let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
+    let t = Vector3::new(x[3], x[4], x[5]);
+    let translation = centre - rotation * centre + t;
+    Some(Isometry3::from_parts(
+        Translation3::from(translation),
+        rotation,
     ))
 }
 
@@ -298,7 +363,13 @@ pub fn icp(
             }
             IcpMethod::PointToPlane => {
                 let normals = target.normals.as_deref().unwrap_or_default();
-                point_to_plane_step(&moved, target.points, normals, &pairs)
+                point_to_plane_step(
+                    &moved,
+                    target.points,
+                    normals,
+                    &pairs,
+                    options.degenerate_ratio,
+                )
             }
         };
         // A step that cannot be solved (all pairs on one line, normals missing) ends the
@@ -412,6 +483,45 @@ mod tests {
         let p2p = run(IcpMethod::PointToPoint);
         let p2l = run(IcpMethod::PointToPlane);
         assert!(p2l.iterations < p2p.iterations, "{p2l:?} vs {p2p:?}");
+    }
+
+    #[test]
+    fn degeneracy_aware_point_to_plane_does_not_slide_along_a_plane() {
+        // A flat floor patch: tilt and height are constrained, sliding and yaw are not.
+        let mut rng = crate::ransac::SplitMix64::new(3);
+        let mut unit = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let target_pts: Vec<Point3<f64>> = (0..3000)
+            .map(|_| Point3::new(2.0 * unit() - 1.0, 2.0 * unit() - 1.0, 0.0))
+            .collect();
+        // The source: the floor seen 5 mm high and tilted 0.2° (plus an in-plane shift of
+        // 4 mm and a yaw that nothing can observe).
+        let t = Isometry3::new(
+            Vector3::new(0.004, 0.0, 0.005),
+            Vector3::new(0.2f64.to_radians(), 0.0, 0.01),
+        );
+        let source: Vec<Point3<f64>> = target_pts.iter().map(|p| t * p).collect();
+        let mut target =
+            IcpTarget::new(&target_pts, Some(vec![Vector3::z(); target_pts.len()])).expect("t");
+        let options = IcpOptions {
+            method: IcpMethod::PointToPlane,
+            max_correspondence_m: 0.05,
+            degenerate_ratio: 1e-3,
+            ..IcpOptions::default()
+        };
+        let r = icp(&source, &mut target, &Isometry3::identity(), &options).expect("icp");
+        // The floor is put back on z = 0 ...
+        for p in &source {
+            assert!((r.target_from_source * p).z.abs() < 1e-6, "{r:?}");
+        }
+        // ... and nothing moved along it: the source's centroid keeps its x, y.
+        let c = source.iter().map(|p| p.coords).sum::<Vector3<f64>>() / source.len() as f64;
+        let moved = r.target_from_source * Point3::from(c);
+        assert!(
+            (moved.x - c.x).abs() < 1e-4 && (moved.y - c.y).abs() < 1e-4,
+            "{r:?}"
+        );
+        let yaw = r.target_from_source.rotation.euler_angles().2;
+        assert!(yaw.abs() < 1e-6, "{r:?}");
     }
 
     #[test]

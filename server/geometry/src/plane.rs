@@ -216,7 +216,9 @@ pub fn fit_floor(
     max_planes: usize,
     options: &PlaneRansacOptions,
 ) -> Result<PlaneFit, PlaneError> {
-    let up = up.try_normalize(f64::EPSILON).ok_or(PlaneError::Degenerate)?;
+    let up = up
+        .try_normalize(f64::EPSILON)
+        .ok_or(PlaneError::Degenerate)?;
     let mut remaining: Vec<usize> = (0..points.len()).collect();
     let mut lowest: Option<(f64, PlaneFit)> = None;
     let mut first_error = None;
