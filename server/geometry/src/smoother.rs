@@ -59,8 +59,12 @@ pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedS
         let mut views: Vec<String> = vec![first.camera.clone()];
         let (mut rsum, mut rn) = (0.0, 0usize);
         let mut rejected_streak = 0usize;
-        while tick <= last.t_ns {
-            // Observations up to this tick, in time order.
+        // Every observation goes into the forward pass, also those after the last grid time:
+        // without them the last sample was the filter's extrapolation from before it (on a
+        // still ball, up to a centimetre off along a velocity made of two cameras' honest
+        // disagreement), where every other sample is smoothed by observations on both sides.
+        loop {
+            // Observations up to this tick (after the last tick: all the rest), in time order.
             while let Some(o) = pending.next_if(|o| o.t_ns <= tick) {
                 let t0 = filter.t_ns();
                 filter.predict(o.t_ns);
@@ -122,6 +126,9 @@ pub fn smooth(observations: &[Observation], config: &FusionConfig) -> Vec<FusedS
                     residual_n: 0,
                     last_update_ns,
                 });
+            }
+            if tick > last.t_ns {
+                break;
             }
             let t0 = filter.t_ns();
             filter.predict(tick);
@@ -232,6 +239,48 @@ mod tests {
             .map(|s| (s.position_m - truth(s.t_ns)).norm_squared())
             .collect();
         (inner.iter().sum::<f64>() / inner.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn the_last_sample_of_a_still_ball_is_smoothed_not_extrapolated() {
+        // Short recordings of a still ball by two cameras that disagree by 3 mm (as honest
+        // cameras do by a millimetre or two), with noise; each ends at another phase of the
+        // grid. The last grid time must use the observations after it too.
+        let p = Point3::new(0.3, -0.2, 1.2);
+        let cov = Matrix3::identity() * 0.0015f64.powi(2);
+        let noise = Normal::new(0.0, 0.0015).expect("valid");
+        let (mut worst_last, mut worst_other): (f64, f64) = (0.0, 0.0);
+        for run in 0..40i64 {
+            let mut rng = StdRng::seed_from_u64(run as u64);
+            let mut obs = Vec::new();
+            for cam in 0..2i64 {
+                for k in 0..18i64 {
+                    let t_ns = 1_000_000_000 + k * 33_333_333 + cam * 16_000_000 + run * 777_000;
+                    let offset = Vector3::new(0.0015 * (2 * cam - 1) as f64, 0.0, 0.0);
+                    obs.push(Observation {
+                        camera: format!("c{cam}"),
+                        target: "m".into(),
+                        t_ns: t_ns + rng.random_range(0..1_000_000),
+                        position_m: p + offset + Vector3::from_fn(|_, _| noise.sample(&mut rng)),
+                        cov_m2: cov,
+                    });
+                }
+            }
+            let out = smooth(&obs, &FusionConfig::default());
+            let last = out.last().expect("samples");
+            worst_last = worst_last.max((last.position_m - p).norm());
+            for s in &out[..out.len() - 1] {
+                worst_other = worst_other.max((s.position_m - p).norm());
+            }
+        }
+        println!(
+            "worst last sample {:.2} mm, worst other sample {:.2} mm",
+            worst_last * 1e3,
+            worst_other * 1e3
+        );
+        // Before the last grid time was smoothed, the worst last sample was 10.3 mm here.
+        assert!(worst_last < 0.005, "worst last sample {worst_last} m");
+        assert!(worst_last < 1.5 * worst_other, "{worst_last} vs {worst_other}");
     }
 
     #[test]
