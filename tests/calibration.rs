@@ -637,10 +637,12 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
             .iter()
             .map(|v| v.parse().expect("number"))
             .collect();
-        // Within 2 cm: a path left in the booth frame would be metres off. (About one run in
-        // thirty has one smoothed sample 1.1 cm off this still ball; see the README's status.)
+        // Within 1 cm: a path left in the booth frame would be metres off. (The last smoothed
+        // sample used to be extrapolated past the last grid time, now and then 1.1 cm off this
+        // still ball; since it is smoothed, twelve runs gave at most 2.6 mm, the robot frame's
+        // own error included.)
         assert!(
-            (Point3::new(x[0], x[1], x[2]) - want).norm() < 0.02,
+            (Point3::new(x[0], x[1], x[2]) - want).norm() < 0.01,
             "{row:?} vs {want}"
         );
     }

@@ -280,7 +280,10 @@ mod tests {
         );
         // Before the last grid time was smoothed, the worst last sample was 10.3 mm here.
         assert!(worst_last < 0.005, "worst last sample {worst_last} m");
-        assert!(worst_last < 1.5 * worst_other, "{worst_last} vs {worst_other}");
+        assert!(
+            worst_last < 1.5 * worst_other,
+            "{worst_last} vs {worst_other}"
+        );
     }
 
     #[test]
