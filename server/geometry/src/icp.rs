@@ -291,7 +291,7 @@ fn point_to_plane_step_constrained(
     }
     let eig = jtj.symmetric_eigen();
     let largest = eig.eigenvalues.max();
-    if !(largest > 0.0) {
+    if largest.is_nan() || largest <= 0.0 {
         return None;
     }
     let mut x = Vector6::zeros();
