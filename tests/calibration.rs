@@ -490,8 +490,10 @@ fn still_ball(dir: &std::path::Path, k: usize, position_m: Point3<f64>) -> std::
     path
 }
 
-/// Reads `/ws/live` until two fused, not predicted samples of `blue` in a row lie within 1 cm
-/// of `p_booth` (the track has settled there); returns the last.
+/// Reads `/ws/live` until ten fused, not predicted samples of `blue` in a row (a third of a
+/// second) lie within 5 mm of `p_booth`: the new nodes' track has settled there; returns the
+/// last. (Two in a row within 1 cm let a robot point be taken from a track still settling, now
+/// and then a centimetre off, and the robot frame 0.5° off.)
 async fn wait_fused_at(agg: &common::Aggregator, p_booth: &Point3<f64>) -> Point3<f64> {
     use futures_util::StreamExt;
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("{}/ws/live", agg.ws()))
@@ -516,12 +518,12 @@ async fn wait_fused_at(agg: &common::Aggregator, p_booth: &Point3<f64>) -> Point
             v["y_m"].as_f64().unwrap_or(f64::NAN),
             v["z_m"].as_f64().unwrap_or(f64::NAN),
         );
-        near = if (x - p_booth).norm() < 0.01 {
+        near = if (x - p_booth).norm() < 0.005 {
             near + 1
         } else {
             0
         };
-        if near >= 2 {
+        if near >= 10 {
             return x;
         }
     }
