@@ -118,6 +118,36 @@ fn floor_height_errors(est: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<
         .collect()
 }
 
+/// With `record`'s poses the true floor (booth z = 0) is at z = 0 within 3 mm over 2 m × 2 m
+/// and the true up within 0.1° of z, for every camera.
+fn check_floor(record: &Value, truth: &[(String, Isometry3<f64>)]) {
+    let est: Vec<Isometry3<f64>> = truth
+        .iter()
+        .map(|(n, _)| pose(&record["poses"][n]))
+        .collect();
+    let true_poses: Vec<Isometry3<f64>> = truth.iter().map(|(_, p)| *p).collect();
+    let errors = floor_height_errors(&est, &true_poses);
+    let up_errors: Vec<f64> = est
+        .iter()
+        .zip(&true_poses)
+        .map(|(e, t)| {
+            (e * t.inverse())
+                .transform_vector(&Vector3::z())
+                .angle(&Vector3::z())
+        })
+        .collect();
+    for ((name, _), (h, a)) in truth.iter().zip(errors.iter().zip(&up_errors)) {
+        println!(
+            "{name}: true floor within {:.2} mm of z = 0 over 2 m × 2 m, up {:.3}° off",
+            h * 1e3,
+            a.to_degrees()
+        );
+        // Tolerance: 3 mm of height and 0.1° of tilt (the tilt was 3°, the height 12 cm).
+        assert!(*h < 0.003, "{name}: {h} m");
+        assert!(a.to_degrees() < 0.1, "{name}: {}°", a.to_degrees());
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     let _serial = SERIAL.lock().await;
@@ -150,6 +180,7 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
         (r#"{"origin": [1, 2]}"#, "origin"),
         (r#"{"x_axis_toward": "east"}"#, "x_axis_toward"),
         (r#"{"max_tilt_deg": 90}"#, "max_tilt_deg"),
+        (r#"{"up": [0, 0, 0]}"#, "up"),
         (r#"{"bogus": 1}"#, "bogus"),
         ("[1]", "JSON object"),
     ] {
@@ -170,34 +201,11 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     assert_eq!(record["active"], true, "{record}");
     assert_eq!(fit["cameras"], json!(["cam0", "cam1", "cam2"]), "{fit}");
     let tilt_deg = fit["tilt_corrected_deg"].as_f64().expect("tilt");
+    assert!(fit["up"][2].as_f64() > Some(0.95), "{fit}");
     assert!((tilt_deg - 3.0).abs() < 0.1, "{fit}");
     assert!(fit["inliers"].as_u64() > Some(1000), "{fit}");
     assert!(fit["rms_residual_m"].as_f64() < Some(0.01), "{fit}");
-    let est: Vec<Isometry3<f64>> = truth
-        .iter()
-        .map(|(n, _)| pose(&record["poses"][n]))
-        .collect();
-    let true_poses: Vec<Isometry3<f64>> = truth.iter().map(|(_, p)| *p).collect();
-    let errors = floor_height_errors(&est, &true_poses);
-    let up_errors: Vec<f64> = est
-        .iter()
-        .zip(&true_poses)
-        .map(|(e, t)| {
-            (e * t.inverse())
-                .transform_vector(&Vector3::z())
-                .angle(&Vector3::z())
-        })
-        .collect();
-    for ((name, _), (h, a)) in truth.iter().zip(errors.iter().zip(&up_errors)) {
-        println!(
-            "{name}: true floor within {:.2} mm of z = 0 over 2 m × 2 m, up {:.3}° off",
-            h * 1e3,
-            a.to_degrees()
-        );
-        // Tolerance: 3 mm of height and 0.1° of tilt (the tilt was 3°, the height 12 cm).
-        assert!(*h < 0.003, "{name}: {h} m");
-        assert!(a.to_degrees() < 0.1, "{name}: {}°", a.to_degrees());
-    }
+    check_floor(record, &truth);
     // The nodes are placed with the new poses at once.
     let nodes_now = common::json(&agg.url("/api/nodes")).await;
     for n in nodes_now.as_array().expect("array") {
@@ -216,6 +224,30 @@ async fn the_floor_of_a_tilted_calibration_gives_the_true_floor() {
     let sid = session["id"].as_i64().expect("id");
     let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{sid}/stop")), None).await;
     assert_eq!(status, 200);
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    agg.stop().await;
+
+    // A booth frame that is cam0's own camera frame (a wand run whose reference camera had no
+    // pose: y down, z forward): the floor is found around the cameras' up, not z.
+    let in_cam0: Vec<(String, Isometry3<f64>)> = truth
+        .iter()
+        .map(|(n, p)| (n.clone(), truth[0].1.inverse() * p))
+        .collect();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let agg = aggregator(dir.path(), Some(&in_cam0)).await;
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| common::start_node(&format!("cam{i}"), &agg.ws(), i, 3, &stop))
+        .collect();
+    common::wait_nodes(&agg, 3).await;
+    let floor_url = agg.url("/api/calibrations/floor");
+    let (status, answer) = post_when_clouds(&c, &floor_url, None).await;
+    assert_eq!(status, 200, "{answer}");
+    println!("floor fit in cam0's frame: {}", answer["fit"]);
+    check_floor(&answer["calibration"], &truth);
     stop.cancel();
     for n in nodes {
         let _ = n.await;

@@ -33,8 +33,9 @@ const FLOOR_THRESHOLD_M: f64 = 0.015;
 const FLOOR_MIN_INLIERS: usize = 200;
 /// Floor fit: planes searched one after another for the lowest one.
 const FLOOR_MAX_PLANES: usize = 4;
-/// Floor fit: how far the floor's normal may be from the current up by default, degrees.
-const FLOOR_MAX_TILT_DEG: f64 = 30.0;
+/// Floor fit: how far the floor's normal may be from up by default, degrees (cameras tilted
+/// down by up to this much still give the floor; a wall is 90° off).
+const FLOOR_MAX_TILT_DEG: f64 = 45.0;
 /// ICP: pairs farther apart than this are not correspondences by default, metres.
 const ICP_MAX_CORRESPONDENCE_M: f64 = 0.02;
 /// ICP guard: a correction larger than this is refused (a wand calibration is far closer).
@@ -181,8 +182,10 @@ pub struct FloorFit {
     pub inliers: usize,
     /// RMS distance of the inliers from the floor, metres.
     pub rms_residual_m: f64,
-    /// Angle between the old booth frame's up and the floor's normal, degrees.
+    /// Angle between the old booth frame's z and the floor's normal, degrees.
     pub tilt_corrected_deg: f64,
+    /// The up direction the floor was sought around, in the old booth frame.
+    pub up: [f64; 3],
     /// Height of the new origin in the old booth frame, metres (the floor was at this z).
     pub height_corrected_m: f64,
 }
@@ -193,9 +196,15 @@ pub async fn floor(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let b = body(&bytes, &["origin", "x_axis_toward", "max_tilt_deg"])?;
+    let b = body(&bytes, &["origin", "x_axis_toward", "up", "max_tilt_deg"])?;
     let origin = point_field(&b, "origin")?.unwrap_or_else(Point3::origin);
     let toward = point_field(&b, "x_axis_toward")?;
+    let up_field = match point_field(&b, "up")? {
+        Some(u) => Some(u.coords.try_normalize(1e-9).ok_or_else(|| {
+            ApiError::bad_request("field `up` must be a direction, not [0, 0, 0]")
+        })?),
+        None => None,
+    };
     let max_tilt_deg = number_field(&b, "max_tilt_deg", 0.1..=60.0)?.unwrap_or(FLOOR_MAX_TILT_DEG);
     let x_hint = match toward {
         Some(p) => p - origin,
@@ -223,6 +232,17 @@ pub async fn floor(
             poses.keys().cloned().collect::<Vec<_>>().join(", ")
         )));
     }
+    // Up: given, or the mean of the cameras' own up (−y: cameras stand upright), which is
+    // booth z when the booth frame already has z up, and right too when the booth frame is a
+    // camera's own (a wand run whose reference camera had no pose).
+    let up = up_field.unwrap_or_else(|| {
+        poses
+            .values()
+            .map(|p| p.transform_vector(&-Vector3::y()))
+            .sum::<Vector3<f64>>()
+            .try_normalize(1e-6)
+            .unwrap_or_else(Vector3::z)
+    });
     let cameras: Vec<String> = clouds.keys().cloned().collect();
     let points: Vec<Point3<f64>> = clouds
         .iter()
@@ -233,24 +253,26 @@ pub async fn floor(
         threshold_m: FLOOR_THRESHOLD_M,
         max_iterations: 500,
         min_inliers: FLOOR_MIN_INLIERS,
-        normal_near: Some((Vector3::z(), max_tilt_deg.to_radians())),
+        normal_near: Some((up, max_tilt_deg.to_radians())),
         ..PlaneRansacOptions::default()
     };
-    let fit = tokio::task::spawn_blocking(move || {
-        fit_floor(&points, &Vector3::z(), FLOOR_MAX_PLANES, &options)
-    })
-    .await
-    .map_err(|e| internal(format!("floor fit panicked: {e}")))?
-    .map_err(|e| {
-        unprocessable(format!(
-            "no floor found in {n_points} points of {}: {e} (a floor is a plane within \
-             {max_tilt_deg}° of the booth's up holding {FLOOR_MIN_INLIERS} points within \
-             {FLOOR_THRESHOLD_M} m)",
-            cameras.join(", ")
-        ))
-    })?;
-    let old_from_new = f_from_booth_on_floor(&fit.plane, &origin, &x_hint, &Vector3::z())
-        .ok_or_else(|| {
+    let fit =
+        tokio::task::spawn_blocking(move || fit_floor(&points, &up, FLOOR_MAX_PLANES, &options))
+            .await
+            .map_err(|e| internal(format!("floor fit panicked: {e}")))?
+            .map_err(|e| {
+                unprocessable(format!(
+                    "no floor found in {n_points} points of {}: {e} (a floor is a plane within \
+             {max_tilt_deg}° of up, [{:.3}, {:.3}, {:.3}] in the booth frame, holding \
+             {FLOOR_MIN_INLIERS} points within {FLOOR_THRESHOLD_M} m)",
+                    up.x,
+                    up.y,
+                    up.z,
+                    cameras.join(", ")
+                ))
+            })?;
+    let old_from_new =
+        f_from_booth_on_floor(&fit.plane, &origin, &x_hint, &up).ok_or_else(|| {
             ApiError::bad_request(
                 "field `x_axis_toward`: the direction from `origin` to it is (nearly) along the \
                  floor's normal",
@@ -283,6 +305,7 @@ pub async fn floor(
         inliers: fit.inliers.len(),
         rms_residual_m: fit.rmse_m,
         tilt_corrected_deg: fit.plane.normal.angle(&Vector3::z()).to_degrees(),
+        up: [up.x, up.y, up.z],
         height_corrected_m: old_from_new.translation.vector.z,
     };
     let rec = store(&state, &new).await?;

@@ -204,8 +204,12 @@ pub fn fit_plane_ransac(
     })
 }
 
+/// A floor candidate must hold at least 1 / this of the largest candidate's points.
+const FLOOR_SHARE_OF_LARGEST: usize = 4;
+
 /// The floor under `points`: of the planes within `options.normal_near` (set it to "up" and the
-/// largest tilt to accept) holding `options.min_inliers` points or more, the lowest along `up`.
+/// largest tilt to accept) holding `options.min_inliers` points or more and at least a quarter
+/// as many as the largest of them, the lowest along `up`.
 ///
 /// Planes are found one after the other by [`fit_plane_ransac`], each on the points the earlier
 /// ones did not explain (at most `max_planes`), so a table top or a part above the floor is
@@ -220,7 +224,7 @@ pub fn fit_floor(
         .try_normalize(f64::EPSILON)
         .ok_or(PlaneError::Degenerate)?;
     let mut remaining: Vec<usize> = (0..points.len()).collect();
-    let mut lowest: Option<(f64, PlaneFit)> = None;
+    let mut candidates: Vec<(f64, PlaneFit)> = Vec::new();
     let mut first_error = None;
     for k in 0..max_planes.max(1) {
         let subset: Vec<Point3<f64>> = remaining.iter().map(|&i| points[i]).collect();
@@ -247,20 +251,29 @@ pub fn fit_floor(
         let inliers: Vec<usize> = fit.inliers.iter().map(|&j| remaining[j]).collect();
         let explained: std::collections::BTreeSet<usize> = inliers.iter().copied().collect();
         remaining.retain(|i| !explained.contains(i));
-        if lowest.as_ref().is_none_or(|(h, _)| height_m < *h) {
-            lowest = Some((
-                height_m,
-                PlaneFit {
-                    plane,
-                    inliers,
-                    rmse_m: fit.rmse_m,
-                },
-            ));
-        }
+        candidates.push((
+            height_m,
+            PlaneFit {
+                plane,
+                inliers,
+                rmse_m: fit.rmse_m,
+            },
+        ));
         if remaining.len() < options.min_inliers.max(3) {
             break;
         }
     }
+    // Large planes only: a few hundred points left over from the floor's noisy far edge can
+    // line up into a "plane" below it.
+    let largest = candidates
+        .iter()
+        .map(|(_, f)| f.inliers.len())
+        .max()
+        .unwrap_or(0);
+    let lowest = candidates
+        .into_iter()
+        .filter(|(_, f)| f.inliers.len() * FLOOR_SHARE_OF_LARGEST >= largest)
+        .min_by(|a, b| a.0.total_cmp(&b.0));
     match (lowest, first_error) {
         (Some((_, fit)), _) => Ok(fit),
         (None, Some(e)) => Err(e),
