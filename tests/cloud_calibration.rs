@@ -281,12 +281,13 @@ async fn icp_refinement_against_the_true_poses() {
     let _serial = SERIAL.lock().await;
     let c = reqwest::Client::new();
     let truth = truth(3);
-    // cam1 off by 0.3° and 6 mm (a poor wand run), cam2 off by a wand run's 0.03° and 0.8 mm.
+    // cam1 off by 0.6° and 14 mm (a poor calibration), cam2 off by a wand run's 0.03° and
+    // 0.75 mm.
     let mut start = truth.clone();
     start[1].1 = Isometry3::from_parts(
-        Translation3::new(0.004, -0.003, 0.0035),
+        Translation3::new(0.008, -0.006, 0.007),
         UnitQuaternion::from_scaled_axis(
-            Vector3::new(0.3, -1.0, 0.5).normalize() * 0.3f64.to_radians(),
+            Vector3::new(0.3, -1.0, 0.5).normalize() * 0.6f64.to_radians(),
         ),
     ) * start[1].1;
     start[2].1 = Isometry3::from_parts(
@@ -356,22 +357,22 @@ async fn icp_refinement_against_the_true_poses() {
                     format!("refused: {}", r["refused"])
                 }
             );
-            // The guard: nothing over 0.5° or 1 cm is taken, and a refusal says why.
+            // The guard: nothing over 1° or 2 cm is taken, and a refusal says why.
             assert_eq!(accepted, r["refused"].is_null(), "{r}");
             if accepted {
-                assert!(r["rotation_deg"].as_f64() <= Some(0.5), "{r}");
-                assert!(r["translation_m"].as_f64() <= Some(0.01), "{r}");
+                assert!(r["rotation_deg"].as_f64() <= Some(1.0), "{r}");
+                assert!(r["translation_m"].as_f64() <= Some(0.02), "{r}");
                 assert!(r["rmse_m"].as_f64() < r["rmse_before_m"].as_f64(), "{r}");
             }
             if name == "cam2" {
                 // A wand-quality pose is better than ICP resolves: never "refined".
                 assert!(!accepted, "{r}");
             } else if accepted {
-                // A pose 0.3° off is brought nearer in rotation (ICP's floor on these clouds is
-                // about 0.13°); in the work volume it gains little (6.99 mm to 3.6–7.5 mm in
-                // nine refinements), and must not lose more than a fifth.
+                // A pose 0.6° off is brought nearer in rotation (to about 0.25°: ICP leaves
+                // alone what the overlap does not constrain); in the work volume it gains less
+                // (14.0 mm to 10.7–12.3 mm when accepted), and must not lose at all.
                 assert!(found.0 < before.0, "{r}");
-                assert!(found.1 < before.1 * 1.2, "{r}");
+                assert!(found.1 < before.1, "{r}");
             }
             if record.is_null() {
                 assert!(!accepted, "{answer}");

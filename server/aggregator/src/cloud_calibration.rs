@@ -38,14 +38,14 @@ const FLOOR_MAX_PLANES: usize = 4;
 const FLOOR_MAX_TILT_DEG: f64 = 45.0;
 /// ICP: pairs farther apart than this are not correspondences by default, metres.
 const ICP_MAX_CORRESPONDENCE_M: f64 = 0.02;
-/// ICP guard: a correction larger than this is refused (a wand calibration is far closer).
-const ICP_MAX_ROTATION_DEG: f64 = 0.5;
-const ICP_MAX_TRANSLATION_M: f64 = 0.01;
+/// ICP guard: a correction larger than this is refused (ICP's start must be near already).
+const ICP_MAX_ROTATION_DEG: f64 = 1.0;
+const ICP_MAX_TRANSLATION_M: f64 = 0.02;
 /// ICP guard: a correction smaller than both of these is within what ICP resolves on 2 cm
-/// voxel clouds (on the simulator it lands 0.03–0.14° and 1–7 mm from the true pose, whatever
-/// it starts from), so it is refused: it would as likely spoil a wand calibration as help it.
-const ICP_MIN_ROTATION_DEG: f64 = 0.2;
-const ICP_MIN_TRANSLATION_M: f64 = 0.003;
+/// voxel clouds (on the simulator, from a pose 0.03° off it lands 0.03–0.23° and 1–6 mm off,
+/// with corrections up to 0.21°), so it is refused: it would spoil a wand calibration.
+const ICP_MIN_ROTATION_DEG: f64 = 0.4;
+const ICP_MIN_TRANSLATION_M: f64 = 0.005;
 /// ICP guard: the registration with half the correspondence distance must land this close.
 const ICP_MAX_DISAGREEMENT_DEG: f64 = 0.05;
 const ICP_MAX_DISAGREEMENT_M: f64 = 0.001;
@@ -353,6 +353,27 @@ pub struct CameraRefinement {
     pub refined_booth_from_camera: Option<RowMajor4>,
 }
 
+impl CameraRefinement {
+    /// Nothing done yet: no correction, not accepted.
+    fn new(name: &str) -> Self {
+        Self {
+            name: name.to_owned(),
+            accepted: false,
+            refused: None,
+            rotation_deg: 0.0,
+            translation_m: 0.0,
+            fitness_before: 0.0,
+            fitness: 0.0,
+            rmse_before_m: 0.0,
+            rmse_m: 0.0,
+            iterations: 0,
+            disagreement_deg: 0.0,
+            disagreement_m: 0.0,
+            refined_booth_from_camera: None,
+        }
+    }
+}
+
 fn finite_or_null<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
     if x.is_finite() {
         s.serialize_f64(*x)
@@ -396,21 +417,7 @@ fn refine_camera(
     target_normals: &[Vector3<f64>],
     max_m: f64,
 ) -> (Isometry3<f64>, CameraRefinement) {
-    let mut report = CameraRefinement {
-        name: name.to_owned(),
-        accepted: false,
-        refused: None,
-        rotation_deg: 0.0,
-        translation_m: 0.0,
-        fitness_before: 0.0,
-        fitness: 0.0,
-        rmse_before_m: 0.0,
-        rmse_m: 0.0,
-        iterations: 0,
-        disagreement_deg: 0.0,
-        disagreement_m: 0.0,
-        refined_booth_from_camera: None,
-    };
+    let mut report = CameraRefinement::new(name);
     let mut icp_target = match IcpTarget::new(target, Some(target_normals.to_vec())) {
         Ok(t) => t,
         Err(e) => {
@@ -617,13 +624,25 @@ pub async fn refine(
             refined.insert(report.name.clone(), correction * poses[&report.name]);
         }
     }
-    let cameras: Vec<CameraRefinement> = reports
+    let mut cameras: Vec<CameraRefinement> = reports
         .into_iter()
         .map(|(correction, mut r)| {
             r.refined_booth_from_camera = Some(to_row_major(&(correction * poses[&r.name])));
             r
         })
         .collect();
+    // Cameras of the record that sent no recent cloud keep their pose, and are said to.
+    for name in poses
+        .keys()
+        .filter(|n| **n != reference && !clouds.contains_key(*n))
+    {
+        let mut r = CameraRefinement::new(name);
+        r.refused = Some(format!(
+            "no cloud from {name:?} in the last {} s",
+            MAX_CLOUD_AGE_NS / 1_000_000_000
+        ));
+        cameras.push(r);
+    }
     if !cameras.iter().any(|c| c.accepted) {
         return Ok(Json(serde_json::json!({
             "reference": reference,
