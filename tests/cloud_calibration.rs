@@ -370,7 +370,7 @@ async fn icp_refinement_against_the_true_poses() {
             } else if accepted {
                 // A pose 0.6° off is brought nearer in rotation (to about 0.25°: ICP leaves
                 // alone what the overlap does not constrain); in the work volume it gains less
-                // (14.0 mm to 10.7–12.3 mm when accepted), and must not lose at all.
+                // (14.0 mm to 10.7–12.2 mm when accepted), and must not lose at all.
                 assert!(found.0 < before.0, "{r}");
                 assert!(found.1 < before.1, "{r}");
             }
