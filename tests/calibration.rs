@@ -617,7 +617,8 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
     assert_eq!(session["calibration_id"], record["id"]);
     let sid = session["id"].as_i64().expect("id");
     wait_fused_at(&agg, &booth_points[3]).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Long enough for a cloud keyframe of each camera (nodes send clouds at 1 Hz).
+    tokio::time::sleep(Duration::from_millis(2500)).await;
     let (status, _) = post(&c, &agg.url(&format!("/api/sessions/{sid}/stop")), None).await;
     assert_eq!(status, 200);
     let csv = c
@@ -644,6 +645,54 @@ async fn robot_points_recover_a_known_transform_and_path_csv_is_in_the_robot_fra
             "{row:?} vs {want}"
         );
     }
+    // Its clouds too: the PLY's points are robot_from_booth (the record's) applied to the
+    // booth-frame points of the same keyframes (read from the SQLite file beside the server).
+    let ply = c
+        .get(agg.url(&format!("/api/sessions/{sid}/export?format=ply")))
+        .send()
+        .await
+        .expect("ply")
+        .bytes()
+        .await
+        .expect("body");
+    assert!(
+        String::from_utf8_lossy(&ply[..400]).contains("comment robot frame, metres; "),
+        "{}",
+        String::from_utf8_lossy(&ply[..400])
+    );
+    let robot_points = boothcap_formats::cloud::read_ply(&ply).expect("PLY");
+    let storage = boothcap_aggregator::Storage::open(&dir.path().join("data"))
+        .await
+        .expect("storage");
+    let stored = storage.session(sid).await.expect("session").expect("some");
+    let keyframes = storage.keyframes(sid).await.expect("keyframes");
+    let options =
+        boothcap_aggregator::export::ExportOptions::parse([("format", "ply")]).expect("options");
+    let (booth_points_cloud, comments) =
+        boothcap_aggregator::export::cloud_points(&stored, &keyframes, None, &options)
+            .expect("booth-frame points");
+    assert!(comments[1].starts_with("booth frame"), "{comments:?}");
+    assert_eq!(robot_points.len(), booth_points_cloud.len());
+    assert!(robot_points.len() > 1000, "{} points", robot_points.len());
+    let mut worst = 0.0f64;
+    for (r, b) in robot_points.iter().zip(&booth_points_cloud) {
+        let [x, y, z] = b.position_m.map(f64::from);
+        let want = est * Point3::new(x, y, z);
+        let [rx, ry, rz] = r.position_m.map(f64::from);
+        worst = worst.max((Point3::new(rx, ry, rz) - want).norm());
+        assert_eq!(r.rgb, b.rgb);
+    }
+    // f32 positions a few metres from the origin: a few micrometres of rounding.
+    assert!(
+        worst < 1e-5,
+        "worst point {worst} m from robot_from_booth * booth"
+    );
+    println!(
+        "{} cloud points in the robot frame, worst {worst:.2e} m",
+        robot_points.len()
+    );
+    drop(storage);
+
     let r = c.delete(&points_url).send().await.expect("delete");
     assert_eq!(r.status().as_u16(), 200);
     let (_, listed) = get(&c, &points_url).await;

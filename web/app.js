@@ -49,6 +49,7 @@ const state = {
   probing: false,
   page: 'live',
   triggerSeenAt: 0,
+  sprayServer: false, // the aggregator's debounced trigger state (`spray` on /ws/live)
   sprayManual: null, // { sessionId, on } after the button marked spray on/off in this recording
   sprayBusy: false,
 };
@@ -101,6 +102,9 @@ function onLiveText(msg) {
       break;
     case 'sample':
       onSample(msg);
+      break;
+    case 'spray':
+      state.sprayServer = msg.on === true;
       break;
     case 'session':
       recorder.setSession(msg.session ?? null);
@@ -169,6 +173,7 @@ function setConnection(st) {
     return;
   }
   state.connected = false;
+  state.sprayServer = false; // unknown until the aggregator says again on connect
   if (st.state === 'connecting') {
     if (!state.everConnected && st.attempt === 0) {
       pill.textContent = 'Connecting…';
@@ -263,9 +268,11 @@ function route() {
 }
 window.addEventListener('hashchange', route);
 
-// Spray: the trigger marker's LED when the gun has one, or marked by hand while recording.
+// Spray: the trigger marker's LED when the gun has one (seen in the last samples, or the
+// aggregator's debounced state, which holds through a brief occlusion), or marked by hand while
+// recording.
 function sprayOn() {
-  const bySensor = performance.now() - state.triggerSeenAt < TRIGGER_FRESH_MS;
+  const bySensor = state.sprayServer || performance.now() - state.triggerSeenAt < TRIGGER_FRESH_MS;
   const manual = state.sprayManual && recorder.session && state.sprayManual.sessionId === recorder.session.id
     ? state.sprayManual.on
     : null;

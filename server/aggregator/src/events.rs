@@ -1,15 +1,16 @@
 //! Session events: spray on/off derived from the trigger marker when a session's samples become
 //! final, and events posted to `POST /api/sessions/{id}/events`; `GET` lists both.
 //!
-//! Trigger events are derived from the stored raw frames (whether any camera's frame detected
-//! the marker named [`TRIGGER_MARKER`]) by `boothcap_geometry::trigger`, when a recording stops
+//! Trigger events appear while a session records (`crate::spray`, from the frames as they
+//! arrive), and are derived again from the stored raw frames (whether any camera's frame detected
+//! the marker named [`TRIGGER_MARKER`]) by `boothcap_geometry::trigger` when the recording stops
 //! and whenever the session is fused again, replacing the earlier derived ones; posted events
 //! stay as they are.
 
 use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
-use boothcap_geometry::trigger::{TriggerConfig, trigger_events};
+use boothcap_geometry::trigger::{TriggerConfig, trigger_events_from};
 use serde::Deserialize;
 
 use crate::api::{ApiError, ApiJson, ApiPath, session_or_404};
@@ -20,13 +21,18 @@ use crate::{AppState, now_ns};
 pub const TRIGGER_MARKER: &str = "trigger";
 
 /// Derives a session's spray events from its trigger-marker frames and stores them in place of
-/// the derived ones before; returns how many there are.
+/// the derived ones before (the live ones of [`crate::spray`] too); returns how many there are.
+/// Bins count from the session's start, as the live tracker's do, so the two agree on the same
+/// frames; frames that came too late for the live tracker refine its events here.
 pub async fn derive_trigger_events(
     storage: &Storage,
     session_id: i64,
 ) -> Result<usize, StorageError> {
+    let Some(session) = storage.session(session_id).await? else {
+        return Ok(0);
+    };
     let frames = storage.trigger_frames(session_id, TRIGGER_MARKER).await?;
-    let events = trigger_events(&frames, &TriggerConfig::default());
+    let events = trigger_events_from(&frames, session.started_at_ns, &TriggerConfig::default());
     let rows: Vec<(i64, &str)> = events
         .iter()
         .map(|&(t_ns, on)| (t_ns, if on { "spray_on" } else { "spray_off" }))

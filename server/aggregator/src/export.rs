@@ -6,8 +6,9 @@
 //! `resample_hz=`, `max_gap_s=`, `from_s=`, `to_s=` (seconds from the session start),
 //! `outliers=none|jump:V[:M]|hampel:H:K`, `target=` (one marker or rigid body). RAPID adds
 //! `tool=`, `wobj=`, `signal=`, `module=`, `orientation=w,x,y,z`, `inline=true|false`. The cloud
-//! formats (`ply`, `pcd`: the session's cloud keyframes in the booth frame) take `colour=rgb|camera`
-//! and the trim options `from_s=`, `to_s=`.
+//! formats (`ply`, `pcd`: the session's cloud keyframes in its robot frame when it was recorded
+//! with one, in the booth frame otherwise) take `colour=rgb|camera` and the trim options `from_s=`,
+//! `to_s=`.
 
 use std::collections::BTreeMap;
 
@@ -19,7 +20,7 @@ use boothcap_formats::cloud::{ColouredPoint, camera_colour};
 use boothcap_formats::rapid::{RapidOptions, RapidTarget};
 use boothcap_formats::{Format, PathSample, SessionEvent};
 use boothcap_geometry::compare::{Align, Assoc, CompareOptions, Stats, TimedPosition, compare};
-use boothcap_geometry::math::{Point3, UnitQuaternion, from_row_major};
+use boothcap_geometry::math::{Isometry3, Point3, UnitQuaternion, from_row_major};
 use boothcap_geometry::path::{self, Outliers, PathPoint, ProcessOptions, Smooth};
 use nalgebra::Quaternion;
 use serde::Serialize;
@@ -338,6 +339,9 @@ pub struct SessionData {
     pub keyframes: Vec<Keyframe>,
     /// Whether `samples` are in the robot frame (the session was recorded with one calibrated).
     pub robot_frame: bool,
+    /// The session's robot frame, which the cloud formats put `keyframes` in (the booth frame
+    /// without one).
+    pub robot_from_booth: Option<Isometry3<f64>>,
 }
 
 /// The session's robot frame: the `robot_from_booth` its calibration had when it started.
@@ -377,11 +381,13 @@ pub async fn session_path(
     Ok((samples, true))
 }
 
-/// The points of a session's cloud keyframes in the booth frame, coloured as asked, within the
-/// trim options; also the header comments that say what they are.
+/// The points of a session's cloud keyframes, coloured as asked, within the trim options, in
+/// the robot frame when `robot_from_booth` is given (the session was recorded with one
+/// calibrated) and in the booth frame otherwise; also the header comments that say what they are.
 pub fn cloud_points(
     session: &Session,
     keyframes: &[Keyframe],
+    robot_from_booth: Option<&Isometry3<f64>>,
     options: &ExportOptions,
 ) -> Result<(Vec<ColouredPoint>, Vec<String>), ExportError> {
     let t0 = session.started_at_ns;
@@ -396,18 +402,22 @@ pub fn cloud_points(
     let mut points = Vec::new();
     let (mut used, mut unposed) = (0usize, 0usize);
     for k in keyframes.iter().filter(|k| in_range(k.t_ns)) {
-        let Some(pose) = k.booth_from_camera.as_ref().and_then(from_row_major) else {
+        let Some(booth_from_camera) = k.booth_from_camera.as_ref().and_then(from_row_major) else {
             unposed += 1;
             continue;
+        };
+        let pose = match robot_from_booth {
+            Some(robot_from_booth) => robot_from_booth * booth_from_camera,
+            None => booth_from_camera,
         };
         used += 1;
         let camera = cameras.iter().position(|c| *c == k.node).unwrap_or(0);
         let count = k.count.min(k.points.len() / KEYFRAME_POINT_BYTES);
         for p in k.points.chunks_exact(KEYFRAME_POINT_BYTES).take(count) {
             let q = |i: usize| f64::from(i16::from_le_bytes([p[i], p[i + 1]])) * k.quantum_m;
-            let booth = pose * Point3::new(q(0), q(2), q(4));
+            let p_out = pose * Point3::new(q(0), q(2), q(4));
             points.push(ColouredPoint {
-                position_m: [booth.x as f32, booth.y as f32, booth.z as f32],
+                position_m: [p_out.x as f32, p_out.y as f32, p_out.z as f32],
                 rgb: match options.colour {
                     CloudColour::Rgb => [p[6], p[7], p[8]],
                     CloudColour::Camera => camera_colour(camera),
@@ -435,7 +445,12 @@ pub fn cloud_points(
             session.id, session.name, session.started_at
         ),
         format!(
-            "booth frame, metres; {used} keyframes, {} points",
+            "{} frame, metres; {used} keyframes, {} points",
+            if robot_from_booth.is_some() {
+                "robot"
+            } else {
+                "booth"
+            },
             points.len()
         ),
     ];
@@ -464,6 +479,7 @@ pub fn render(
         events,
         keyframes,
         robot_frame,
+        robot_from_booth,
     } = data;
     let events = &events[..];
     let t0 = session.started_at_ns;
@@ -480,7 +496,8 @@ pub fn render(
     let mut out = Vec::with_capacity(64 + samples.len() * 96);
     match options.format {
         Format::Ply | Format::Pcd => {
-            let (points, comments) = cloud_points(session, &keyframes, options)?;
+            let (points, comments) =
+                cloud_points(session, &keyframes, robot_from_booth.as_ref(), options)?;
             out = Vec::with_capacity(512 + points.len() * 16);
             if options.format == Format::Ply {
                 boothcap_formats::cloud::write_ply(&mut out, &points, &comments)
@@ -607,6 +624,11 @@ pub async fn export_session(
     let data = SessionData {
         samples,
         robot_frame,
+        robot_from_booth: if cloud {
+            session_robot_frame(storage, id).await?
+        } else {
+            None
+        },
         events: storage
             .events(id, session.started_at_ns)
             .await?

@@ -431,6 +431,10 @@ impl Connection {
                 state.calibrations.offer(&self.node, t_ns, &batch.markers);
                 let pose = state.booth_from_camera(&self.node);
                 let observations = to_booth(&self.node, t_ns, &batch.markers, pose.as_ref());
+                let trigger_seen = batch
+                    .markers
+                    .iter()
+                    .any(|m| m.name == crate::events::TRIGGER_MARKER);
                 if let Some(rec) = state.session_for(t_ns) {
                     let _ = state
                         .writer
@@ -450,6 +454,7 @@ impl Connection {
                         node: self.node.clone(),
                         t_ns,
                         observations,
+                        trigger_seen,
                     })
                     .await;
                 self.ack(seq).await;

@@ -1,4 +1,5 @@
-//! `/ws/live`: node states, fused samples, previews and clouds for dashboards and other programs.
+//! `/ws/live`: node states, fused samples, the spray state, previews and clouds for dashboards
+//! and other programs.
 //!
 //! Two bounded broadcast channels: events (samples, node states, sessions) and media (previews,
 //! clouds). A slow subscriber skips what it missed; it never slows ingest, and media are the
@@ -26,6 +27,8 @@ pub enum LiveMsg {
 pub struct LiveHub {
     events: broadcast::Sender<LiveMsg>,
     media: broadcast::Sender<LiveMsg>,
+    /// The last `{"type":"spray"}` event, sent to each new subscriber too.
+    spray: std::sync::Mutex<String>,
 }
 
 impl Default for LiveHub {
@@ -39,7 +42,18 @@ impl LiveHub {
         Self {
             events: broadcast::channel(2048).0,
             media: broadcast::channel(16).0,
+            spray: std::sync::Mutex::new(crate::spray::spray_json(false, None)),
         }
+    }
+
+    /// Publishes the spray state (`crate::spray::spray_json`) and keeps it for new subscribers.
+    pub fn spray(&self, json: String) {
+        *self.spray.lock().unwrap_or_else(|e| e.into_inner()) = json.clone();
+        self.event(json);
+    }
+
+    fn spray_now(&self) -> String {
+        self.spray.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     /// Publishes a JSON text event (no subscriber is fine).
@@ -100,6 +114,7 @@ async fn serve(state: AppState, mut socket: WebSocket) {
         hello.to_string(),
         nodes_json(&state),
         session_json(&state).await,
+        state.live.spray_now(),
     ];
     for text in first {
         if socket.send(Message::Text(text.into())).await.is_err() {

@@ -20,6 +20,8 @@ pub enum FusionInput {
         node: Arc<str>,
         t_ns: i64,
         observations: Vec<Observation>,
+        /// Whether the frame detected the trigger marker (with or without depth).
+        trigger_seen: bool,
     },
     /// Answer once every sample up to `until_ns` has been emitted and queued for storage.
     Drain {
@@ -113,6 +115,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
     let mut fuser = Fuser::new(state.config.fusion.clone());
     let mut tools = state.tools.stage();
     let mut periods = FramePeriods::default();
+    let mut spray = crate::spray::LiveSpray::default();
     let max_wait_ns = state.config.fusion.max_wait_ns;
     let mut drains: Vec<(i64, i64, oneshot::Sender<()>)> = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_millis(5));
@@ -120,8 +123,11 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
     loop {
         tokio::select! {
             input = rx.recv() => match input {
-                Some(FusionInput::Frame { node, t_ns, observations }) => {
+                Some(FusionInput::Frame { node, t_ns, observations, trigger_seen }) => {
                     let now = now_ns();
+                    let recording = *state.recording.borrow();
+                    let out = spray.frame(recording, t_ns, trigger_seen);
+                    publish_spray(&state, &spray, out).await;
                     state.calibrations.observe(&observations);
                     for o in observations {
                         fuser.push(o);
@@ -159,6 +165,34 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
             }
             drains = keep;
         }
+    }
+}
+
+/// Tells `/ws/live` of spray state changes and queues a recording's live trigger events for
+/// storage (behind its samples, so a stop's flush commits them before the final derivation
+/// replaces them).
+async fn publish_spray(
+    state: &AppState,
+    spray: &crate::spray::LiveSpray,
+    out: crate::spray::SprayOutput,
+) {
+    if !out.changes.is_empty() {
+        let (on, t_ns) = spray.state();
+        state.live.spray(crate::spray::spray_json(on, t_ns));
+    }
+    for (session_id, t_ns, on) in out.events {
+        tracing::info!(
+            "session {session_id}: {} (trigger, live)",
+            crate::spray::kind(on)
+        );
+        let _ = state
+            .writer
+            .send(WriteOp::TriggerEvent {
+                session_id,
+                t_ns,
+                kind: crate::spray::kind(on),
+            })
+            .await;
     }
 }
 

@@ -170,6 +170,14 @@ pub enum WriteOp {
         seq: u64,
         to: Arc<watch::Sender<u64>>,
     },
+    /// A spray event of a recording found live from the trigger marker (`crate::spray`). Stored
+    /// only while the session still records: the final derivation at its stop replaces the live
+    /// ones, and an event queued late must not come back after it.
+    TriggerEvent {
+        session_id: i64,
+        t_ns: i64,
+        kind: &'static str,
+    },
     /// Answer once everything queued before it is committed.
     Flush(oneshot::Sender<()>),
 }
@@ -915,6 +923,11 @@ fn describe(op: &WriteOp) -> String {
             samples,
         } => format!("{} fused samples of session {session_id}", samples.len()),
         WriteOp::Ack { node, seq, .. } => format!("durable seq {seq} of node {node}"),
+        WriteOp::TriggerEvent {
+            session_id,
+            t_ns,
+            kind,
+        } => format!("live event {kind} at {t_ns} of session {session_id}"),
         _ => "a write".to_owned(),
     }
 }
@@ -988,7 +1001,10 @@ async fn commit_with_retry(
             WriteOp::Flush(done) => {
                 let _ = done.send(());
             }
-            WriteOp::Frame { .. } | WriteOp::Samples { .. } | WriteOp::Cloud { .. } => {}
+            WriteOp::Frame { .. }
+            | WriteOp::Samples { .. }
+            | WriteOp::Cloud { .. }
+            | WriteOp::TriggerEvent { .. } => {}
         }
     }
 }
@@ -1048,6 +1064,7 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
     let mut samples: Vec<(i64, &FusedSample)> = Vec::new();
     let mut acks: Vec<(&str, u64)> = Vec::new();
     let mut clouds = Vec::new();
+    let mut events: Vec<(i64, i64, &str)> = Vec::new();
     for op in batch {
         match op {
             WriteOp::Frame {
@@ -1078,6 +1095,11 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
                 Some(a) => a.1 = a.1.max(*seq),
                 None => acks.push((node, *seq)),
             },
+            WriteOp::TriggerEvent {
+                session_id,
+                t_ns,
+                kind,
+            } => events.push((*session_id, *t_ns, kind)),
             WriteOp::Flush(_) => {}
         }
     }
@@ -1139,6 +1161,18 @@ async fn commit(pool: &SqlitePool, batch: &[WriteOp]) -> Result<(), sqlx::Error>
         .bind(k.count as i64)
         .bind(&k.points)
         .bind(pose)
+        .execute(&mut *tx)
+        .await?;
+    }
+    for (session_id, t_ns, kind) in events {
+        sqlx::query(
+            "INSERT INTO events (session_id, t_ns, kind, source) SELECT ?, ?, ?, 'trigger' \
+             WHERE EXISTS (SELECT 1 FROM sessions WHERE id = ? AND status = 'recording')",
+        )
+        .bind(session_id)
+        .bind(t_ns)
+        .bind(kind)
+        .bind(session_id)
         .execute(&mut *tx)
         .await?;
     }

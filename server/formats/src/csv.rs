@@ -13,33 +13,130 @@ pub const PATH_CSV_HEADER: &str =
     "t_s,target,x_m,y_m,z_m,qw,qx,qy,qz,speed_mps,views,residual_m,predicted";
 
 /// Writes the header and one line per sample.
+///
+/// Lines are built in a buffer with [`push_fixed`] (the bytes of `format!("{v:.6}")` without the
+/// formatting machinery) and written in blocks of about 64 KiB: a one-hour session is 108,000
+/// lines.
 pub fn write_path_csv(
     out: &mut impl Write,
     session_start_ns: i64,
     samples: &[PathSample],
 ) -> io::Result<()> {
-    writeln!(out, "{PATH_CSV_HEADER}")?;
+    const BLOCK_BYTES: usize = 64 * 1024;
+    let mut buf: Vec<u8> = Vec::with_capacity(BLOCK_BYTES + 512);
+    buf.extend_from_slice(PATH_CSV_HEADER.as_bytes());
+    buf.push(b'\n');
     for s in samples {
         let t_s = (s.t_ns - session_start_ns) as f64 * 1e-9;
-        write!(
-            out,
-            "{t_s:.6},{},{:.6},{:.6},{:.6},",
-            s.target, s.position_m[0], s.position_m[1], s.position_m[2]
-        )?;
-        match s.orientation {
-            Some([w, x, y, z]) => write!(out, "{w:.6},{x:.6},{y:.6},{z:.6},")?,
-            None => write!(out, ",,,,")?,
+        push_fixed(&mut buf, t_s, 6);
+        buf.push(b',');
+        buf.extend_from_slice(s.target.as_bytes());
+        for v in s.position_m {
+            buf.push(b',');
+            push_fixed(&mut buf, v, 6);
         }
-        writeln!(
-            out,
-            "{:.4},{},{:.6},{}",
-            s.speed_mps,
-            s.views.join(";"),
-            s.residual_m,
-            u8::from(s.predicted)
-        )?;
+        buf.push(b',');
+        match s.orientation {
+            Some(q) => {
+                for v in q {
+                    push_fixed(&mut buf, v, 6);
+                    buf.push(b',');
+                }
+            }
+            None => buf.extend_from_slice(b",,,,"),
+        }
+        push_fixed(&mut buf, s.speed_mps, 4);
+        buf.push(b',');
+        for (i, v) in s.views.iter().enumerate() {
+            if i > 0 {
+                buf.push(b';');
+            }
+            buf.extend_from_slice(v.as_bytes());
+        }
+        buf.push(b',');
+        push_fixed(&mut buf, s.residual_m, 6);
+        buf.extend_from_slice(if s.predicted { b",1\n" } else { b",0\n" });
+        if buf.len() >= BLOCK_BYTES {
+            out.write_all(&buf)?;
+            buf.clear();
+        }
     }
-    Ok(())
+    out.write_all(&buf)
+}
+
+/// Appends `v` with `decimals` digits after the point (at most 9), byte for byte what
+/// `format!("{v:.decimals$}")` writes: the exact binary value rounded half to even, a `-` for
+/// every negative value (also -0 and those that round to zero). Integer arithmetic on the
+/// float's bits instead of the general formatter, which cost more per line than everything else
+/// in a CSV export; NaN, infinities and magnitudes of 2^60 or more go to the formatter.
+pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
+    let decimals = decimals.min(9);
+    let scale = 10u64.pow(decimals);
+    let bits = v.to_bits();
+    let negative = bits >> 63 == 1;
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = bits & ((1u64 << 52) - 1);
+    // v = mantissa * 2^exponent.
+    let (mantissa, exponent) = match biased {
+        0 => (fraction, -1074),
+        _ => (fraction | (1u64 << 52), biased - 1075),
+    };
+    if biased == 0x7ff || exponent > 7 {
+        // Not finite, or at least 2^60: rare enough for the general formatter.
+        let _ = write!(out, "{v:.prec$}", prec = decimals as usize);
+        return;
+    }
+    // v * 10^decimals, exactly, rounded half to even: below 2^53 * 10^9 * 2^7 < 2^127.
+    let scaled = u128::from(mantissa) * u128::from(scale);
+    let rounded = if exponent >= 0 {
+        scaled << exponent
+    } else {
+        let shift = (-exponent) as u32;
+        if shift >= 127 {
+            // Under 2^-74: nothing survives the rounding, and no tie is possible.
+            0
+        } else {
+            let q = scaled >> shift;
+            let r = scaled & ((1u128 << shift) - 1);
+            let half = 1u128 << (shift - 1);
+            if r > half || (r == half && q & 1 == 1) {
+                q + 1
+            } else {
+                q
+            }
+        }
+    };
+    if negative {
+        out.push(b'-');
+    }
+    let whole = rounded / u128::from(scale);
+    let part = (rounded % u128::from(scale)) as u64;
+    push_digits(out, whole);
+    if decimals > 0 {
+        out.push(b'.');
+        let mut digits = [b'0'; 9];
+        let mut p = part;
+        for d in digits[..decimals as usize].iter_mut().rev() {
+            *d = b'0' + (p % 10) as u8;
+            p /= 10;
+        }
+        out.extend_from_slice(&digits[..decimals as usize]);
+    }
+}
+
+/// Appends the decimal digits of `n`.
+fn push_digits(out: &mut Vec<u8>, mut n: u128) {
+    let mut digits = [0u8; 40];
+    let mut i = digits.len();
+    loop {
+        i -= 1;
+        digits[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&digits[i..]);
 }
 
 /// Reads a path CSV written by [`write_path_csv`] (or edited in a spreadsheet that kept the
@@ -168,6 +265,73 @@ mod tests {
         );
         for l in &lines {
             assert_eq!(l.split(',').count(), 13, "{l}");
+        }
+    }
+
+    fn fixed(v: f64, decimals: u32) -> String {
+        let mut out = Vec::new();
+        push_fixed(&mut out, v, decimals);
+        String::from_utf8(out).expect("utf8")
+    }
+
+    #[test]
+    fn fixed_point_is_byte_for_byte_the_formatter() {
+        // Exact ties (round half to even), signed zeros, tiny, huge, subnormal, non-finite.
+        let cases = [
+            0.0,
+            -0.0,
+            0.0078125,
+            0.0234375,
+            -0.0078125,
+            2.5,
+            0.00005,
+            0.00015,
+            1.0 / 1024.0,
+            -1e-9,
+            1e-300,
+            f64::MIN_POSITIVE / 3.0,
+            5e-324,
+            0.9999995,
+            0.99999949999999,
+            9.9999995,
+            123456789.123456789,
+            1e15,
+            1.152921504606846e18,
+            1e19,
+            -1e200,
+            f64::MAX,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for v in cases {
+            for d in [0, 1, 4, 6, 9] {
+                assert_eq!(
+                    fixed(v, d),
+                    format!("{v:.prec$}", prec = d as usize),
+                    "{v:e} .{d}"
+                );
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn fixed_point_matches_the_formatter_on_any_bits(bits in proptest::num::u64::ANY) {
+            let v = f64::from_bits(bits);
+            for d in [4, 6] {
+                proptest::prop_assert_eq!(fixed(v, d), format!("{v:.prec$}", prec = d as usize));
+            }
+        }
+
+        #[test]
+        fn fixed_point_matches_the_formatter_on_path_values(v in -100.0f64..100.0, k in 0i64..4_000_000) {
+            // Positions in metres and seconds from a start, as the CSV has them.
+            let t = k as f64 * 33_333_333.0 * 1e-9;
+            for x in [v, t, v * 1e-3, (v * 1e6).round() / 1e6, (v * 128.0).round() / 128.0] {
+                proptest::prop_assert_eq!(fixed(x, 6), format!("{x:.6}"));
+                proptest::prop_assert_eq!(fixed(x, 4), format!("{x:.4}"));
+            }
         }
     }
 }

@@ -6,7 +6,8 @@
 //! did; bins without frames say nothing. A change of state counts only once the new state has
 //! held for a minimum time (so a brief occlusion from every camera does not end a stroke, and a
 //! stray green reflection does not start one), and the event is dated at the first frame of the
-//! new state, so debouncing delays nothing in the recorded times.
+//! new state, so debouncing delays nothing in the recorded times. [`trigger_events`] works on a
+//! whole recording; [`TriggerTracker`] is the same rule fed frame by frame, for live events.
 
 /// How trigger frames become events.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,55 +41,184 @@ pub struct TriggerFrame {
 
 /// The spray transitions `(t_ns, on)` in time order, starting from "off". Frames may come in any
 /// order and from any number of cameras. A session in which no frame saw the marker has none.
+///
+/// Bins count from the first frame; [`trigger_events_from`] takes their origin.
 pub fn trigger_events(frames: &[TriggerFrame], config: &TriggerConfig) -> Vec<(i64, bool)> {
-    let mut frames = frames.to_vec();
-    frames.sort_by_key(|f| f.t_ns);
-    let Some(first) = frames.first() else {
+    let Some(first) = frames.iter().map(|f| f.t_ns).min() else {
         return Vec::new();
     };
-    let bin_ns = config.bin_ns.max(1);
-    // Runs of bins in one state: (state, time of the first frame, time of the last frame).
-    let mut runs: Vec<(bool, i64, i64)> = Vec::new();
-    let t0 = first.t_ns;
-    let mut i = 0;
-    while i < frames.len() {
-        let bin = (frames[i].t_ns - t0) / bin_ns;
-        let mut j = i;
-        while j < frames.len() && (frames[j].t_ns - t0) / bin_ns == bin {
-            j += 1;
-        }
-        let in_bin = &frames[i..j];
-        let seen = in_bin.iter().any(|f| f.seen);
-        // The new state begins at its first frame in the bin.
-        let start = in_bin
-            .iter()
-            .find(|f| f.seen == seen)
-            .map_or(frames[i].t_ns, |f| f.t_ns);
-        let end = in_bin[in_bin.len() - 1].t_ns;
-        match runs.last_mut() {
-            Some(run) if run.0 == seen => run.2 = end,
-            _ => runs.push((seen, start, end)),
-        }
-        i = j;
+    trigger_events_from(frames, first, config)
+}
+
+/// [`trigger_events`] with bins counted from `origin_ns` (a session's start, so that a
+/// [`TriggerTracker`] fed live from the same origin finds the same events); frames before it are
+/// ignored. The same as feeding the frames, sorted, to a tracker and finishing it.
+pub fn trigger_events_from(
+    frames: &[TriggerFrame],
+    origin_ns: i64,
+    config: &TriggerConfig,
+) -> Vec<(i64, bool)> {
+    let mut frames = frames.to_vec();
+    frames.sort_by_key(|f| f.t_ns);
+    let mut tracker = TriggerTracker::starting_at(*config, origin_ns);
+    for f in &frames {
+        tracker.push(*f);
     }
-    let mut events = Vec::new();
-    let mut on = false;
-    for (state, start, end) in runs {
-        if state == on {
-            continue;
+    tracker.finish()
+}
+
+/// What one time bin holds: the first frame that saw the marker, the first that did not, and
+/// the last frame.
+#[derive(Clone, Copy, Debug)]
+struct Bin {
+    first_seen_ns: Option<i64>,
+    first_unseen_ns: Option<i64>,
+    last_ns: i64,
+}
+
+/// [`trigger_events`] as frames arrive, for a live recording: frames are pushed as they come
+/// (from every camera, a little out of order), and [`advance`](Self::advance) closes the bins
+/// that end at or before a time after which no more frames for them are expected, returning the
+/// transitions found so far. Bins count from the origin given to
+/// [`starting_at`](Self::starting_at), or from the first frame pushed; a frame that comes before
+/// it or into a bin already closed is late and ignored (counted in [`late`](Self::late)). Fed
+/// every frame before its bin closes, it gives exactly what [`trigger_events_from`] gives for
+/// them from the same origin.
+#[derive(Clone, Debug)]
+pub struct TriggerTracker {
+    config: TriggerConfig,
+    t0_ns: Option<i64>,
+    /// Bins not yet closed, by index from `t0_ns`.
+    open: std::collections::BTreeMap<i64, Bin>,
+    /// Bins with a smaller index are closed.
+    closed_before: i64,
+    /// The run of bins in one state being extended: (state, first frame, last frame).
+    run: Option<(bool, i64, i64)>,
+    on: bool,
+    late: u64,
+}
+
+impl TriggerTracker {
+    /// Bins count from the first frame pushed.
+    pub fn new(config: TriggerConfig) -> Self {
+        Self {
+            config: TriggerConfig {
+                bin_ns: config.bin_ns.max(1),
+                ..config
+            },
+            t0_ns: None,
+            open: std::collections::BTreeMap::new(),
+            closed_before: 0,
+            run: None,
+            on: false,
+            late: 0,
         }
-        let hold = if state {
-            config.min_on_ns
+    }
+
+    /// Bins count from `origin_ns` (e.g. a session's start).
+    pub fn starting_at(config: TriggerConfig, origin_ns: i64) -> Self {
+        Self {
+            t0_ns: Some(origin_ns),
+            ..Self::new(config)
+        }
+    }
+
+    /// The debounced state after the transitions returned so far.
+    pub fn is_on(&self) -> bool {
+        self.on
+    }
+
+    /// Frames ignored because they came too late for their bin.
+    pub fn late(&self) -> u64 {
+        self.late
+    }
+
+    /// Takes one camera frame.
+    pub fn push(&mut self, frame: TriggerFrame) {
+        let t0 = *self.t0_ns.get_or_insert(frame.t_ns);
+        if frame.t_ns < t0 {
+            self.late += 1;
+            return;
+        }
+        let index = (frame.t_ns - t0) / self.config.bin_ns;
+        if index < self.closed_before {
+            self.late += 1;
+            return;
+        }
+        let bin = self.open.entry(index).or_insert(Bin {
+            first_seen_ns: None,
+            first_unseen_ns: None,
+            last_ns: frame.t_ns,
+        });
+        let first = if frame.seen {
+            &mut bin.first_seen_ns
         } else {
-            config.min_off_ns
+            &mut bin.first_unseen_ns
         };
-        // A run's length counts its last bin in full.
-        if end - start + bin_ns >= hold {
-            events.push((start, state));
-            on = state;
-        }
+        *first = Some(first.map_or(frame.t_ns, |t| t.min(frame.t_ns)));
+        bin.last_ns = bin.last_ns.max(frame.t_ns);
     }
-    events
+
+    /// Closes every bin that ends at or before `until_ns` and returns the transitions they make.
+    pub fn advance(&mut self, until_ns: i64) -> Vec<(i64, bool)> {
+        let Some(t0) = self.t0_ns else {
+            return Vec::new();
+        };
+        if until_ns < t0 {
+            return Vec::new();
+        }
+        let before = (until_ns - t0) / self.config.bin_ns;
+        self.close_before(before)
+    }
+
+    /// Closes every bin (the recording has ended) and returns the transitions they make.
+    pub fn finish(&mut self) -> Vec<(i64, bool)> {
+        let before = self.open.keys().next_back().map_or(0, |k| k + 1);
+        self.close_before(before)
+    }
+
+    fn close_before(&mut self, before: i64) -> Vec<(i64, bool)> {
+        let mut events = Vec::new();
+        if before <= self.closed_before {
+            return events;
+        }
+        self.closed_before = before;
+        let keep = self.open.split_off(&before);
+        let closing = std::mem::replace(&mut self.open, keep);
+        for bin in closing.into_values() {
+            let seen = bin.first_seen_ns.is_some();
+            // The new state begins at its first frame in the bin.
+            let start = if seen {
+                bin.first_seen_ns
+            } else {
+                bin.first_unseen_ns
+            }
+            .unwrap_or(bin.last_ns);
+            let run = match &mut self.run {
+                Some(run) if run.0 == seen => {
+                    run.2 = bin.last_ns;
+                    *run
+                }
+                _ => *self.run.insert((seen, start, bin.last_ns)),
+            };
+            let (state, start, end) = run;
+            if state == self.on {
+                continue;
+            }
+            let hold = if state {
+                self.config.min_on_ns
+            } else {
+                self.config.min_off_ns
+            };
+            // A run's length counts its last bin in full; it only grows, so the transition
+            // counts as soon as it has held long enough.
+            if end - start + self.config.bin_ns >= hold {
+                events.push((start, state));
+                self.on = state;
+            }
+        }
+        events
+    }
 }
 
 #[cfg(test)]
@@ -164,5 +294,48 @@ mod tests {
         let events = trigger_events(&f, &TriggerConfig::default());
         assert_eq!(events.len(), 2, "{events:?}");
         assert!(events[0].1 && !events[1].1);
+    }
+
+    #[test]
+    fn the_tracker_fed_live_finds_what_the_batch_finds() {
+        let lit =
+            |k: i64| (10..60).contains(&k) && !(30..32).contains(&k) || (70..100).contains(&k);
+        let mut all = frames(120, |cam, k| lit(k) && (cam == 0 || k % 3 != 0));
+        // In time order but for each frame pair (cameras 11 ms apart), as they might arrive.
+        all.reverse();
+        for pair in all.chunks_mut(2) {
+            pair.reverse();
+        }
+        let origin = 1_000_000_000 - 5_000_000;
+        let batch = trigger_events_from(&all, origin, &TriggerConfig::default());
+        assert_eq!(batch.len(), 4, "{batch:?}");
+        // Against the first-frame origin: the same transitions within a bin.
+        let first = trigger_events(&all, &TriggerConfig::default());
+        assert_eq!(first.len(), 4);
+        for (a, b) in first.iter().zip(&batch) {
+            assert!(
+                a.1 == b.1 && (a.0 - b.0).abs() <= FRAME_NS,
+                "{first:?} {batch:?}"
+            );
+        }
+        let mut tracker = TriggerTracker::starting_at(TriggerConfig::default(), origin);
+        let mut live = Vec::new();
+        for f in &all {
+            tracker.push(*f);
+            // Bins close 100 ms behind the newest frame.
+            live.extend(tracker.advance(f.t_ns - 100_000_000));
+        }
+        // Every transition was found while frames were still coming.
+        assert_eq!(live, batch);
+        assert!(tracker.finish().is_empty());
+        assert_eq!(tracker.late(), 0);
+        assert!(!tracker.is_on());
+        // A frame for a closed bin is late and changes nothing.
+        tracker.push(TriggerFrame {
+            t_ns: all[0].t_ns,
+            seen: true,
+        });
+        assert_eq!(tracker.late(), 1);
+        assert!(tracker.finish().is_empty());
     }
 }
