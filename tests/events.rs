@@ -1,9 +1,10 @@
 //! End to end: a recording of the simulator's `booth` scenario (a painter's raster strokes, the
 //! gun's green trigger LED lit while spraying) from two nodes over real WebSockets into a real
 //! aggregator and SQLite file. Its spray events, derived from the trigger marker, match the
-//! simulator's trigger schedule; its statistics match the painter's 0.5 m/s path; its RAPID
-//! module paints one stroke per spray-on. Events posted over REST are validated, listed and
-//! exported.
+//! simulator's trigger schedule, appear while it records (listed by `GET /events` and told on
+//! `/ws/live` as they happen) and are kept, not duplicated, by the final derivation at its stop;
+//! its statistics match the painter's 0.5 m/s path; its RAPID module paints one stroke per
+//! spray-on. Events posted over REST are validated, listed and exported.
 
 mod common;
 
@@ -34,8 +35,56 @@ async fn post(
     (status, r.json().await.expect("JSON answer"))
 }
 
+fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// The `spray` messages of `/ws/live` for `listen`: `(t_ns, on)`, the first being the state on
+/// connect.
+async fn spray_messages(ws: String, listen: Duration) -> Vec<(Option<i64>, bool)> {
+    use futures_util::StreamExt;
+    let (mut socket, _) = tokio_tungstenite::connect_async(format!("{ws}/ws/live"))
+        .await
+        .expect("live");
+    let mut out = Vec::new();
+    let until = tokio::time::Instant::now() + listen;
+    while let Ok(Some(Ok(msg))) = tokio::time::timeout_at(until, socket.next()).await {
+        let tokio_tungstenite::tungstenite::Message::Text(text) = msg else {
+            continue;
+        };
+        let v: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+        let m = (v["t_ns"].as_i64(), v["on"].as_bool().unwrap_or_default());
+        // A change just as it connects comes both as the state on connect and as a change.
+        if v["type"] == "spray" && out.last() != Some(&m) {
+            out.push(m);
+        }
+    }
+    out
+}
+
 /// The true spray transitions `(t_ns, on)` in `[start, stop]`, and whether it sprays at `start`.
 fn truth_transitions(start_ns: i64, stop_ns: i64) -> Vec<(i64, bool)> {
+    let mut out = transitions(start_ns, stop_ns);
+    // What the debounce cannot confirm: a spray that ends within 80 ms of the start (the
+    // recording began at the end of a stroke), and a change within its hold of the stop.
+    if let [(t0, true), (t1, false), ..] = out[..]
+        && t1 - t0 < 80_000_000
+    {
+        out.drain(..2);
+    }
+    if let Some(&(t, on)) = out.last()
+        && stop_ns - t < if on { 80_000_000 } else { 120_000_000 }
+    {
+        out.pop();
+    }
+    out
+}
+
+/// Every change of the simulator's trigger in `[start, stop]`, and "on" at `start` if it is.
+fn transitions(start_ns: i64, stop_ns: i64) -> Vec<(i64, bool)> {
     let scenario = boothcap_sim::builtin("booth", 2).expect("booth").remove(0);
     let mut out = Vec::new();
     let mut on = scenario.trigger_on_at(start_ns);
@@ -139,7 +188,23 @@ async fn booth_recording_has_trigger_events_statistics_and_rest_events() {
     assert_eq!(note["source"], "api");
     assert!(note["t_s"].as_f64().expect("t_s") >= 0.0);
 
-    tokio::time::sleep(Duration::from_secs(7)).await;
+    // While it records, spray events from the trigger marker appear as they happen: polled
+    // here, with when each was first listed; `/ws/live` says the spray state meanwhile.
+    let live_task = tokio::spawn(spray_messages(agg.ws(), Duration::from_secs(7)));
+    let mut live: Vec<(i64, i64, bool, i64)> = Vec::new(); // (id, t_ns, on, first listed at)
+    let recording_from = std::time::Instant::now();
+    while recording_from.elapsed() < Duration::from_secs(7) {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let listed = json(&events_url).await;
+        let now = now_ns();
+        for e in listed.as_array().expect("array") {
+            let id = e["id"].as_i64().expect("id");
+            if e["source"] == "trigger" && !live.iter().any(|l| l.0 == id) {
+                let t_ns = e["t_ns"].as_i64().expect("t_ns");
+                live.push((id, t_ns, e["kind"] == "spray_on", now));
+            }
+        }
+    }
     let r = client
         .post(agg.url(&format!("/api/sessions/{id}/stop")))
         .send()
@@ -149,6 +214,7 @@ async fn booth_recording_has_trigger_events_statistics_and_rest_events() {
     let stopped: serde_json::Value = r.json().await.expect("session");
     let start_ns = stopped["started_at_ns"].as_i64().expect("start");
     let stop_ns = stopped["stopped_at_ns"].as_i64().expect("stop");
+    let spray_live = live_task.await.expect("live subscriber");
     let (status, answer) = post(
         &client,
         &events_url,
@@ -186,6 +252,56 @@ async fn booth_recording_has_trigger_events_statistics_and_rest_events() {
         // frames on a loaded machine: 98–119 ms were seen against under 90 before.)
         let err_ms = (t - t_true) as f64 * 1e-6;
         assert!(err_ms.abs() < 150.0, "event {err_ms:.1} ms from the truth");
+    }
+    // The live events were these: each one true, then the same in the final derivation (the
+    // stop derives them again from every stored frame and replaces them: no duplicates).
+    println!(
+        "live events (t_s, on, listed after s): {:?}",
+        live.iter()
+            .map(|(_, t, on, seen)| ((t - start_ns) as f64 * 1e-9, *on, (seen - t) as f64 * 1e-9))
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        live.len() >= 2,
+        "spray events listed while recording: {live:?}"
+    );
+    for (k, (_, t, on, _)) in live.iter().enumerate() {
+        assert_eq!(*on, k % 2 == 0, "on and off in turn: {live:?}");
+        assert!(
+            truth
+                .iter()
+                .any(|(tt, o)| o == on && (t - tt).abs() < 150_000_000),
+            "live event at {t} ({on}) is not a true transition"
+        );
+        assert!(
+            derived
+                .iter()
+                .any(|(d, o)| o == on && (t - d).abs() <= 34_000_000),
+            "live event at {t} ({on}) not kept by the final derivation {derived:?}"
+        );
+    }
+    // `/ws/live`: the state on connect, then each change, alternating, at true transitions.
+    println!(
+        "/ws/live spray messages (t_s, on): {:?}",
+        spray_live
+            .iter()
+            .map(|(t, on)| (t.map(|t| (t - start_ns) as f64 * 1e-9), *on))
+            .collect::<Vec<_>>()
+    );
+    assert!(spray_live.len() >= 3, "{spray_live:?}");
+    for w in spray_live[1..].windows(2) {
+        assert_ne!(w[0].1, w[1].1, "changes alternate: {spray_live:?}");
+    }
+    // (The live state follows the trigger before the recording too.)
+    let all_truth = transitions(start_ns - 2_000_000_000, stop_ns);
+    for (t, on) in &spray_live[1..] {
+        let t = t.expect("a change has a time");
+        assert!(
+            all_truth
+                .iter()
+                .any(|(tt, o)| o == on && (t - tt).abs() < 150_000_000),
+            "spray state {on} at {t}: not a true transition"
+        );
     }
     assert!(
         events
