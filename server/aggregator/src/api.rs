@@ -318,6 +318,10 @@ async fn stop_session(
 /// new path. Returns the number of smoothed samples (0 when the live ones were kept).
 pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> {
     let samples = crate::pipeline::refuse(state, id).await?;
+    if samples == 0 {
+        // The live samples stay: packed into blocks for fast exports, as smoothed ones are.
+        state.storage.pack_samples(id).await?;
+    }
     events::derive_trigger_events(&state.storage, id).await?;
     if let Some(session) = state.storage.session(id).await? {
         // Computed again and overwritten, so no read racing the re-fuse leaves stale figures.

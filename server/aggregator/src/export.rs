@@ -242,13 +242,14 @@ fn to_point(s: &PathSample) -> PathPoint {
 
 /// Runs the processing options over each target's samples; samples keep their views and
 /// residuals where their time survived, and speeds are recomputed from the processed path.
-pub fn process_samples(
-    samples: &[PathSample],
+pub fn process_samples<'a>(
+    samples: &'a [PathSample],
     t0_ns: i64,
     options: &ProcessOptions,
-) -> Vec<PathSample> {
+) -> std::borrow::Cow<'a, [PathSample]> {
     if *options == ProcessOptions::default() {
-        return samples.to_vec();
+        // Nothing to do: no copy of a one-hour path either.
+        return std::borrow::Cow::Borrowed(samples);
     }
     let mut by_target: BTreeMap<&str, Vec<&PathSample>> = BTreeMap::new();
     for s in samples {
@@ -275,7 +276,7 @@ pub fn process_samples(
         }
     }
     out.sort_by(|a, b| a.t_ns.cmp(&b.t_ns).then_with(|| a.target.cmp(&b.target)));
-    out
+    std::borrow::Cow::Owned(out)
 }
 
 fn one_target(

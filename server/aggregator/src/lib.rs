@@ -17,6 +17,7 @@ pub mod markers;
 pub mod moved;
 pub mod pipeline;
 pub mod registry;
+pub mod sample_blocks;
 pub mod spray;
 pub mod storage;
 pub mod tools;
