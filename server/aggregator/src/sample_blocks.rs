@@ -4,8 +4,9 @@
 //! Each row costs sqlx a hand-over between its SQLite thread and the reader (about 5–10 µs),
 //! which made that read take a second; SQLite itself reads them in 40 ms.
 //!
-//! The values are the rows' own, bit for bit (f64 little-endian, the views as the joined text
-//! `samples.views` holds), so a path read from blocks is the one read from rows. Pure: bytes in,
+//! The values are the rows' own, bit for bit as SQLite gives them back (f64 little-endian, -0 as
+//! +0; the views as the joined text `samples.views` holds), so a path read from blocks is the
+//! one read from rows. Pure: bytes in,
 //! bytes out; `storage.rs` does the SQL.
 //!
 //! Layout of a block, little-endian: per sample `t_ns` i64; `x_m`, `y_m`, `z_m` f64; one flags
@@ -41,22 +42,29 @@ pub struct BlockSample<'a> {
     pub views: &'a str,
 }
 
+/// A value as a REAL column gives it back: SQLite stores whole numbers as integers, so -0 comes
+/// back as +0 (and the CSV would print `-0.000000` for one and `0.000000` for the other).
+fn real(v: f64) -> [u8; 8] {
+    let v = if v == 0.0 { 0.0 } else { v };
+    v.to_le_bytes()
+}
+
 /// Packs samples (one target, in time order) into one block.
 pub fn encode<'a>(samples: impl IntoIterator<Item = BlockSample<'a>>) -> Vec<u8> {
     let mut out = Vec::new();
     for s in samples {
         out.extend_from_slice(&s.t_ns.to_le_bytes());
         for v in s.position_m {
-            out.extend_from_slice(&v.to_le_bytes());
+            out.extend_from_slice(&real(v));
         }
         out.push(u8::from(s.orientation.is_some()) | (u8::from(s.predicted) << 1));
         if let Some(q) = s.orientation {
             for v in q {
-                out.extend_from_slice(&v.to_le_bytes());
+                out.extend_from_slice(&real(v));
             }
         }
-        out.extend_from_slice(&s.speed_mps.to_le_bytes());
-        out.extend_from_slice(&s.residual_m.to_le_bytes());
+        out.extend_from_slice(&real(s.speed_mps));
+        out.extend_from_slice(&real(s.residual_m));
         // Names are at most 64 bytes and a few cameras see a sample; longer text is cut at a
         // character boundary (never reached by checked names).
         let mut n = s.views.len().min(usize::from(u16::MAX));
@@ -179,13 +187,12 @@ mod tests {
         for (b, s) in back.iter().zip(&samples) {
             assert_eq!(b.target, "blue");
             assert_eq!(b.t_ns, s.t_ns);
-            assert_eq!(
-                b.position_m.map(f64::to_bits),
-                s.position_m.map(f64::to_bits)
-            );
+            // -0 becomes +0, as in a REAL column; every other value bit for bit.
+            let bits = |v: f64| (if v == 0.0 { 0.0 } else { v }).to_bits();
+            assert_eq!(b.position_m.map(f64::to_bits), s.position_m.map(bits));
             assert_eq!(
                 b.orientation.map(|q| q.map(f64::to_bits)),
-                s.orientation.map(|q| q.map(f64::to_bits))
+                s.orientation.map(|q| q.map(bits))
             );
             assert_eq!(b.speed_mps.to_bits(), s.speed_mps.to_bits());
             assert_eq!(b.residual_m.to_bits(), s.residual_m.to_bits());
@@ -203,5 +210,103 @@ mod tests {
                 said: 41
             })
         );
+    }
+
+    /// A stopped session's path read from its blocks is the path read from its rows, and so is
+    /// its CSV, byte for byte; writing rows again drops the blocks.
+    #[tokio::test]
+    async fn a_path_from_blocks_is_the_path_from_rows() {
+        use boothcap_geometry::fusion::FusedSample;
+        use boothcap_geometry::math::{Point3, UnitQuaternion, Vector3};
+
+        let dir = tempfile::tempdir().expect("tempdir");
+        let storage = crate::Storage::open(dir.path()).await.expect("storage");
+        let session = storage
+            .create_session(
+                &crate::storage::NewSession {
+                    name: "blocks".into(),
+                    ..Default::default()
+                },
+                1_000,
+            )
+            .await
+            .expect("session");
+        // Two targets (one with an orientation), 1,300 steps: blocks of 512, 512 and 276.
+        let mut samples = Vec::new();
+        for k in 0..1300i64 {
+            for (target, turns) in [("blue", false), ("gun", true)] {
+                let a = k as f64 * 0.0137;
+                samples.push(FusedSample {
+                    t_ns: 1_000 + k * 33_333_333,
+                    target: target.into(),
+                    position_m: Point3::new(a.cos() * 0.4, a.sin() / 3.0, 1.2 + a * 1e-7),
+                    velocity_mps: Vector3::new(-a.sin(), a.cos(), 0.1),
+                    orientation: turns.then(|| UnitQuaternion::from_euler_angles(a, 0.1, -a)),
+                    views: if k % 7 == 0 {
+                        Vec::new()
+                    } else {
+                        vec!["cam0".into(), format!("cam{}", k % 3 + 1)]
+                    },
+                    residual_m: 0.001 + a * 1e-6,
+                    predicted: k % 7 == 0,
+                });
+            }
+        }
+        storage
+            .replace_samples(session.id, &samples)
+            .await
+            .expect("replace");
+        let from_rows = storage.path_from_rows(session.id).await.expect("rows");
+        let from_blocks = storage
+            .path_from_blocks(session.id)
+            .await
+            .expect("blocks")
+            .expect("the session has blocks");
+        assert_eq!(from_rows.len(), 2600);
+        assert_eq!(from_blocks, from_rows);
+        let csv = |path: &[PathSample]| {
+            let mut out = Vec::new();
+            boothcap_formats::csv::write_path_csv(&mut out, 1_000, path).expect("csv");
+            out
+        };
+        assert_eq!(csv(&from_blocks), csv(&from_rows));
+        // A late row: the blocks go, the path is read from the rows.
+        let (writer, task) = storage.spawn_writer(
+            16,
+            std::sync::Arc::new(crate::maintenance::Health::default()),
+        );
+        let mut late = samples[0].clone();
+        late.t_ns += 1;
+        writer
+            .send(crate::storage::WriteOp::Samples {
+                session_id: session.id,
+                samples: vec![late],
+            })
+            .await
+            .expect("send");
+        let (done, wait) = tokio::sync::oneshot::channel();
+        writer
+            .send(crate::storage::WriteOp::Flush(done))
+            .await
+            .expect("flush");
+        wait.await.expect("flushed");
+        assert_eq!(
+            storage.path_from_blocks(session.id).await.expect("read"),
+            None
+        );
+        assert_eq!(storage.path(session.id).await.expect("path").len(), 2601);
+        // Packed again (a stop that kept the live samples): blocks again.
+        storage.pack_samples(session.id).await.expect("pack");
+        let packed = storage
+            .path_from_blocks(session.id)
+            .await
+            .expect("blocks")
+            .expect("packed");
+        assert_eq!(
+            packed,
+            storage.path_from_rows(session.id).await.expect("rows")
+        );
+        drop(writer);
+        let _ = task.await;
     }
 }

@@ -497,7 +497,10 @@ impl Storage {
 
     /// The path from the session's sample blocks; `None` when it has none, or when they do not
     /// hold as many samples as its rows (never expected: every write of rows deletes them).
-    async fn path_from_blocks(&self, id: i64) -> Result<Option<Vec<PathSample>>, StorageError> {
+    pub(crate) async fn path_from_blocks(
+        &self,
+        id: i64,
+    ) -> Result<Option<Vec<PathSample>>, StorageError> {
         let blocks = sqlx::query(
             "SELECT target, count, data FROM sample_blocks WHERE session_id = ? \
              ORDER BY target, first_t_ns",

@@ -334,4 +334,58 @@ mod tests {
             }
         }
     }
+
+    /// The writer as it was before it formatted numbers itself: the reference for its bytes.
+    fn reference_csv(session_start_ns: i64, samples: &[PathSample]) -> Vec<u8> {
+        let mut out = Vec::new();
+        writeln!(out, "{PATH_CSV_HEADER}").expect("write");
+        for s in samples {
+            let t_s = (s.t_ns - session_start_ns) as f64 * 1e-9;
+            write!(
+                out,
+                "{t_s:.6},{},{:.6},{:.6},{:.6},",
+                s.target, s.position_m[0], s.position_m[1], s.position_m[2]
+            )
+            .expect("write");
+            match s.orientation {
+                Some([w, x, y, z]) => write!(out, "{w:.6},{x:.6},{y:.6},{z:.6},"),
+                None => write!(out, ",,,,"),
+            }
+            .expect("write");
+            writeln!(
+                out,
+                "{:.4},{},{:.6},{}",
+                s.speed_mps,
+                s.views.join(";"),
+                s.residual_m,
+                u8::from(s.predicted)
+            )
+            .expect("write");
+        }
+        out
+    }
+
+    #[test]
+    fn writes_the_bytes_it_always_wrote() {
+        // Enough lines to cross the 64 KiB blocks, times before the start, negative values.
+        let samples: Vec<PathSample> = (-50..3000i64)
+            .map(|k| {
+                let a = k as f64 * 0.731;
+                PathSample {
+                    t_ns: 1_000_000_000 + k * 33_333_333,
+                    target: if k % 2 == 0 { "blue" } else { "gun" }.into(),
+                    position_m: [a.sin() * 2.0, -a.cos() * 1e-7, a * 1e3],
+                    orientation: (k % 2 == 1).then_some([a.cos(), a.sin(), -0.0, 0.5]),
+                    speed_mps: a.abs().sqrt(),
+                    views: (0..(k % 4)).map(|i| format!("cam{i}")).collect(),
+                    residual_m: (k % 5) as f64 * 0.00025,
+                    predicted: k % 3 == 0,
+                }
+            })
+            .collect();
+        let mut out = Vec::new();
+        write_path_csv(&mut out, 1_000_000_000, &samples).expect("writes");
+        assert!(out.len() > 200_000, "{} bytes", out.len());
+        assert!(out == reference_csv(1_000_000_000, &samples));
+    }
 }
