@@ -319,8 +319,11 @@ async fn stop_session(
 pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> {
     let samples = crate::pipeline::refuse(state, id).await?;
     if samples == 0 {
-        // The live samples stay: packed into blocks for fast exports, as smoothed ones are.
-        state.storage.pack_samples(id).await?;
+        // The live samples stay: packed into blocks for fast exports, as smoothed ones are
+        // (without them exports read the rows: slower, the same bytes).
+        if let Err(e) = state.storage.pack_samples(id).await {
+            tracing::warn!("session {id}: packing its samples failed ({e}); exports read rows");
+        }
     }
     events::derive_trigger_events(&state.storage, id).await?;
     if let Some(session) = state.storage.session(id).await? {

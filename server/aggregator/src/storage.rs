@@ -543,8 +543,10 @@ impl Storage {
     /// Packs a session's sample rows into blocks (in place of any it had), so its exports read
     /// them fast; for a stopped session whose live samples were kept.
     pub async fn pack_samples(&self, id: i64) -> Result<(), StorageError> {
-        let path = self.path_from_rows(id).await?;
+        // Read and written in one transaction: rows written meanwhile by anyone else make the
+        // write fail (WAL snapshot) rather than leave blocks of the older rows.
         let mut tx = self.pool.begin().await?;
+        let path = rows_path(&mut *tx, id).await?;
         write_blocks(&mut tx, id, &path).await?;
         tx.commit().await?;
         Ok(())
@@ -552,43 +554,7 @@ impl Storage {
 
     /// The path from the session's sample rows alone (what its blocks, when it has them, hold).
     pub async fn path_from_rows(&self, id: i64) -> Result<Vec<PathSample>, StorageError> {
-        // In primary-key order (no sort in SQLite), then merged into time order here.
-        let rows = sqlx::query(
-            "SELECT target, t_ns, x_m, y_m, z_m, qw, qx, qy, qz, speed_mps, views, residual_m, \
-             predicted FROM samples WHERE session_id = ? ORDER BY target, t_ns",
-        )
-        .bind(id)
-        .fetch_all(&self.pool)
-        .await?;
-        let mut out = rows
-            .iter()
-            .map(|r| {
-                // By column index: the names are looked up per row otherwise.
-                let q: [Option<f64>; 4] =
-                    [r.try_get(5)?, r.try_get(6)?, r.try_get(7)?, r.try_get(8)?];
-                let views: &str = r.try_get(10)?;
-                Ok(PathSample {
-                    t_ns: r.try_get(1)?,
-                    target: r.try_get(0)?,
-                    position_m: [r.try_get(2)?, r.try_get(3)?, r.try_get(4)?],
-                    orientation: match q {
-                        [Some(w), Some(x), Some(y), Some(z)] => Some([w, x, y, z]),
-                        _ => None,
-                    },
-                    speed_mps: r.try_get(9)?,
-                    views: views
-                        .split(';')
-                        .filter(|v| !v.is_empty())
-                        .map(str::to_owned)
-                        .collect(),
-                    residual_m: r.try_get(11)?,
-                    predicted: r.try_get::<i64, _>(12)? != 0,
-                })
-            })
-            .collect::<Result<Vec<_>, sqlx::Error>>()?;
-        // Stable, and each target's run is already in time order.
-        out.sort_by_key(|s| s.t_ns);
-        Ok(out)
+        rows_path(&self.pool, id).await
     }
 
     /// The events of a session (`spray_on`, `spray_off`, ...), in time order; `t_s` counts from
@@ -1086,6 +1052,50 @@ async fn insert_samples(
 ) -> Result<(), sqlx::Error> {
     let rows: Vec<(i64, &FusedSample)> = samples.iter().map(|s| (session_id, s)).collect();
     insert_sample_rows(tx, &rows).await
+}
+
+/// A session's path from its sample rows, in time order (then by target).
+async fn rows_path<'e>(
+    exec: impl sqlx::SqliteExecutor<'e>,
+    id: i64,
+) -> Result<Vec<PathSample>, StorageError> {
+    // In primary-key order (no sort in SQLite), then merged into time order here.
+    let rows = sqlx::query(
+        "SELECT target, t_ns, x_m, y_m, z_m, qw, qx, qy, qz, speed_mps, views, residual_m, \
+         predicted FROM samples WHERE session_id = ? ORDER BY target, t_ns",
+    )
+    .bind(id)
+    .fetch_all(exec)
+    .await?;
+
+    let mut out = rows
+        .iter()
+        .map(|r| {
+            // By column index: the names are looked up per row otherwise.
+            let q: [Option<f64>; 4] = [r.try_get(5)?, r.try_get(6)?, r.try_get(7)?, r.try_get(8)?];
+            let views: &str = r.try_get(10)?;
+            Ok(PathSample {
+                t_ns: r.try_get(1)?,
+                target: r.try_get(0)?,
+                position_m: [r.try_get(2)?, r.try_get(3)?, r.try_get(4)?],
+                orientation: match q {
+                    [Some(w), Some(x), Some(y), Some(z)] => Some([w, x, y, z]),
+                    _ => None,
+                },
+                speed_mps: r.try_get(9)?,
+                views: views
+                    .split(';')
+                    .filter(|v| !v.is_empty())
+                    .map(str::to_owned)
+                    .collect(),
+                residual_m: r.try_get(11)?,
+                predicted: r.try_get::<i64, _>(12)? != 0,
+            })
+        })
+        .collect::<Result<Vec<_>, sqlx::Error>>()?;
+    // Stable, and each target's run is already in time order.
+    out.sort_by_key(|s| s.t_ns);
+    Ok(out)
 }
 
 /// A fused sample as a `samples` row holds it (and as `Storage::path` gives it back).
