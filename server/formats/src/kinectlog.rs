@@ -190,10 +190,13 @@ fn parse_header_date(text: &str) -> Option<i64> {
         + 1;
     let y: i64 = y.parse().ok()?;
     let tod = parse_time_of_day(hms)?;
-    if !(1..=31).contains(&d) {
+    // Years outside i64 nanoseconds since 1970 (about 1678–2261) are not dates of a log.
+    if !(1..=31).contains(&d) || !(1678..=2261).contains(&y) {
         return None;
     }
-    Some(days_from_civil(y, m, d) * NS_PER_DAY + tod)
+    days_from_civil(y, m, d)
+        .checked_mul(NS_PER_DAY)?
+        .checked_add(tod)
 }
 
 /// `HH:MM:SS(.fffffff)` to ns since midnight.
