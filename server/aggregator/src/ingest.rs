@@ -287,6 +287,10 @@ impl Connection {
                     }
                 }
                 _ = cancel.cancelled() => {
+                    // Shutdown cancels every connection too; say which it was.
+                    if shutdown.is_cancelled() {
+                        return Err(Close::new(CLOSE_GOING_AWAY, "aggregator shutting down"));
+                    }
                     return Err(Close::new(CLOSE_POLICY, "replaced by a newer connection of this node"));
                 }
                 _ = ping_timer.tick() => {
