@@ -1073,6 +1073,42 @@ async fn calibrate_from_page(b: &Browser) {
         "the new calibration active in the history",
     )
     .await;
+
+    // The floor fit from the page: a floor record made from the live clouds, now in use.
+    b.client
+        .find(Locator::Id("floor-fit"))
+        .await
+        .expect("floor button")
+        .click()
+        .await
+        .expect("click the floor button");
+    let floor = b
+        .wait_js(
+            "const r = document.getElementById('floor-result').textContent;
+             const e = document.getElementById('floor-error');
+             return r ? { result: r } : (e.hidden ? null : { error: e.textContent });",
+            "the floor fit to answer",
+        )
+        .await;
+    println!("floor from the page: {floor}");
+    let text = floor["result"]
+        .as_str()
+        .unwrap_or_else(|| panic!("floor fit: {floor}"));
+    assert!(text.contains("Floor found"), "{text}");
+    let floor_id: u64 = text
+        .split("Calibration #")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("a calibration id in {text:?}"));
+    b.wait_js(
+        &format!(
+            "const row = [...document.querySelectorAll('#hist-body tr')].find((r) => r.dataset.id === String({floor_id}));
+             return row && row.dataset.active === 'true' && row.children[1].textContent === 'floor';"
+        ),
+        "the floor calibration active in the history",
+    )
+    .await;
 }
 
 struct Tools {

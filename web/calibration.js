@@ -1,4 +1,4 @@
-// The calibration page: the guided wand run with live progress, robot-frame points, tools with pivot calibration, and the history with apply.
+// The calibration page: the guided wand run with live progress, robot-frame points, the floor fit, tools with pivot calibration, and the history with apply and ICP refinement.
 
 import { api } from './api.js';
 import { toast } from './toast.js';
@@ -31,6 +31,7 @@ export class CalibrationPage {
       this.addPoint();
     });
     $('rob-solve').addEventListener('click', () => this.solveRobot());
+    $('floor-fit').addEventListener('click', () => this.fitFloor());
     $('rob-clear').addEventListener('click', () => this.clearPoints());
     $('tool-form').addEventListener('submit', (ev) => {
       ev.preventDefault();
@@ -197,9 +198,45 @@ export class CalibrationPage {
       el('td', { textContent: fmtTime(r.created_at) }),
       el('td', { textContent: (r.cameras ?? []).map((c) => `${c.name} ${mm(c.rms_residual_m)}`).join(', ') || '—' }),
       el('td', { textContent: mm(r.robot_rms_m) }),
-      el('td', {}, r.active
-        ? el('span', { className: 'status status-recording', textContent: 'active' })
-        : el('button', { type: 'button', className: 'btn btn-small', textContent: 'Apply', onclick: () => this.applyRecord(r.id) })))));
+      el('td', {},
+        r.active
+          ? el('span', { className: 'status status-recording', textContent: 'active' })
+          : el('button', { type: 'button', className: 'btn btn-small', textContent: 'Apply', onclick: () => this.applyRecord(r.id) }),
+        ' ',
+        el('button', { type: 'button', className: 'btn btn-small', textContent: 'Refine (ICP)', title: 'Refine these poses by ICP between the cameras\' clouds', onclick: () => this.refine(r.id) })))));
+  }
+
+  async fitFloor() {
+    this.showError('floor-error', null);
+    $('floor-fit').disabled = true;
+    try {
+      const answer = await api('POST', 'api/calibrations/floor', {});
+      const f = answer.fit ?? {};
+      $('floor-result').textContent = `Floor found in ${f.cameras?.length ?? 0} cameras' clouds: ${f.inliers} of ${f.points} points, RMS ${mm(f.rms_residual_m)} mm; corrected ${fmt(f.tilt_corrected_deg, 2)}° of tilt and ${mm(f.height_corrected_m)} mm of height. Calibration #${answer.calibration?.id} is now in use.`;
+      this.loadHistory();
+    } catch (err) {
+      this.showError('floor-error', err.message);
+    } finally {
+      $('floor-fit').disabled = false;
+    }
+  }
+
+  async refine(id) {
+    $('refine-result').textContent = `Refining calibration #${id}…`;
+    try {
+      const answer = await api('POST', `api/calibrations/${encodeURIComponent(id)}/refine`, {});
+      const lines = (answer.cameras ?? []).map((c) => (c.accepted
+        ? `${c.name}: corrected ${fmt(c.rotation_deg, 3)}°, ${mm(c.translation_m)} mm (RMS ${mm(c.rmse_before_m)} → ${mm(c.rmse_m)} mm)`
+        : `${c.name}: kept (${c.refused ?? 'refused'})`));
+      const verdict = answer.calibration
+        ? `Stored as calibration #${answer.calibration.id}; apply it from the history to use it.`
+        : 'Every camera kept its pose: nothing to store.';
+      $('refine-result').textContent = `ICP against ${answer.reference}: ${lines.join('; ')}. ${verdict}`;
+      this.loadHistory();
+    } catch (err) {
+      $('refine-result').textContent = '';
+      toast(err.message, 'error');
+    }
   }
 
   async loadPoints() {
