@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use boothcap_aggregator::calibration::{CameraStat, NewRecord};
+use boothcap_aggregator::calibration::NewRecord;
 use boothcap_geometry::wand::{WandOptions, calibrate_wand};
 
 use anyhow::Context;
@@ -208,31 +208,10 @@ fn startup_wand(
     let reference = "cam1";
     let cal = calibrate_wand(&observations, &WandOptions::new(reference))?;
     let booth_from_reference = scenario.cameras[0].booth_from_camera;
-    let poses: BTreeMap<String, _> = cal
-        .cameras
-        .iter()
-        .map(|c| {
-            (
-                c.name.clone(),
-                booth_from_reference * c.reference_from_camera,
-            )
-        })
-        .collect();
-    Ok(NewRecord {
-        kind: "wand",
-        reference: Some(reference.to_owned()),
-        cameras: cal
-            .cameras
-            .iter()
-            .map(|c| CameraStat {
-                name: c.name.clone(),
-                rms_residual_m: Some(c.rms_residual_m),
-                observations: c.observations,
-                coverage: c.coverage,
-            })
-            .collect(),
-        poses,
-        robot_from_booth: None,
-        robot_rms_m: None,
-    })
+    Ok(NewRecord::from_wand(
+        &cal,
+        reference,
+        &booth_from_reference,
+        BTreeMap::new(),
+    ))
 }

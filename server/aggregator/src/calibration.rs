@@ -25,7 +25,7 @@ use boothcap_geometry::math::{
     Isometry3, Matrix3, Point3, RowMajor4, Translation3, UnitQuaternion, Vector3, from_row_major,
     to_row_major,
 };
-use boothcap_geometry::wand::{WandOptions, calibrate_wand};
+use boothcap_geometry::wand::{WandCalibration, WandOptions, calibrate_wand};
 use boothcap_protocol::{MarkerSample, check_name};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
@@ -125,6 +125,40 @@ pub struct NewRecord {
 }
 
 impl NewRecord {
+    /// The record of a solved wand run against `reference`: `poses` (the poses to keep for
+    /// cameras the run did not see) with each solved camera put in the booth frame through
+    /// `booth_from_reference`, and the run's statistics per camera.
+    pub fn from_wand(
+        cal: &WandCalibration,
+        reference: &str,
+        booth_from_reference: &Isometry3<f64>,
+        mut poses: BTreeMap<String, Isometry3<f64>>,
+    ) -> Self {
+        for c in &cal.cameras {
+            poses.insert(
+                c.name.clone(),
+                booth_from_reference * c.reference_from_camera,
+            );
+        }
+        Self {
+            kind: "wand",
+            reference: Some(reference.to_owned()),
+            cameras: cal
+                .cameras
+                .iter()
+                .map(|c| CameraStat {
+                    name: c.name.clone(),
+                    rms_residual_m: Some(c.rms_residual_m),
+                    observations: c.observations,
+                    coverage: c.coverage,
+                })
+                .collect(),
+            poses,
+            robot_from_booth: None,
+            robot_rms_m: None,
+        }
+    }
+
     fn body(&self) -> String {
         serde_json::to_string(&Body {
             cameras: self
@@ -884,34 +918,12 @@ async fn solve(
     let booth_from_reference = state
         .booth_from_camera(&reference)
         .unwrap_or_else(Isometry3::identity);
-    let mut poses: BTreeMap<String, Isometry3<f64>> = state
+    let poses: BTreeMap<String, Isometry3<f64>> = state
         .calibration
         .read()
         .unwrap_or_else(|e| e.into_inner())
         .clone();
-    for c in &cal.cameras {
-        poses.insert(
-            c.name.clone(),
-            booth_from_reference * c.reference_from_camera,
-        );
-    }
-    let new = NewRecord {
-        kind: "wand",
-        reference: Some(reference.clone()),
-        cameras: cal
-            .cameras
-            .iter()
-            .map(|c| CameraStat {
-                name: c.name.clone(),
-                rms_residual_m: Some(c.rms_residual_m),
-                observations: c.observations,
-                coverage: c.coverage,
-            })
-            .collect(),
-        poses,
-        robot_from_booth: None,
-        robot_rms_m: None,
-    };
+    let new = NewRecord::from_wand(&cal, &reference, &booth_from_reference, poses);
     let rec = store(state, &new).await?;
     tracing::info!(
         "wand calibration {} against {reference}: {}",
