@@ -88,25 +88,43 @@ pub fn sample_json(s: &FusedSample) -> String {
 /// used when the session is re-fused at its stop.
 #[derive(Debug, Default)]
 struct FramePeriods {
-    by_node: std::collections::HashMap<Arc<str>, (i64, f64)>,
+    by_node: std::collections::HashMap<Arc<str>, NodePeriod>,
+}
+
+/// Frame intervals kept per node for the period estimate.
+const PERIOD_WINDOW: usize = 15;
+
+#[derive(Debug, Default)]
+struct NodePeriod {
+    last_t_ns: Option<i64>,
+    /// The latest frame intervals, ns, oldest first.
+    intervals_ns: std::collections::VecDeque<i64>,
 }
 
 impl FramePeriods {
     /// How far past `t_ns` the node's watermark may go.
     fn lead_ns(&mut self, node: &Arc<str>, t_ns: i64) -> i64 {
-        let entry = self.by_node.entry(node.clone()).or_insert((t_ns, 0.0));
-        let dt = (t_ns - entry.0) as f64;
-        if dt > 0.0 && dt < 1e9 {
-            // Follow faster rates at once, slower ones gently.
-            entry.1 = if entry.1 == 0.0 || dt < entry.1 {
-                dt
-            } else {
-                0.95 * entry.1 + 0.05 * dt
-            };
+        let entry = self.by_node.entry(node.clone()).or_default();
+        if let Some(last) = entry.last_t_ns {
+            let dt = t_ns - last;
+            if dt > 0 && dt < 1_000_000_000 {
+                if entry.intervals_ns.len() == PERIOD_WINDOW {
+                    entry.intervals_ns.pop_front();
+                }
+                entry.intervals_ns.push_back(dt);
+            }
         }
-        entry.0 = entry.0.max(t_ns);
+        entry.last_t_ns = Some(entry.last_t_ns.map_or(t_ns, |l| l.max(t_ns)));
+        // The median of the recent intervals: capture jitter makes single intervals short (a
+        // late frame, then one on time) and dropped frames make them long; neither moves it.
+        let mut sorted: Vec<i64> = entry.intervals_ns.iter().copied().collect();
+        if sorted.is_empty() {
+            return 0;
+        }
+        sorted.sort_unstable();
+        let period_ns = sorted[sorted.len() / 2];
         // Three quarters of a period leaves room for capture jitter; never more than 50 ms.
-        (0.75 * entry.1).min(50e6) as i64
+        (period_ns * 3 / 4).min(50_000_000)
     }
 }
 
@@ -281,4 +299,33 @@ pub async fn refuse(state: &AppState, session_id: i64) -> Result<usize, crate::S
     crate::tools::add_to_refused(&state.tools, &mut smoothed);
     state.storage.replace_samples(session_id, &smoothed).await?;
     Ok(smoothed.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn period_estimate_ignores_jitter_and_dropped_frames() {
+        let mut periods = FramePeriods::default();
+        let node: Arc<str> = Arc::from("cam1");
+        let period_ns = 33_333_333;
+        let mut lead = 0;
+        for k in 0..60i64 {
+            // Every fifth frame 12 ms late (so the next interval is 12 ms short), and every
+            // seventh frame dropped.
+            if k % 7 == 6 {
+                continue;
+            }
+            let jitter_ns = if k % 5 == 0 { 12_000_000 } else { 0 };
+            lead = periods.lead_ns(&node, k * period_ns + jitter_ns);
+        }
+        assert_eq!(lead, period_ns * 3 / 4, "the lead follows the true period");
+        // A faster camera is followed once most of the window says so.
+        let fast: Arc<str> = Arc::from("cam2");
+        for k in 0..20i64 {
+            lead = periods.lead_ns(&fast, k * 16_666_667);
+        }
+        assert_eq!(lead, 16_666_667 * 3 / 4);
+    }
 }
