@@ -175,3 +175,67 @@ async fn fakenect_recording_streams_through_the_kinect_source() {
     shutdown.cancel();
     let _ = tokio::time::timeout(Duration::from_secs(5), task).await;
 }
+
+#[test]
+fn a_kinect_whose_stream_ends_is_reported() {
+    // Debian's fakenect stops at the end of its recording (it does not loop), as an unplugged
+    // Kinect stops: libfreenect's event loop fails, and the node must say so, not crash or hang.
+    use std::io::BufRead;
+    let data = tempfile::tempdir().expect("tempdir");
+    let recording = data.path().join("fakenect");
+    std::fs::create_dir(&recording).expect("mkdir");
+    let (_, marker) = write_recording(&recording, 20, 4);
+    let mut node = Node(
+        Command::new(env!("CARGO_BIN_EXE_boothcap"))
+            // No aggregator listens there; the node retries while its source runs dry.
+            .args([
+                "node",
+                "--name",
+                "kinect",
+                "--aggregator",
+                "ws://127.0.0.1:9",
+            ])
+            .args(["--source", "kinect:0:raw", "--marker", &marker])
+            .env("LD_LIBRARY_PATH", FAKENECT_DIR)
+            .env("FAKENECT_PATH", &recording)
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the node"),
+    );
+    let stderr = node.0.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if tx.send(line).is_err() {
+                return;
+            }
+        }
+    });
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let mut seen = Vec::new();
+    let reported = loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(line) if line.contains("source failed") => break line,
+            Ok(line) => seen.push(line),
+            Err(e) => panic!(
+                "no end of stream reported within 60 s ({e}; node {:?}); it said:\n{}",
+                node.0.try_wait(),
+                seen.join("\n")
+            ),
+        }
+    };
+    println!("{reported}");
+    assert!(
+        reported.contains("kinect 0: libfreenect's event loop failed"),
+        "{reported}"
+    );
+    // The node is still running (retrying its uplink with what it captured), not crashed.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(node.0.try_wait().expect("wait").is_none(), "the node died");
+}
