@@ -11,6 +11,7 @@ pub mod icp;
 pub mod imm;
 pub mod kalman;
 pub mod kdtree;
+pub mod lens_correction;
 pub mod math;
 pub mod path;
 pub mod plane;

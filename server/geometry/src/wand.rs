@@ -17,6 +17,29 @@ use nalgebra::{DMatrix, DVector};
 use thiserror::Error;
 
 use crate::fusion::Observation;
+use crate::lens_correction::{LENS_PARAMETERS, LensCorrection};
+
+/// The lens parameters the wand solve estimates, mapped onto [`LensCorrection`]'s six: one
+/// focal scale for both axes (`a_x = a_y`; separate ones, with the pose, are a gauge of a wand
+/// seen from a ring of cameras: the world stretched along a horizontal axis is undone by each
+/// camera stretching the axis it sees it along), the principal point (b_x, b_y) and the depth
+/// scale. Not the depth offset: it moves every point along its ray by nearly the same amount,
+/// which the camera's translation along its axis does too (they differ by the offset times
+/// `1/cos − 1` of the ray's angle, 0.1 mm for 5 mm); the pose takes it up.
+const LENS_ESTIMATED: usize = 5;
+/// `θ = M φ` for the estimated φ = [a, b_x, b_y, α].
+fn lens_map() -> nalgebra::SMatrix<f64, LENS_PARAMETERS, LENS_ESTIMATED> {
+    let mut m = nalgebra::SMatrix::<f64, LENS_PARAMETERS, LENS_ESTIMATED>::zeros();
+    m[(0, 0)] = 1.0;
+    m[(2, 0)] = 1.0;
+    m[(1, 1)] = 1.0;
+    m[(3, 2)] = 1.0;
+    m[(4, 3)] = 1.0;
+    m[(5, 4)] = 1.0;
+    m
+}
+/// Index of the depth scale in φ (the reference's is the frame's scale: a gauge).
+const LENS_DEPTH_SCALE: usize = 3;
 use crate::math::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use crate::ransac::{RansacOptions, ransac_umeyama};
 use crate::rigid::RigidError;
@@ -66,6 +89,13 @@ pub struct WandOptions {
     pub estimate_time_offsets: bool,
     /// The largest time offset the initial search considers, ns (either sign).
     pub max_time_offset_ns: i64,
+    /// Estimate each camera's [`LensCorrection`] (focal length and principal point in
+    /// normalised coordinates, depth scale and offset) jointly with the poses. The frame's scale
+    /// is a gauge the wand alone cannot fix: the reference's depth scale is held at 1, and a
+    /// similarity onto a known frame (the robot's) fixes it afterwards
+    /// ([`WandCalibration::scaled`]). Off by default: whoever applies the poses must then apply
+    /// the corrections too.
+    pub estimate_lens: bool,
 }
 
 impl WandOptions {
@@ -80,6 +110,7 @@ impl WandOptions {
             coverage_cells: 4,
             estimate_time_offsets: true,
             max_time_offset_ns: 150_000_000,
+            estimate_lens: false,
         }
     }
 }
@@ -109,6 +140,9 @@ pub struct WandCamera {
     /// Standard deviations of this camera's steps along their principal axes, largest first,
     /// metres: a wand waved in a plane or along a line shows a small last value.
     pub spread_m: [f64; 3],
+    /// The correction of this camera's measured points, applied before
+    /// `reference_from_camera` (the identity unless [`WandOptions::estimate_lens`]).
+    pub lens: LensCorrection,
 }
 
 /// The result of a wand calibration.
@@ -121,6 +155,19 @@ pub struct WandCalibration {
     pub steps: usize,
     /// Gauss–Newton iterations run.
     pub iterations: usize,
+}
+
+impl WandCalibration {
+    /// The same calibration with its frame scaled by `s` (from a similarity onto a frame of
+    /// known scale): each camera's translation and depth correction scale by `s`.
+    pub fn scaled(&self, s: f64) -> Self {
+        let mut out = self.clone();
+        for c in &mut out.cameras {
+            c.reference_from_camera.translation.vector *= s;
+            c.lens = c.lens.scaled(s);
+        }
+        out
+    }
 }
 
 /// A camera's measurement at one grid step, interpolated.
@@ -276,15 +323,24 @@ fn information(cov_m2: &Matrix3<f64>) -> Matrix3<f64> {
     c.try_inverse().unwrap_or_else(|| Matrix3::identity() * 1e8)
 }
 
-/// Parameters per non-reference camera: rotation (3), translation (3), time offset (1, s).
-const P: usize = 7;
-type Mat7 = nalgebra::SMatrix<f64, P, P>;
-type Mat7x3 = nalgebra::SMatrix<f64, P, 3>;
-type Vec7 = nalgebra::SVector<f64, P>;
+/// Parameters per camera: rotation (3), translation (3), time offset (1, s), lens correction
+/// (6, [`LensCorrection`] order). The reference's pose, time offset and depth scale are gauges
+/// and held fixed.
+const P: usize = 7 + LENS_ESTIMATED;
+/// Index of the first lens parameter in a camera's block.
+const LENS: usize = 7;
+type MatP = nalgebra::SMatrix<f64, P, P>;
+type MatPx3 = nalgebra::SMatrix<f64, P, 3>;
+type VecP = nalgebra::SVector<f64, P>;
 
-/// One sample's contribution to the normal equations of its camera: the camera index, the 7×7
-/// block JᵀWJ, the 7×3 coupling with the step's point (−JᵀW) and the gradient JᵀWr.
-type CameraBlock = (usize, Mat7, Mat7x3, Vec7);
+/// Prior standard deviations of the lens parameters about the identity: three times the spread
+/// of real devices' errors (focal ±1 %, principal point ±5 px at f ≈ 500, depth scale ±0.5 %,
+/// offset ±5 mm), so they only keep weakly seen directions from wandering.
+const LENS_PRIOR_SIGMA: [f64; LENS_ESTIMATED] = [0.03, 0.03, 0.03, 0.015, 0.015];
+
+/// One sample's contribution to the normal equations of its camera: the camera index, the P×P
+/// block JᵀWJ, the P×3 coupling with the step's point (−JᵀW) and the gradient JᵀWr.
+type CameraBlock = (usize, MatP, MatPx3, VecP);
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
@@ -382,19 +438,29 @@ pub fn calibrate_wand(
 
     // (3) Joint Gauss–Newton over poses and time offsets with the consensus points eliminated.
     let gate2 = options.outlier_threshold_m.powi(2);
-    let consensus =
-        |poses: &[Isometry3<f64>], st: &[Sample], used: &[bool]| -> Option<Point3<f64>> {
-            let mut info = Matrix3::zeros();
-            let mut rhs = Vector3::zeros();
-            for (x, _) in st.iter().zip(used).filter(|(_, u)| **u) {
-                let r = poses[x.camera].rotation.to_rotation_matrix();
-                let w = information(&(r.matrix() * x.cov_m2 * r.matrix().transpose()));
-                info += w;
-                rhs += w * (poses[x.camera] * x.position_m).coords;
-            }
-            info.try_inverse().map(|i| Point3::from(i * rhs))
-        };
-    let gate = |poses: &[Isometry3<f64>], steps: &[Vec<Sample>]| -> Vec<Vec<bool>> {
+    let map = lens_map();
+    let mut lens = vec![LensCorrection::IDENTITY; n];
+    // A sample in the reference frame with its information there.
+    type State<'a> = (&'a [Isometry3<f64>], &'a [LensCorrection]);
+    let place = |(poses, lens): State, x: &Sample| -> (Point3<f64>, Matrix3<f64>) {
+        let r = poses[x.camera].rotation.to_rotation_matrix();
+        let cov = lens[x.camera].apply_cov(&x.position_m, &x.cov_m2);
+        (
+            poses[x.camera] * lens[x.camera].apply(&x.position_m),
+            information(&(r.matrix() * cov * r.matrix().transpose())),
+        )
+    };
+    let consensus = |state: State, st: &[Sample], used: &[bool]| -> Option<Point3<f64>> {
+        let mut info = Matrix3::zeros();
+        let mut rhs = Vector3::zeros();
+        for (x, _) in st.iter().zip(used).filter(|(_, u)| **u) {
+            let (q, w) = place(state, x);
+            info += w;
+            rhs += w * q.coords;
+        }
+        info.try_inverse().map(|i| Point3::from(i * rhs))
+    };
+    let gate = |state: State, steps: &[Vec<Sample>]| -> Vec<Vec<bool>> {
         // Gate against the consensus of the current poses, dropping the worst sample of a step
         // until the rest agree: one gross outlier pulls the consensus of all and would
         // otherwise take the whole step with it.
@@ -403,14 +469,14 @@ pub fn calibrate_wand(
             .map(|st| {
                 let mut u = vec![true; st.len()];
                 while u.iter().filter(|x| **x).count() >= 2 {
-                    let Some(x) = consensus(poses, st, &u) else {
+                    let Some(x) = consensus(state, st, &u) else {
                         break;
                     };
                     let worst = st
                         .iter()
                         .enumerate()
                         .filter(|(k, _)| u[*k])
-                        .map(|(k, s)| (k, (poses[s.camera] * s.position_m - x).norm_squared()))
+                        .map(|(k, s)| (k, (place(state, s).0 - x).norm_squared()))
                         .max_by(|a, b| a.1.total_cmp(&b.1));
                     match worst {
                         Some((k, r2)) if r2 > gate2 => u[k] = false,
@@ -425,44 +491,57 @@ pub fn calibrate_wand(
             .collect()
     };
     // The reduced normal equations at the current state, and χ² with its sample count.
-    let normal_equations = |poses: &[Isometry3<f64>],
+    let normal_equations = |state: State,
                             steps: &[Vec<Sample>],
                             used: &[Vec<bool>]|
      -> (DMatrix<f64>, DVector<f64>, f64, usize) {
-        let dim = P * (n - 1);
+        let (poses, lens) = state;
+        let dim = P * n;
         let mut s_mat = DMatrix::<f64>::zeros(dim, dim);
         let mut s_rhs = DVector::<f64>::zeros(dim);
         let (mut chi2, mut count) = (0.0, 0usize);
         for (st, u) in steps.iter().zip(used) {
-            let Some(x) = consensus(poses, st, u) else {
+            let Some(x) = consensus(state, st, u) else {
                 continue;
             };
-            // Per sample: residual r = T_c p(t + δ_c) − X, Jacobians J_c = [−[q]×, I, R v]
-            // (left perturbation; v the track's velocity), J_X = −I; weight W.
+            // Per sample: residual r = T_c L_c(p(t + δ_c)) − X, Jacobians J_c = [−[q]×, I,
+            // R v, R ∂L/∂θ] (left perturbation; v the track's velocity, L the lens
+            // correction), J_X = −I; weight W.
             let mut d = Matrix3::zeros();
             let mut bx = Vector3::zeros();
             let mut blocks: Vec<CameraBlock> = Vec::new();
             for (s, _) in st.iter().zip(u).filter(|(_, u)| **u) {
                 let pose = &poses[s.camera];
                 let r_m = pose.rotation.to_rotation_matrix();
-                let w = information(&(r_m.matrix() * s.cov_m2 * r_m.matrix().transpose()));
-                let q = pose * s.position_m;
+                let (q, w) = place(state, s);
                 let r = q - x;
                 chi2 += r.dot(&(w * r));
                 count += 1;
                 d += w;
                 bx += -(w * r);
-                if s.camera == 0 {
-                    continue;
-                }
                 let mut j = nalgebra::SMatrix::<f64, 3, P>::zeros();
-                j.fixed_view_mut::<3, 3>(0, 0)
-                    .copy_from(&(-skew(&q.coords)));
-                j.fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&Matrix3::identity());
-                if options.estimate_time_offsets {
-                    j.fixed_view_mut::<3, 1>(0, 6)
-                        .copy_from(&(r_m.matrix() * s.velocity_mps));
+                if s.camera != 0 {
+                    j.fixed_view_mut::<3, 3>(0, 0)
+                        .copy_from(&(-skew(&q.coords)));
+                    j.fixed_view_mut::<3, 3>(0, 3)
+                        .copy_from(&Matrix3::identity());
+                    if options.estimate_time_offsets {
+                        j.fixed_view_mut::<3, 1>(0, 6)
+                            .copy_from(&(r_m.matrix() * s.velocity_mps));
+                    }
+                }
+                if options.estimate_lens {
+                    let mut jl =
+                        r_m.matrix() * lens[s.camera].parameter_jacobian(&s.position_m) * map;
+                    if s.camera == 0 {
+                        // The reference's depth scale is the frame's scale: a gauge.
+                        jl.column_mut(LENS_DEPTH_SCALE).fill(0.0);
+                    }
+                    j.fixed_view_mut::<3, LENS_ESTIMATED>(0, LENS)
+                        .copy_from(&jl);
+                }
+                if s.camera == 0 && !options.estimate_lens {
+                    continue;
                 }
                 let jtw = j.transpose() * w;
                 blocks.push((s.camera, jtw * j, -jtw, jtw * r));
@@ -472,24 +551,41 @@ pub fn calibrate_wand(
             };
             // Schur complement: S = A − B D⁻¹ Bᵀ, rhs = −b_c + B D⁻¹ b_x.
             for (ci, a, b, bc) in &blocks {
-                let oi = P * (ci - 1);
+                let oi = P * ci;
                 let mut v = s_mat.view_mut((oi, oi), (P, P));
                 v += a;
                 let mut r = s_rhs.rows_mut(oi, P);
                 r += -bc + b * d_inv * bx;
                 for (cj, _, bj, _) in &blocks {
-                    let oj = P * (cj - 1);
+                    let oj = P * cj;
                     let mut v = s_mat.view_mut((oi, oj), (P, P));
                     v -= b * d_inv * bj.transpose();
                 }
             }
         }
-        if !options.estimate_time_offsets {
-            // No time parameters: pin them so the system stays positive definite.
-            for c in 1..n {
-                let o = P * (c - 1) + 6;
-                s_mat[(o, o)] = 1.0;
-                s_rhs[o] = 0.0;
+        // Parameters without a Jacobian column (the reference's gauges, and whatever is not
+        // estimated) are pinned so the system stays positive definite; the lens parameters get
+        // their prior.
+        for (c, lens_c) in lens.iter().enumerate() {
+            for k in 0..P {
+                let o = P * c + k;
+                let pinned = (c == 0 && (k < LENS || k == LENS + LENS_DEPTH_SCALE))
+                    || (k == 6 && !options.estimate_time_offsets)
+                    || (k >= LENS && !options.estimate_lens);
+                if pinned {
+                    s_mat[(o, o)] = 1.0;
+                    s_rhs[o] = 0.0;
+                } else if k >= LENS {
+                    let w = LENS_PRIOR_SIGMA[k - LENS].powi(-2);
+                    let phi = |l: &LensCorrection| {
+                        let t = l.to_array();
+                        [t[0], t[1], t[3], t[4], t[5]]
+                    };
+                    let deviation =
+                        phi(lens_c)[k - LENS] - phi(&LensCorrection::IDENTITY)[k - LENS];
+                    s_mat[(o, o)] += w;
+                    s_rhs[o] -= w * deviation;
+                }
             }
         }
         (s_mat, s_rhs, chi2, count)
@@ -498,18 +594,23 @@ pub fn calibrate_wand(
     drop(steps);
     for it in 0..options.max_iterations {
         let steps = grid_samples(&tracks, &offsets_ns, grid, options);
-        let used = gate(&poses, &steps);
+        let used = gate((&poses, &lens), &steps);
         if n < 2 {
             break;
         }
         iterations = it + 1;
-        let (s_mat, s_rhs, _, _) = normal_equations(&poses, &steps, &used);
+        let (s_mat, s_rhs, _, _) = normal_equations((&poses, &lens), &steps, &used);
         let Some(delta) = s_mat.cholesky().map(|c| c.solve(&s_rhs)) else {
             break;
         };
         let mut largest: f64 = 0.0;
+        for (c, l) in lens.iter_mut().enumerate() {
+            let dlt = map * delta.fixed_rows::<LENS_ESTIMATED>(P * c + LENS);
+            largest = largest.max(dlt.amax());
+            *l = l.plus(dlt.as_slice());
+        }
         for (c, pose) in poses.iter_mut().enumerate().skip(1) {
-            let dlt = delta.rows(P * (c - 1), P);
+            let dlt = delta.rows(P * c, P);
             let omega = Vector3::new(dlt[0], dlt[1], dlt[2]);
             let v = Vector3::new(dlt[3], dlt[4], dlt[5]);
             // A time step is bounded: far from the optimum the linearisation in time holds
@@ -532,18 +633,18 @@ pub fn calibrate_wand(
         }
     }
     let steps = grid_samples(&tracks, &offsets_ns, grid, options);
-    let used = gate(&poses, &steps);
+    let used = gate((&poses, &lens), &steps);
     // The offsets' uncertainty: the inverse of the reduced normal matrix, scaled by the
     // residual variance per degree of freedom (the tracker's σ need not be calibrated).
     let mut sigmas_ns = vec![0.0; n];
     if options.estimate_time_offsets && n >= 2 {
-        let (s_mat, _, chi2, count) = normal_equations(&poses, &steps, &used);
+        let (s_mat, _, chi2, count) = normal_equations((&poses, &lens), &steps, &used);
         let dof = (3 * count)
             .saturating_sub(3 * steps.len() + P * (n - 1))
             .max(1);
         if let Some(inv) = s_mat.try_inverse() {
             for (c, sigma) in sigmas_ns.iter_mut().enumerate().skip(1) {
-                let o = P * (c - 1) + 6;
+                let o = P * c + 6;
                 *sigma = (inv[(o, o)].max(0.0) * chi2 / dof as f64).sqrt() * 1e9;
             }
         }
@@ -553,7 +654,7 @@ pub fn calibrate_wand(
     let mut all_points: Vec<Point3<f64>> = Vec::new();
     let mut per_camera: Vec<(Vec<Point3<f64>>, f64, usize)> = vec![(Vec::new(), 0.0, 0); n];
     for (st, u) in steps.iter().zip(&used) {
-        let Some(x) = consensus(&poses, st, u) else {
+        let Some(x) = consensus((&poses, &lens), st, u) else {
             for s in st {
                 per_camera[s.camera].2 += 1;
             }
@@ -563,7 +664,7 @@ pub fn calibrate_wand(
         for (s, ok) in st.iter().zip(u) {
             if *ok {
                 per_camera[s.camera].0.push(x);
-                per_camera[s.camera].1 += (poses[s.camera] * s.position_m - x).norm_squared();
+                per_camera[s.camera].1 += (place((&poses, &lens), s).0 - x).norm_squared();
             } else {
                 per_camera[s.camera].2 += 1;
             }
@@ -591,41 +692,46 @@ pub fn calibrate_wand(
         .zip(poses)
         .zip(per_camera)
         .zip(offsets_ns.iter().zip(&sigmas_ns))
-        .map(|(((name, pose), (pts, sum2, outliers)), (offset, sigma))| {
-            let mut occupied = vec![false; cells * cells * cells];
-            for p in &pts {
-                occupied[cell_of(p)] = true;
-            }
-            let m = pts.len().max(1) as f64;
-            let mean = pts.iter().map(|p| p.coords).sum::<Vector3<f64>>() / m;
-            let cov = pts
-                .iter()
-                .map(|p| (p.coords - mean) * (p.coords - mean).transpose())
-                .sum::<Matrix3<f64>>()
-                / m;
-            let mut ev: Vec<f64> = cov
-                .symmetric_eigen()
-                .eigenvalues
-                .iter()
-                .map(|e| e.max(0.0).sqrt())
-                .collect();
-            ev.sort_by(|a, b| b.total_cmp(a));
-            WandCamera {
-                name,
-                reference_from_camera: pose,
-                time_offset_ns: *offset,
-                time_offset_sigma_ns: *sigma,
-                rms_residual_m: if pts.is_empty() {
-                    0.0
-                } else {
-                    (sum2 / m).sqrt()
-                },
-                observations: pts.len(),
-                outliers,
-                coverage: occupied.iter().filter(|o| **o).count() as f64 / occupied.len() as f64,
-                spread_m: [ev[0], ev[1], ev[2]],
-            }
-        })
+        .zip(&lens)
+        .map(
+            |((((name, pose), (pts, sum2, outliers)), (offset, sigma)), lens)| {
+                let mut occupied = vec![false; cells * cells * cells];
+                for p in &pts {
+                    occupied[cell_of(p)] = true;
+                }
+                let m = pts.len().max(1) as f64;
+                let mean = pts.iter().map(|p| p.coords).sum::<Vector3<f64>>() / m;
+                let cov = pts
+                    .iter()
+                    .map(|p| (p.coords - mean) * (p.coords - mean).transpose())
+                    .sum::<Matrix3<f64>>()
+                    / m;
+                let mut ev: Vec<f64> = cov
+                    .symmetric_eigen()
+                    .eigenvalues
+                    .iter()
+                    .map(|e| e.max(0.0).sqrt())
+                    .collect();
+                ev.sort_by(|a, b| b.total_cmp(a));
+                WandCamera {
+                    name,
+                    reference_from_camera: pose,
+                    time_offset_ns: *offset,
+                    time_offset_sigma_ns: *sigma,
+                    rms_residual_m: if pts.is_empty() {
+                        0.0
+                    } else {
+                        (sum2 / m).sqrt()
+                    },
+                    observations: pts.len(),
+                    outliers,
+                    coverage: occupied.iter().filter(|o| **o).count() as f64
+                        / occupied.len() as f64,
+                    spread_m: [ev[0], ev[1], ev[2]],
+                    lens: *lens,
+                }
+            },
+        )
         .collect();
     Ok(WandCalibration {
         reference: options.reference.clone(),
@@ -957,6 +1063,94 @@ mod tests {
         assert!(plain.cameras.iter().all(|c| c.time_offset_ns == 0));
         let worst = |e: &[(f64, f64)]| e.iter().map(|x| x.1).fold(0.0, f64::max);
         assert!(worst(&errors(&plain, &truth)) > worst(&errors(&cal, &truth)));
+    }
+
+    /// The point a camera whose measurements `truth` corrects reports for a true point.
+    fn measured_by(truth: &LensCorrection, p: &Point3<f64>) -> Point3<f64> {
+        let z = (p.z - truth.depth_offset_m) / truth.depth_scale;
+        let xn = (p.x / p.z - truth.b_x) / truth.a_x;
+        let yn = (p.y / p.z - truth.b_y) / truth.a_y;
+        Point3::new(xn * z, yn * z, z)
+    }
+
+    #[test]
+    fn lens_and_depth_errors_are_estimated_with_the_poses() {
+        // Four cameras whose factory calibration is off as real devices' are: focal ±1 % (square
+        // pixels: the same for both axes), principal point ±5 px (f 525), depth scale ±0.5 %,
+        // offset ±5 mm. The reference's depth
+        // scale is the frame's scale (a gauge, fixed by a robot frame later), so it is exact.
+        let truth = ring(4);
+        let errors_true = [
+            (0.008, 4.0, 0.008, -3.0, 0.0, 0.004),
+            (-0.009, -5.0, -0.009, 2.0, 0.0045, -0.005),
+            (0.004, 3.0, 0.004, -4.5, -0.004, 0.003),
+            (-0.006, -2.0, -0.006, 5.0, 0.003, -0.002),
+        ];
+        let lens_true: Vec<LensCorrection> = errors_true
+            .iter()
+            .map(|&(fx, cx, fy, cy, s, o)| {
+                let (f_x, f_y) = (525.0 * (1.0 + fx), 525.0 * (1.0 + fy));
+                LensCorrection {
+                    a_x: 525.0 / f_x,
+                    b_x: -cx / f_x,
+                    a_y: 525.0 / f_y,
+                    b_y: -cy / f_y,
+                    depth_scale: 1.0 / (1.0 + s),
+                    depth_offset_m: -o / (1.0 + s),
+                }
+            })
+            .collect();
+        // The tracker's noise on a ball at 2 m (0.5 mm across the ray, 2 mm along it; at twice
+        // that, the pessimistic noise of the tests above, the same solve lands within 3 mm).
+        let mut obs = simulate(&truth, 0.0005, 0.002, 0.03);
+        for o in &mut obs {
+            let c: usize = o.camera[3..].parse().expect("camN");
+            o.position_m = measured_by(&lens_true[c], &o.position_m);
+        }
+        let options = WandOptions {
+            estimate_lens: true,
+            ..WandOptions::new("cam0")
+        };
+        let cal = calibrate_wand(&obs, &options).expect("calibrates");
+        let plain = calibrate_wand(&obs, &WandOptions::new("cam0")).expect("calibrates");
+        // The RMS over a path through the work volume of each camera's point against the truth,
+        // through the estimated pose and correction; the worst camera's (as `eval` reports it).
+        let volume_error = |cal: &WandCalibration| -> f64 {
+            let mut worst: f64 = 0.0;
+            for c in &cal.cameras {
+                let i: usize = c.name[3..].parse().expect("camN");
+                let mut sum2 = 0.0;
+                for k in 0..200 {
+                    let t = k as f64 * 0.15;
+                    let p_booth = Point3::new(
+                        0.4 * (0.42 * t).sin(),
+                        0.4 * (0.58 * t + 0.5).sin(),
+                        1.2 + 0.35 * (0.74 * t).sin(),
+                    );
+                    let measured = measured_by(&lens_true[i], &(truth[i].inverse() * p_booth));
+                    let est = truth[0] * c.reference_from_camera * c.lens.apply(&measured);
+                    sum2 += (est - p_booth).norm_squared();
+                }
+                worst = worst.max((sum2 / 200.0).sqrt());
+            }
+            worst
+        };
+        let (with, without) = (volume_error(&cal), volume_error(&plain));
+        println!(
+            "worst work-volume error {:.2} mm with lens estimation, {:.2} mm without",
+            with * 1e3,
+            without * 1e3
+        );
+        assert!(with < 0.002, "{with} m");
+        assert!(without > 2.0 * with, "{without} m vs {with} m");
+        for c in &cal.cameras {
+            let i: usize = c.name[3..].parse().expect("camN");
+            let scale_error = c.lens.depth_scale_error() - lens_true[i].depth_scale_error();
+            // The bar: depth scale within 0.1 %.
+            assert!(scale_error.abs() < 0.001, "{}: {scale_error}", c.name);
+        }
+        // Off, nothing is estimated.
+        assert!(plain.cameras.iter().all(|c| c.lens.is_identity()));
     }
 
     #[test]

@@ -8,6 +8,7 @@
 
 use crate::noise::mix64;
 use crate::scenario::{Scenario, SimCamera};
+use boothcap_vision::camera::{Distortion, Intrinsics};
 use serde::{Deserialize, Serialize};
 
 /// Which realism factors a scenario simulates. Every field defaults to `true`.
@@ -28,6 +29,19 @@ pub struct Realism {
     /// The clock-sync pings cross a network with asymmetric delay (0.2–0.6 ms out,
     /// 0.5–1.5 ms back) and exponential jitter (mean 0.3 ms): a busy switched LAN.
     pub network: bool,
+    /// The device's true focal lengths (±1 %) and principal point (±5 px) differ from the
+    /// factory values its source reports (the spread of per-unit calibrations of Kinect v1/v2
+    /// against their factory intrinsics).
+    pub intrinsics: bool,
+    /// The lens distorts (Brown–Conrady; factory coefficients of a Kinect-class lens, k1 0.09,
+    /// k2 −0.27, k3 0.09 as libfreenect2 reads them from a Kinect v2), and the device's true
+    /// coefficients differ slightly from the factory ones its source reports (k1 ±0.003,
+    /// k2 ±0.005, p1 and p2 ±0.0002).
+    pub distortion: bool,
+    /// Each device's depth readings have a scale error (±0.5 %) and an offset (±5 mm):
+    /// `reading = z · (1 + scale) + offset`, as published for Kinect v2 (Lachat et al. 2015,
+    /// Fankhauser et al. 2015).
+    pub depth_bias: bool,
 }
 
 impl Default for Realism {
@@ -38,9 +52,58 @@ impl Default for Realism {
             clock_offset: true,
             clock_drift: true,
             network: true,
+            intrinsics: true,
+            distortion: true,
+            depth_bias: true,
         }
     }
 }
+
+/// A camera's optics as they are, beside what its factory calibration says.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SimOptics {
+    /// True focal length over the factory one, minus one (fx, fy).
+    pub focal_error: (f64, f64),
+    /// True principal point minus the factory one, pixels (cx, cy).
+    pub principal_point_error_px: (f64, f64),
+    /// The lens distortion the camera's source reports (its factory calibration).
+    pub factory_distortion: Distortion,
+    /// The lens's true distortion.
+    pub distortion: Distortion,
+    /// Relative depth scale error: a surface at `z` reads `z · (1 + depth_scale_error) +
+    /// depth_offset_m`.
+    pub depth_scale_error: f64,
+    /// Depth offset, metres.
+    pub depth_offset_m: f64,
+}
+
+impl SimOptics {
+    /// The true intrinsics of a camera whose factory intrinsics are `factory`.
+    pub fn true_intrinsics(&self, factory: &Intrinsics) -> Intrinsics {
+        Intrinsics {
+            fx: factory.fx * (1.0 + self.focal_error.0),
+            fy: factory.fy * (1.0 + self.focal_error.1),
+            cx: factory.cx + self.principal_point_error_px.0,
+            cy: factory.cy + self.principal_point_error_px.1,
+            ..*factory
+        }
+    }
+
+    /// What the depth sensor reads for a surface at depth `z_m`, metres.
+    pub fn depth_reading_m(&self, z_m: f64) -> f64 {
+        z_m * (1.0 + self.depth_scale_error) + self.depth_offset_m
+    }
+}
+
+/// The factory distortion of a Kinect-class lens (libfreenect2's typical Kinect v2 IR
+/// coefficients), which the simulated cameras' sources report when distortion is on.
+pub const FACTORY_DISTORTION: Distortion = Distortion {
+    k1: 0.09,
+    k2: -0.27,
+    p1: 0.0,
+    p2: 0.0,
+    k3: 0.09,
+};
 
 /// The network path of one node's clock-sync pings.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -82,6 +145,9 @@ pub const FACTORS: &[&str] = &[
     "clock_offset",
     "clock_drift",
     "network",
+    "intrinsics",
+    "distortion",
+    "depth_bias",
 ];
 
 impl Realism {
@@ -93,6 +159,9 @@ impl Realism {
             clock_offset: false,
             clock_drift: false,
             network: false,
+            intrinsics: false,
+            distortion: false,
+            depth_bias: false,
         }
     }
 
@@ -106,6 +175,9 @@ impl Realism {
                 self.clock_offset,
                 self.clock_drift,
                 self.network,
+                self.intrinsics,
+                self.distortion,
+                self.depth_bias,
             ])
             .map(|(n, on)| (*n, on))
             .collect()
@@ -119,13 +191,17 @@ impl Realism {
             "clock_offset" => &mut self.clock_offset,
             "clock_drift" => &mut self.clock_drift,
             "network" => &mut self.network,
+            "intrinsics" => &mut self.intrinsics,
+            "distortion" => &mut self.distortion,
+            "depth_bias" => &mut self.depth_bias,
             _ => return false,
         };
         *field = on;
         true
     }
 
-    /// Gives camera `camera` its true timing errors (a factor that is off gets the ideal value).
+    /// Gives camera `camera` its true timing and optical errors (a factor that is off gets the
+    /// ideal value).
     pub fn apply_to_camera(&self, camera: &mut SimCamera) {
         let key = name_hash(&camera.name);
         let u = |salt: u64| ((mix64(key ^ salt) >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
@@ -164,6 +240,37 @@ impl Realism {
             }
         } else {
             SimNetwork::loopback()
+        };
+        // A value uniform in ±`half`.
+        let spread = |salt: u64, half: f64| (2.0 * u(salt) - 1.0) * half;
+        let optics = &mut camera.optics;
+        (optics.focal_error, optics.principal_point_error_px) = if self.intrinsics {
+            (
+                (spread(0xF0C, 0.01), spread(0xF0D, 0.01)),
+                (spread(0xCC0, 5.0), spread(0xCC1, 5.0)),
+            )
+        } else {
+            ((0.0, 0.0), (0.0, 0.0))
+        };
+        (optics.factory_distortion, optics.distortion) = if self.distortion {
+            let f = FACTORY_DISTORTION;
+            (
+                f,
+                Distortion {
+                    k1: f.k1 + spread(0xD01, 0.003),
+                    k2: f.k2 + spread(0xD02, 0.005),
+                    p1: spread(0xD03, 0.0002),
+                    p2: spread(0xD04, 0.0002),
+                    k3: f.k3,
+                },
+            )
+        } else {
+            (Distortion::default(), Distortion::default())
+        };
+        (optics.depth_scale_error, optics.depth_offset_m) = if self.depth_bias {
+            (spread(0xDE5, 0.005), spread(0xDE0, 0.005))
+        } else {
+            (0.0, 0.0)
         };
     }
 

@@ -11,6 +11,7 @@ use crate::scenario::{
 use crate::scene::{Capsule, Lighting, Scene, ray_sphere};
 use crate::tool::SimTool;
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
+use boothcap_vision::camera::{Distortion, Intrinsics};
 use boothcap_vision::image::{ColorImage, DepthImage};
 
 /// Depth images are in millimetres.
@@ -63,6 +64,10 @@ pub struct GroundTruth {
 /// the depth camera's viewpoint, `colour_view` draws colour from the colour camera's.
 pub struct Renderer {
     camera: SimCamera,
+    /// How this view's pixels map to rays: the camera's true intrinsics and lens.
+    lens: Lens,
+    /// The camera's true depth errors.
+    optics: crate::realism::SimOptics,
     /// The colour camera's view when colour is not registered to depth.
     colour_view: Option<Box<Renderer>>,
     /// Whether this view draws colour (false for the depth view of a split camera).
@@ -203,6 +208,8 @@ impl Renderer {
         let k = camera.intrinsics;
         let (width, height) = (k.width as usize, k.height as usize);
         let n = width * height;
+        let lens = Lens::new(camera.optics.true_intrinsics(&k), camera.optics.distortion);
+        let optics = camera.optics;
         let lighting = scenario.scene.lighting.clone();
         let camera_from_booth = camera.booth_from_camera.inverse();
         let eye_booth = Point3::from(camera.booth_from_camera.translation.vector);
@@ -216,8 +223,7 @@ impl Renderer {
             for u in 0..width {
                 let i = v * width + u;
                 // With z = 1 in the camera frame the ray parameter is the depth z itself.
-                let ray_camera =
-                    Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let ray_camera = lens.ray_z1(u as f64, v as f64);
                 let ray_booth = camera.booth_from_camera.transform_vector(&ray_camera);
                 let rgb = match scenario.scene.intersect(&eye_booth, &ray_booth) {
                     Some(hit) => {
@@ -226,9 +232,10 @@ impl Renderer {
                         let incidence_rad = cos_incidence.clamp(-1.0, 1.0).acos();
                         bg_z_m[i] = z_m as f32;
                         if noise.is_valid(z_m, incidence_rad) {
-                            bg_depth_mm[i] = (z_m * 1e3) as f32;
+                            let reading_mm = (optics.depth_reading_m(z_m) * 1e3) as f32;
+                            bg_depth_mm[i] = reading_mm;
                             bg_sigma_mm[i] = (noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
-                            bg_depth_clean[i] = quantise_mm((z_m * 1e3) as f32);
+                            bg_depth_clean[i] = quantise_mm(reading_mm);
                         }
                         let shade = lighting.shade(&hit.normal_booth);
                         hit.albedo
@@ -244,6 +251,7 @@ impl Renderer {
             flying_background(
                 scenario,
                 &camera,
+                &lens,
                 &noise,
                 &bg_z_m,
                 &mut bg_depth_mm,
@@ -288,6 +296,8 @@ impl Renderer {
         let coarse_rows = height / cell + 2;
 
         Ok(Self {
+            lens,
+            optics,
             towards_light_camera: camera_from_booth.transform_vector(&lighting.towards_light_booth),
             camera_index,
             camera_from_booth,
@@ -540,7 +550,7 @@ impl Renderer {
         trigger_on: bool,
     ) -> bool {
         let c = self.camera_from_booth * centre_booth;
-        let Some((u, v)) = self.camera.intrinsics.project(&c) else {
+        let Some((u, v)) = self.lens.project(&c) else {
             return false;
         };
         let (w, h) = (self.width as f64, self.height as f64);
@@ -638,13 +648,12 @@ impl Renderer {
         let (u0, u1, v0, v1) = boxes.fold(first, |a, b| {
             (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3))
         });
-        let k = &self.camera.intrinsics;
         let origin = Point3::origin();
         let step = 1.0 / SUPERSAMPLE as f64;
         let sub_ray = |u: usize, v: usize, sx: usize, sy: usize| {
             let us = u as f64 + (sx as f64 + 0.5) * step - 0.5;
             let vs = v as f64 + (sy as f64 + 0.5) * step - 0.5;
-            Vector3::new((us - k.cx) / k.fx, (vs - k.cy) / k.fy, 1.0)
+            self.lens.ray_z1(us, vs)
         };
         let n_sub = (SUPERSAMPLE * SUPERSAMPLE) as f64;
         let radius_m = ball.radius_m;
@@ -708,7 +717,7 @@ impl Renderer {
                         continue;
                     }
                 }
-                let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let ray = self.lens.ray_z1(u as f64, v as f64);
                 let Some(z_m) = ray_sphere(&origin, &ray, centre, radius_m) else {
                     continue;
                 };
@@ -729,7 +738,7 @@ impl Renderer {
         if !self.noise.is_valid(z_m, incidence_rad) {
             return 0;
         }
-        let mm = (z_m * 1e3) as f32;
+        let mm = (self.optics.depth_reading_m(z_m) * 1e3) as f32;
         if depth_noise {
             let sigma_mm = (self.noise.depth_sigma_m(z_m, incidence_rad) * 1e3) as f32;
             quantise_mm(mm + sigma_mm * self.unit_noise[i])
@@ -763,11 +772,10 @@ impl Renderer {
         let Some((u0, u1, v0, v1)) = self.capsule_box(&cap) else {
             return;
         };
-        let k = &self.camera.intrinsics;
         let origin = Point3::origin();
         // Depth z of the capsule along the ray through (u, v), pixel units.
         let z_at = |u: f64, v: f64| {
-            let ray = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+            let ray = self.lens.ray_z1(u, v);
             let ray_norm = ray.norm();
             let dir = ray / ray_norm;
             // With z = 1 on `ray`, the depth z is the distance over the ray's length.
@@ -872,7 +880,6 @@ impl Renderer {
         if cap.a_m.z - r <= 1e-3 || cap.b_m.z - r <= 1e-3 {
             return Some((0, self.width - 1, 0, self.height - 1));
         }
-        let k = &self.camera.intrinsics;
         let (mut u_min, mut u_max, mut v_min, mut v_max) = (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -884,7 +891,7 @@ impl Renderer {
             for corner in 0..8 {
                 let sign = |bit: usize| if corner & bit == 0 { -1.0 } else { 1.0 };
                 let p = end + Vector3::new(sign(1), sign(2), sign(4)) * r;
-                let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+                let (u, v) = self.lens.project_front(&p);
                 u_min = u_min.min(u);
                 u_max = u_max.max(u);
                 v_min = v_min.min(v);
@@ -892,13 +899,14 @@ impl Renderer {
             }
         }
         let (w, h) = (self.width as f64, self.height as f64);
+        let m = self.lens.box_margin_px();
         let (u_min, u_max) = (
-            (u_min - 1.0).floor().max(0.0),
-            (u_max + 1.0).ceil().min(w - 1.0),
+            (u_min - m).floor().max(0.0),
+            (u_max + m).ceil().min(w - 1.0),
         );
         let (v_min, v_max) = (
-            (v_min - 1.0).floor().max(0.0),
-            (v_max + 1.0).ceil().min(h - 1.0),
+            (v_min - m).floor().max(0.0),
+            (v_max + m).ceil().min(h - 1.0),
         );
         if u_min > u_max || v_min > v_max {
             return None;
@@ -921,9 +929,8 @@ impl Renderer {
         if centre_camera.z - radius_m <= 1e-3 {
             return None;
         }
-        let k = &self.camera.intrinsics;
         // The sphere lies inside its bounding cube, so its image lies inside the hull of the
-        // cube's projected corners.
+        // cube's projected corners (through a lens, nearly: the margin below covers it).
         let (mut u_min, mut u_max, mut v_min, mut v_max) = (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -933,7 +940,7 @@ impl Renderer {
         for corner in 0..8 {
             let sign = |bit: usize| if corner & bit == 0 { -1.0 } else { 1.0 };
             let p = centre_camera + Vector3::new(sign(1), sign(2), sign(4)) * radius_m;
-            let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+            let (u, v) = self.lens.project_front(&p);
             u_min = u_min.min(u);
             u_max = u_max.max(u);
             v_min = v_min.min(v);
@@ -941,13 +948,14 @@ impl Renderer {
         }
         let (w, h) = (self.width as f64, self.height as f64);
         // One pixel of margin for the pixel footprint around its centre.
+        let m = self.lens.box_margin_px();
         let (u_min, u_max) = (
-            (u_min - 1.0).floor().max(0.0),
-            (u_max + 1.0).ceil().min(w - 1.0),
+            (u_min - m).floor().max(0.0),
+            (u_max + m).ceil().min(w - 1.0),
         );
         let (v_min, v_max) = (
-            (v_min - 1.0).floor().max(0.0),
-            (v_max + 1.0).ceil().min(h - 1.0),
+            (v_min - m).floor().max(0.0),
+            (v_max + m).ceil().min(h - 1.0),
         );
         if u_min > u_max || v_min > v_max {
             return None;
@@ -958,6 +966,93 @@ impl Renderer {
             v_min as usize,
             v_max as usize,
         ))
+    }
+}
+
+/// How a view's pixels map to viewing rays and back: a pinhole (exact formulas), or a
+/// distorting lens, whose rays are looked up in a table of the undistorted normalised
+/// coordinates of every pixel centre (with a one-pixel border), interpolated bilinearly between
+/// them (the distortion is smooth: the interpolation error is far below 0.001 px).
+enum Lens {
+    Pinhole(Intrinsics),
+    Distorting {
+        k: Intrinsics,
+        d: Distortion,
+        /// (x, y) at pixel (u, v) for u in −1..=width, v in −1..=height, row by row.
+        table: Vec<[f32; 2]>,
+        cols: usize,
+        rows: usize,
+    },
+}
+
+impl Lens {
+    fn new(k: Intrinsics, d: Distortion) -> Self {
+        if d.is_none() {
+            return Self::Pinhole(k);
+        }
+        let (cols, rows) = (k.width as usize + 2, k.height as usize + 2);
+        let mut table = Vec::with_capacity(cols * rows);
+        for gv in 0..rows {
+            for gu in 0..cols {
+                let (u, v) = (gu as f64 - 1.0, gv as f64 - 1.0);
+                let (x, y) = d.undistort((u - k.cx) / k.fx, (v - k.cy) / k.fy);
+                table.push([x as f32, y as f32]);
+            }
+        }
+        Self::Distorting {
+            k,
+            d,
+            table,
+            cols,
+            rows,
+        }
+    }
+
+    /// The ray through pixel (u, v), scaled to z = 1.
+    fn ray_z1(&self, u: f64, v: f64) -> Vector3<f64> {
+        match self {
+            Self::Pinhole(k) => Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0),
+            Self::Distorting {
+                table, cols, rows, ..
+            } => {
+                let gu = (u + 1.0).clamp(0.0, (*cols - 1) as f64 - 1e-9);
+                let gv = (v + 1.0).clamp(0.0, (*rows - 1) as f64 - 1e-9);
+                let (iu, iv) = (gu.floor() as usize, gv.floor() as usize);
+                let (fu, fv) = (gu - iu as f64, gv - iv as f64);
+                let at = |du: usize, dv: usize| {
+                    let [x, y] = table[(iv + dv) * cols + iu + du];
+                    (f64::from(x), f64::from(y))
+                };
+                let (a, b, c, e) = (at(0, 0), at(1, 0), at(0, 1), at(1, 1));
+                let lerp = |p: f64, q: f64, f: f64| p + (q - p) * f;
+                let top = (lerp(a.0, b.0, fu), lerp(a.1, b.1, fu));
+                let bottom = (lerp(c.0, e.0, fu), lerp(c.1, e.1, fu));
+                Vector3::new(lerp(top.0, bottom.0, fv), lerp(top.1, bottom.1, fv), 1.0)
+            }
+        }
+    }
+
+    /// Where a camera-frame point is imaged, or `None` at or behind the camera plane.
+    fn project(&self, p: &Point3<f64>) -> Option<(f64, f64)> {
+        match self {
+            Self::Pinhole(k) => k.project(p),
+            Self::Distorting { k, d, .. } => k.project_distorted(d, p),
+        }
+    }
+
+    /// [`Lens::project`] of a point known to lie in front of the camera.
+    fn project_front(&self, p: &Point3<f64>) -> (f64, f64) {
+        self.project(p).unwrap_or((f64::NAN, f64::NAN))
+    }
+
+    /// The margin around a projected bounding box that keeps an object's image inside it: a
+    /// pixel footprint, and through a lens two (the box of projected corners is nearly, not
+    /// exactly, the image's hull).
+    fn box_margin_px(&self) -> f64 {
+        match self {
+            Self::Pinhole(_) => 1.0,
+            Self::Distorting { .. } => 2.0,
+        }
     }
 }
 
@@ -978,6 +1073,7 @@ struct Ball {
 fn flying_background(
     scenario: &Scenario,
     camera: &SimCamera,
+    lens: &Lens,
     noise: &NoiseModel,
     bg_z_m: &[f32],
     bg_depth_mm: &mut [f32],
@@ -1011,11 +1107,7 @@ fn flying_background(
                 .into_iter()
                 .enumerate()
             {
-                let ray_camera = Vector3::new(
-                    (u as f64 + du - k.cx) / k.fx,
-                    (v as f64 + dv - k.cy) / k.fy,
-                    1.0,
-                );
+                let ray_camera = lens.ray_z1(u as f64 + du, v as f64 + dv);
                 let ray_booth = camera.booth_from_camera.transform_vector(&ray_camera);
                 if let Some(hit) = scenario.scene.intersect(&eye_booth, &ray_booth) {
                     depths[j] = hit.t;
@@ -1032,9 +1124,10 @@ fn flying_background(
             if !noise.is_valid(z_mix_m, 0.0) {
                 continue;
             }
-            bg_depth_mm[i] = (z_mix_m * 1e3) as f32;
+            let reading_mm = (camera.optics.depth_reading_m(z_mix_m) * 1e3) as f32;
+            bg_depth_mm[i] = reading_mm;
             bg_sigma_mm[i] = (noise.depth_sigma_m(z_mix_m, 0.0) * 1e3) as f32;
-            bg_depth_clean[i] = quantise_mm((z_mix_m * 1e3) as f32);
+            bg_depth_clean[i] = quantise_mm(reading_mm);
         }
     }
 }

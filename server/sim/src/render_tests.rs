@@ -2,12 +2,22 @@
 //! determinism and speed.
 
 use super::*;
-use crate::scenario::booth;
 use boothcap_geometry::math::look_at;
 use boothcap_vision::hsv::rgb_to_hsv;
 
 const T0_NS: i64 = 1_700_000_000_123_456_789;
 const FRAME_NS: i64 = 33_333_333;
+
+/// The booth demo scenario with pinhole optics (true intrinsics and lens as the factory's, no
+/// depth bias), so the geometry tests compare against the plain projection; the optics have
+/// their own test ([`optics_image_through_the_true_lens_and_read_with_the_depth_bias`]).
+fn booth(n: usize) -> Scenario {
+    let mut s = crate::scenario::booth(n);
+    for c in &mut s.cameras {
+        c.optics = crate::realism::SimOptics::default();
+    }
+    s
+}
 
 fn quiet_booth() -> Scenario {
     let mut s = booth(3);
@@ -554,5 +564,71 @@ fn flying_pixels_hang_between_a_body_capsule_and_the_wall() {
     assert!(mid.len() >= 200, "{} flying pixels", mid.len());
     for d in &mid {
         assert!(*d < 1.5, "flying pixel {d:.1} px from the pole's outline");
+    }
+}
+
+#[test]
+fn optics_image_through_the_true_lens_and_read_with_the_depth_bias() {
+    // The booth as built: every camera's true intrinsics, lens and depth bias differ from its
+    // factory calibration. The ball's depth pixels centre where the true lens images the ball,
+    // not where the factory pinhole would, and read the true depth times the scale plus the
+    // offset.
+    let mut scenario = crate::scenario::booth(3);
+    scenario.noise = NoiseModel::none();
+    for cam in 0..scenario.cameras.len() {
+        let optics = scenario.cameras[cam].optics;
+        assert!(!optics.distortion.is_none() && optics.depth_scale_error != 0.0);
+        let factory = scenario.cameras[cam].intrinsics;
+        let true_k = optics.true_intrinsics(&factory);
+        let mut r = Renderer::new(&scenario, cam).expect("renderer");
+        let mut moved = 0.0f64;
+        for k in 0..8 {
+            let t = T0_NS + k * 377_000_000;
+            let (_, depth) = r.render(t);
+            let truth = r.ground_truth(t);
+            let c = truth.booth_from_camera.inverse() * truth.markers[0].1;
+            let (pu, pv) = true_k
+                .project_distorted(&optics.distortion, &c)
+                .expect("in front");
+            let (fu, fv) = factory.project(&c).expect("in front");
+            moved = moved.max((pu - fu).hypot(pv - fv));
+            // The ball's depth pixels near where the true lens images it.
+            let window = 525.0 * 0.02 / c.z + 1.0;
+            let mut sum = (0.0, 0.0, 0.0, 0usize);
+            for v in 0..depth.height as usize {
+                for u in 0..depth.width as usize {
+                    let d = depth.data[v * depth.width as usize + u];
+                    if d != 0
+                        && (u as f64 - pu).hypot(v as f64 - pv) < window
+                        && f64::from(d) < optics.depth_reading_m(c.z) * 1e3 + 5.0
+                    {
+                        sum.0 += u as f64;
+                        sum.1 += v as f64;
+                        sum.2 += f64::from(d);
+                        sum.3 += 1;
+                    }
+                }
+            }
+            assert!(sum.3 > 20, "cam {cam}: {} pixels", sum.3);
+            let n = sum.3 as f64;
+            let (mu, mv) = (sum.0 / n, sum.1 / n);
+            assert!(
+                (mu - pu).abs() < 0.6 && (mv - pv).abs() < 0.6,
+                "cam {cam}: centroid ({mu:.2}, {mv:.2}) vs true lens ({pu:.2}, {pv:.2})"
+            );
+            // The front of the ball is about 0.7 r nearer than its centre over the central
+            // pixels; the reading carries the bias on top.
+            let front_mm = optics.depth_reading_m(c.z - 0.7 * 0.02) * 1e3;
+            assert!(
+                (sum.2 / n - front_mm).abs() < 4.0,
+                "cam {cam}: mean depth {:.1} mm vs {front_mm:.1} mm",
+                sum.2 / n
+            );
+        }
+        // The error is not negligible: the factory pinhole is pixels off somewhere.
+        assert!(
+            moved > 1.0,
+            "cam {cam}: the lens moved the ball by {moved:.2} px only"
+        );
     }
 }

@@ -50,6 +50,9 @@ pub struct SimCamera {
     pub drift_epoch_ns: i64,
     /// The network path of the node's clock-sync pings.
     pub network: crate::realism::SimNetwork,
+    /// What the camera's optics do that its factory calibration (`intrinsics`, the lens
+    /// distortion its source reports) does not say.
+    pub optics: crate::realism::SimOptics,
 }
 
 /// The colour camera of a camera whose depth is not registered to colour.
@@ -94,6 +97,7 @@ impl SimCamera {
             clock_drift_ppm: 0.0,
             drift_epoch_ns: DEFAULT_START_NS,
             network: crate::realism::SimNetwork::loopback(),
+            optics: crate::realism::SimOptics::default(),
         }
     }
 

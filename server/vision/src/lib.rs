@@ -9,7 +9,7 @@ pub mod image;
 pub mod marker;
 pub mod tracker;
 
-pub use camera::Intrinsics;
+pub use camera::{Distortion, Intrinsics};
 pub use cloud::{
     CloudBuilder, CloudPoint, crop, deproject, deproject_organized, organized_normals,
     voxel_downsample,

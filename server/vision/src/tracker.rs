@@ -4,7 +4,7 @@
 
 use boothcap_geometry::math::{Isometry3, Matrix3, Point3, Vector3};
 
-use crate::camera::Intrinsics;
+use crate::camera::{Distortion, Intrinsics};
 use crate::image::{DepthView, PixelSource, RgbView};
 use crate::marker::{Blob, MarkerLut, MarkerSpec, Offer, detect_first, mask_view};
 
@@ -143,6 +143,8 @@ pub struct Tracker {
     specs: Vec<MarkerSpec>,
     luts: Vec<MarkerLut>,
     intrinsics: Intrinsics,
+    /// The colour camera's lens distortion (what its source reports).
+    lens: Distortion,
     depth_camera: Option<DepthCamera>,
     states: Vec<Option<TrackState>>,
 }
@@ -155,9 +157,18 @@ impl Tracker {
             specs,
             luts,
             intrinsics,
+            lens: Distortion::default(),
             depth_camera: None,
             states,
         }
+    }
+
+    /// The colour camera's lens distorts with `lens`: each ball centre is put on the
+    /// undistorted ray of its centroid (at the distance measured along the distorted one; over
+    /// a ball's few pixels the distortion is a shift, which moves the depth pixels with it).
+    pub fn with_distortion(mut self, lens: Distortion) -> Self {
+        self.lens = lens;
+        self
     }
 
     /// Depth frames come from `depth_camera`, not registered to colour; positions are then in
@@ -234,6 +245,22 @@ impl Tracker {
                     None => observe(i, blob, &color_k, depth, radius_m, (cw, ch)),
                     Some(dc) => observe_unregistered(i, blob, &color_k, depth, &dc, radius_m),
                 };
+                let mut obs = obs;
+                if !self.lens.is_none() {
+                    obs.position_m = obs.position_m.map(|p| {
+                        let ray = color_k
+                            .ray_z1_distorted(&self.lens, obs.u, obs.v)
+                            .normalize();
+                        match self.depth_camera {
+                            None => Point3::from(ray * p.coords.norm()),
+                            Some(dc) => {
+                                let t = (dc.color_from_depth * p).coords.norm();
+                                dc.color_from_depth
+                                    .inverse_transform_point(&Point3::from(ray * t))
+                            }
+                        }
+                    });
+                }
                 let distance_m = obs.position_m.map(|p| match self.depth_camera {
                     None => p.coords.norm(),
                     Some(dc) => (dc.color_from_depth * p).coords.norm(),
