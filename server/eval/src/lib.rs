@@ -11,10 +11,9 @@ pub(crate) mod timing;
 
 pub use plots::{PlotError, write_plots};
 
+use boothcap_capture::{Capture, CaptureConfig, Frame};
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
-use boothcap_node::capture::{Capture, CaptureConfig};
-use boothcap_node::source::Frame;
 use boothcap_protocol::Data;
 use boothcap_sim::{Renderer, Scenario};
 use serde::Serialize;
@@ -818,7 +817,7 @@ pub fn from_file(path: &std::path::Path) -> Result<(String, Vec<EvalPhase>), Eva
         path: path.to_owned(),
         error,
     })?;
-    let scenarios = boothcap_node::source::load_scenario_file(path, &text).map_err(|error| {
+    let scenarios = boothcap_capture::load_scenario_file(path, &text).map_err(|error| {
         EvalError::ScenarioFile {
             path: path.to_owned(),
             error,

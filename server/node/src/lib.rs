@@ -2,7 +2,6 @@
 //! aggregator. Capture runs on its own thread (it is CPU-bound); the uplink is async.
 
 pub mod backlog;
-pub mod capture;
 #[cfg(feature = "kinect")]
 pub mod kinect;
 pub mod pipe;
@@ -21,7 +20,7 @@ use thiserror::Error;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 
-pub use capture::{Capture, CaptureConfig};
+pub use boothcap_capture::{Capture, CaptureConfig};
 pub use replay::ReplaySource;
 pub use source::{FrameSource, SourceError, SourceInfo};
 pub use uplink::{UplinkConfig, UplinkStats};

@@ -8,10 +8,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use boothcap_capture::load_scenario_file;
 use boothcap_geometry::math::Isometry3;
 use boothcap_sim::{CameraModel, Renderer, Scenario};
-use boothcap_vision::{ColorImage, DepthCamera, DepthImage, Intrinsics, MarkerSpec};
+use boothcap_vision::{DepthCamera, Intrinsics, MarkerSpec};
 use thiserror::Error;
+
+/// The frames every source delivers, defined with the capture pipeline that consumes them.
+pub use boothcap_capture::Frame;
 
 /// Why a source could not deliver.
 #[derive(Debug, Error)]
@@ -31,15 +35,6 @@ pub enum SourceError {
     Pipe { command: String, why: String },
     #[error("kinect {index}: {why}")]
     Kinect { index: usize, why: String },
-}
-
-/// One registered RGB-D frame.
-#[derive(Debug)]
-pub struct Frame {
-    /// Capture time in the node's clock, ns.
-    pub t_capture_ns: i64,
-    pub color: ColorImage,
-    pub depth: DepthImage,
 }
 
 /// What a source says of its camera.
@@ -319,19 +314,6 @@ pub fn open_with_model(
             "expected sim, sim:K, sim:SCENARIO[:K], sim-file:PATH[:K], replay:PATH, pipe:CMD or kinect",
         )),
     }
-}
-
-/// Parses and builds a TOML scenario file whose text is `text`, reading the motion files it
-/// names relative to `path`'s folder.
-pub fn load_scenario_file(
-    path: &std::path::Path,
-    text: &str,
-) -> Result<Vec<Scenario>, boothcap_sim::SimError> {
-    let dir = path.parent().unwrap_or(std::path::Path::new("."));
-    boothcap_sim::ScenarioFile::parse(text)?.build(|p| {
-        let full = dir.join(p);
-        std::fs::read_to_string(&full).map_err(|e| format!("{}: {e}", full.display()))
-    })
 }
 
 /// A built-in scenario name with an optional phase label.

@@ -370,7 +370,7 @@ async fn session(
                         stats.send_modify(|s| s.acked_seq = Some(seq));
                     }
                     Ok(Control::Config(pushed)) => {
-                        let answer = match (&config.node_config, crate::capture::parse_config(&pushed)) {
+                        let answer = match (&config.node_config, boothcap_capture::parse_config(&pushed)) {
                             (None, _) => Control::Error { reason: "this node takes no config".into() },
                             (Some(_), Err(reason)) => {
                                 tracing::warn!("node {}: refusing a config: {reason}", hello.node);

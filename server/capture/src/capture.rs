@@ -5,7 +5,7 @@ use boothcap_geometry::math::Point3;
 use boothcap_protocol::{CloudMsg, Data, MarkerBatch, MarkerSample, NodeConfig, Preview};
 use boothcap_vision::{CloudBuilder, ColorImage, DepthCamera, Intrinsics, MarkerSpec, Tracker};
 
-use crate::source::Frame;
+use crate::Frame;
 
 /// Rates and sizes of the low-rate messages.
 #[derive(Clone, Debug)]
@@ -272,19 +272,31 @@ pub fn parse_config(config: &NodeConfig) -> Result<Vec<MarkerSpec>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::source::open;
+    use boothcap_sim::Renderer;
     use boothcap_vision::{crop, deproject, voxel_downsample};
 
     #[test]
     fn clouds_are_the_cropped_voxel_grid_of_the_frame() {
-        let mut source = open("sim:booth:1", 3).expect("booth");
-        let info = source.info();
-        let frame = source.next_frame().expect("frame").expect("frame");
+        // Camera 1 of the three-camera booth, its first frame (what the node's `sim:booth:1`
+        // source would deliver, without the real-time pacing).
+        let scenario = boothcap_sim::booth(3);
+        let mut renderer = Renderer::new(&scenario, 1).expect("booth");
+        let cam = renderer.camera();
+        let intrinsics = cam.colour_intrinsics();
+        let t_ns = cam.frame_capture_ns(0);
+        let t_true_ns = cam.true_time_ns(t_ns);
+        let markers: Vec<MarkerSpec> = scenario.markers.iter().map(|m| m.spec.clone()).collect();
+        let (color, depth) = renderer.render(t_true_ns);
+        let frame = Frame {
+            t_capture_ns: t_ns,
+            color,
+            depth,
+        };
         let config = CaptureConfig {
             crop_box_m: Some((Point3::new(-1.0, -0.8, 0.5), Point3::new(1.0, 0.8, 3.0))),
             ..CaptureConfig::default()
         };
-        let mut capture = Capture::new(info.markers, info.intrinsics, config.clone(), 1);
+        let mut capture = Capture::new(markers, intrinsics, config.clone(), 1);
         let out = capture.process(&frame);
         let cloud = out
             .iter()
@@ -294,11 +306,7 @@ mod tests {
             })
             .expect("the first frame carries a cloud");
         let (min, max) = config.crop_box_m.expect("box");
-        let mut expected = deproject(
-            frame.depth.view(),
-            Some(frame.color.view()),
-            &info.intrinsics,
-        );
+        let mut expected = deproject(frame.depth.view(), Some(frame.color.view()), &intrinsics);
         crop(&mut expected, min, max);
         let expected = voxel_downsample(&expected, config.voxel_m);
         assert!(expected.len() > 500, "{} voxels", expected.len());
@@ -317,7 +325,7 @@ mod tests {
         }
 
         // The default box is the whole view to 4.5 m: nothing in range is cut away.
-        let k = info.intrinsics;
+        let k = intrinsics;
         let (min, max) = CaptureConfig::default().crop_box_for(&k);
         let corner = k.deproject(0.0, 0.0, 4.49);
         let far_corner = k.deproject(f64::from(k.width - 1), f64::from(k.height - 1), 4.49);
