@@ -38,13 +38,17 @@ pub struct Args {
     #[arg(long, env = "BOOTHCAP_IDEAL")]
     pub ideal: bool,
     /// Turn one realism factor off (repeatable): latency, usb_jitter, clock_offset,
-    /// clock_drift, network.
+    /// clock_drift, network, intrinsics, distortion, depth_bias.
     #[arg(long, value_name = "FACTOR")]
     pub realism_off: Vec<String>,
     /// Do not apply the estimated latencies to the observations (ablation: "latency
     /// unestimated").
     #[arg(long)]
     pub no_latency: bool,
+    /// Do not estimate the cameras' focal scale, principal point and depth scale and offset in
+    /// the wand solve (ablation: "optics unestimated").
+    #[arg(long)]
+    pub no_lens: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -88,6 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         boothcap_eval::with_realism(&mut phases, &realism);
     }
     options.apply_latency = !args.no_latency;
+    options.estimate_lens = !args.no_lens;
     if let Some(model) = args.camera_model {
         boothcap_eval::with_camera_model(&mut phases, model);
     }

@@ -92,6 +92,13 @@ impl Capture {
         }
     }
 
+    /// The colour camera's lens distorts with `lens` (its source's calibration): ball centres
+    /// are put on the undistorted rays ([`Tracker::with_distortion`]).
+    pub fn with_distortion(mut self, lens: boothcap_vision::Distortion) -> Self {
+        self.tracker = self.tracker.with_distortion(lens);
+        self
+    }
+
     /// Depth frames come from a camera of their own, not registered to colour (Kinect v2): the
     /// tracker maps depth pixels into colour, and clouds are deprojected with the depth camera's
     /// intrinsics and carry no colour (black; the dashboard can colour clouds per camera).

@@ -14,6 +14,7 @@ pub use plots::{PlotError, write_plots};
 use boothcap_capture::{Capture, CaptureConfig, Frame};
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
+use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_protocol::Data;
 use boothcap_sim::{Renderer, Scenario};
 use serde::Serialize;
@@ -61,6 +62,10 @@ pub struct EvalOptions {
     /// Apply the wand's temporal calibration (each camera's latency) to every observation;
     /// off for the ablation "latency unestimated".
     pub apply_latency: bool,
+    /// Estimate each camera's lens correction (focal scale, principal point, depth scale and
+    /// offset) in the wand solve and apply it to every observation; off for the ablation
+    /// "optics unestimated".
+    pub estimate_lens: bool,
 }
 
 impl Default for EvalOptions {
@@ -71,6 +76,7 @@ impl Default for EvalOptions {
             true_poses: false,
             wand_duration_ns: 20_000_000_000,
             apply_latency: true,
+            estimate_lens: true,
         }
     }
 }
@@ -202,6 +208,8 @@ pub struct CalibrationSummary {
     pub translation_error_m: f64,
     /// Worst RMS displacement of the work volume, metres.
     pub work_volume_error_m: f64,
+    /// Worst camera's |estimated − true| depth scale error, per cent (0 when not estimated).
+    pub depth_scale_error_pct: f64,
     /// Calibrations run (one per distinct set of cameras).
     pub calibrations: usize,
     /// The calibration with the worst rotation, camera by camera.
@@ -259,7 +267,9 @@ pub(crate) fn camera_frames(
         preview_hz: 0.0,
         ..CaptureConfig::default()
     };
-    let mut capture = Capture::new(specs, cam.colour_intrinsics(), config, 1);
+    // The pipeline gets what the camera's source reports: factory intrinsics and lens.
+    let mut capture = Capture::new(specs, cam.colour_intrinsics(), config, 1)
+        .with_distortion(cam.optics.factory_distortion);
     if let Some(depth_camera) = cam.tracker_depth_camera() {
         capture = capture.with_depth_camera(depth_camera);
     }
@@ -378,6 +388,7 @@ fn run_one(
     duration_ns: i64,
     start_ns: i64,
     booth_from_cameras: &[Isometry3<f64>],
+    lenses: &[LensCorrection],
     latencies_ns: &[i64],
 ) -> Result<Run, EvalError> {
     let per_camera: Vec<Result<Vec<CameraFrame>, EvalError>> = std::thread::scope(|scope| {
@@ -444,11 +455,12 @@ fn run_one(
         for m in batch.markers.iter().filter(|m| m.has_position()) {
             let [x, y, z] = m.position_m.map(f64::from);
             let [sx, sy, sz] = m.sigma_m.map(f64::from);
+            let lens = lenses.get(*i).copied().unwrap_or_default();
             let obs = Observation::from_camera(
                 &cam.name,
                 &m.name,
                 t_ns,
-                Point3::new(x, y, z),
+                lens.apply(&Point3::new(x, y, z)),
                 Vector3::new(sx, sy, sz),
                 &booth_from_cameras[*i],
             );
@@ -570,6 +582,7 @@ pub fn evaluate(
             let cams = &phase.scenario.cameras;
             Calibrated {
                 poses: cams.iter().map(|c| c.booth_from_camera).collect(),
+                lenses: cams.iter().map(true_lens).collect(),
                 latencies_ns: cams.iter().map(|c| c.latency_ns).collect(),
                 sigmas_ns: vec![0.0; cams.len()],
             }
@@ -607,6 +620,7 @@ pub fn evaluate(
             phase.duration_ns,
             phase.start_ns,
             &calibrated.poses,
+            &calibrated.lenses,
             &applied,
         )?;
         clock_offset_error_ns = clock_offset_error_ns.max(run.clock_offset_error_ns);
@@ -708,6 +722,17 @@ fn realism_of(phases: &[EvalPhase]) -> std::collections::BTreeMap<String, bool> 
         ("clock_offset", cams().any(|c| c.clock_offset_ns != 0)),
         ("clock_drift", cams().any(|c| c.clock_drift_ppm != 0.0)),
         ("network", cams().any(|c| c.network.jitter_mean_ns != 0)),
+        (
+            "intrinsics",
+            cams().any(|c| {
+                c.optics.focal_error != (0.0, 0.0) || c.optics.principal_point_error_px != (0.0, 0.0)
+            }),
+        ),
+        ("distortion", cams().any(|c| !c.optics.distortion.is_none())),
+        (
+            "depth_bias",
+            cams().any(|c| c.optics.depth_scale_error != 0.0 || c.optics.depth_offset_m != 0.0),
+        ),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -718,8 +743,27 @@ fn realism_of(phases: &[EvalPhase]) -> std::collections::BTreeMap<String, bool> 
 #[derive(Clone, Debug)]
 struct Calibrated {
     poses: Vec<Isometry3<f64>>,
+    lenses: Vec<LensCorrection>,
     latencies_ns: Vec<i64>,
     sigmas_ns: Vec<f64>,
+}
+
+/// The exact correction of a camera's optics, from the simulator's truth: the ideal calibration
+/// (`--true-poses`) only. The lens distortion's residual (true against factory coefficients)
+/// has no place in it and stays.
+fn true_lens(camera: &boothcap_sim::SimCamera) -> LensCorrection {
+    let o = &camera.optics;
+    let k = camera.intrinsics;
+    let t = o.true_intrinsics(&k);
+    let s = 1.0 + o.depth_scale_error;
+    LensCorrection {
+        a_x: k.fx / t.fx,
+        b_x: -(t.cx - k.cx) / t.fx,
+        a_y: k.fy / t.fy,
+        b_y: -(t.cy - k.cy) / t.fy,
+        depth_scale: 1.0 / s,
+        depth_offset_m: -o.depth_offset_m / s,
+    }
 }
 
 /// Identifies a set of cameras (names and true poses) so each set is calibrated once.
@@ -751,9 +795,11 @@ fn calibrate_cameras(
         &wand_scenario,
         wand_scenario.start_ns,
         wand_scenario.duration_ns,
+        options.estimate_lens,
     )?;
     let mut calibrated = Calibrated {
         poses: Vec::new(),
+        lenses: Vec::new(),
         latencies_ns: Vec::new(),
         sigmas_ns: Vec::new(),
     };
@@ -766,6 +812,7 @@ fn calibrate_cameras(
         let pose = boothcap_geometry::math::from_row_major(&row.booth_from_camera)
             .ok_or_else(|| EvalError::Uncalibrated(c.name.clone()))?;
         calibrated.poses.push(pose);
+        calibrated.lenses.push(row.lens);
         calibrated
             .latencies_ns
             .push((row.latency_ms * 1e6).round() as i64);
@@ -787,6 +834,7 @@ fn summarise_calibrations(
         rotation_error_deg: max(|r| r.rotation_error_deg),
         translation_error_m: max(|r| r.translation_error_m),
         work_volume_error_m: max(|r| r.work_volume_error_m),
+        depth_scale_error_pct: max(|r| r.depth_scale_error_pct),
         calibrations: reports.len(),
         worst,
     })

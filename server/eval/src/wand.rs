@@ -4,10 +4,14 @@
 //! camera's time offset against the reference), then puts the cameras in the robot's frame and
 //! on its clock with a robot phase: the robot carries the ball along a logged path (TCP with
 //! 0.5 mm noise, stamped on the aggregator's clock) and [`boothcap_geometry::wand::align_in_time`]
-//! finds the booth frame and the reference camera's absolute latency. Compares everything with
-//! the simulator's truth, which the estimate never sees.
+//! finds the booth frame and the reference camera's absolute latency. With lens estimation on
+//! (the default), the wand solve also estimates each camera's focal scale, principal point,
+//! depth scale and offset ([`boothcap_geometry::lens_correction::LensCorrection`]), and the
+//! robot phase, a similarity, gives the frame its scale (the wand alone cannot). Compares
+//! everything with the simulator's truth, which the estimate never sees.
 
 use boothcap_geometry::fusion::Observation;
+use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_geometry::math::{Isometry3, Matrix3, Point3, Vector3};
 use boothcap_geometry::wand::{WandOptions, align_in_time, calibrate_wand};
 use boothcap_protocol::Data;
@@ -43,6 +47,11 @@ pub struct WandCameraRow {
     pub latency_sigma_ms: f64,
     /// |estimated − simulated| latency, ms.
     pub latency_error_ms: f64,
+    /// The estimated correction of this camera's points (the identity when not estimated).
+    pub lens: LensCorrection,
+    /// The depth scale error the correction undoes, per cent, and the simulator's.
+    pub depth_scale_error_pct: f64,
+    pub true_depth_scale_error_pct: f64,
 }
 
 /// The robot-frame calibration: the booth frame and the reference camera's clock.
@@ -56,6 +65,8 @@ pub struct BoothFrameReport {
     pub rms_m: f64,
     /// The reference camera's estimated latency, ms.
     pub reference_latency_ms: f64,
+    /// The wand frame's scale against the robot's (1 when lens estimation is off).
+    pub scale: f64,
 }
 
 /// The result of a simulated wand calibration: per camera, and the worst camera.
@@ -70,6 +81,9 @@ pub struct WandReport {
     pub work_volume_error_m: f64,
     /// Worst camera's latency error, ms.
     pub latency_error_ms: f64,
+    /// Worst camera's |estimated − simulated| depth scale error, per cent (0 when not
+    /// estimated).
+    pub depth_scale_error_pct: f64,
     pub booth_frame: BoothFrameReport,
 }
 
@@ -198,6 +212,7 @@ pub fn evaluate_wand(
     scenario: &Scenario,
     start_ns: i64,
     duration_ns: i64,
+    estimate_lens: bool,
 ) -> Result<WandReport, EvalError> {
     let observations = wand_observations(scenario, start_ns, duration_ns)?;
     let reference = scenario
@@ -205,7 +220,11 @@ pub fn evaluate_wand(
         .first()
         .map(|c| c.name.clone())
         .unwrap_or_default();
-    let cal = calibrate_wand(&observations, &WandOptions::new(&reference))?;
+    let options = WandOptions {
+        estimate_lens,
+        ..WandOptions::new(&reference)
+    };
+    let cal = calibrate_wand(&observations, &options)?;
 
     // The robot phase: every camera's observations of the carried ball, on the reference's
     // time (less the camera's offset) and in its frame, against the robot's log.
@@ -220,13 +239,21 @@ pub fn evaluate_wand(
             let c = cal.cameras.iter().find(|c| c.name == o.camera)?;
             Some((
                 o.t_ns - c.time_offset_ns,
-                c.reference_from_camera * o.position_m,
+                c.reference_from_camera * c.lens.apply(&o.position_m),
             ))
         })
         .collect();
-    let aligned = align_in_time(&points, &log, -50_000_000, 250_000_000, 0.01)
-        .ok_or_else(|| EvalError::Uncalibrated(format!("{reference} (robot phase)")))?;
+    let aligned = align_in_time(
+        &points,
+        &log,
+        (-50_000_000, 250_000_000),
+        0.01,
+        estimate_lens,
+    )
+    .ok_or_else(|| EvalError::Uncalibrated(format!("{reference} (robot phase)")))?;
     let booth_from_reference = aligned.path_from_points;
+    // The wand frame on the robot's scale.
+    let cal = cal.scaled(aligned.scale);
     let path: Vec<Point3<f64>> = (0..200)
         .filter_map(|k| {
             let t = start_ns + duration_ns / 200 * k;
@@ -240,10 +267,16 @@ pub fn evaluate_wand(
             let truth = scenario.cameras.iter().find(|s| s.name == c.name)?;
             let est: Isometry3<f64> = booth_from_reference * c.reference_from_camera;
             let err = est.inverse() * truth.booth_from_camera;
-            let est_from_true = est * truth.booth_from_camera.inverse();
+            // Where the estimate puts what the camera measures of each point of the path (the
+            // measurement without noise: the true point seen through the true optics and
+            // decoded with the factory calibration, then corrected).
+            let camera_from_booth = truth.booth_from_camera.inverse();
             let work_volume_error_m = (path
                 .iter()
-                .map(|p| (est_from_true * p - p).norm_squared())
+                .map(|p| {
+                    let measured = factory_measurement(truth, &(camera_from_booth * p));
+                    (est * c.lens.apply(&measured) - p).norm_squared()
+                })
                 .sum::<f64>()
                 / path.len().max(1) as f64)
                 .sqrt();
@@ -264,6 +297,13 @@ pub fn evaluate_wand(
                 latency_ms: latency_ns as f64 * 1e-6,
                 latency_sigma_ms: c.time_offset_sigma_ns * 1e-6,
                 latency_error_ms: (latency_ns - truth.latency_ns).abs() as f64 * 1e-6,
+                lens: c.lens,
+                depth_scale_error_pct: if estimate_lens {
+                    c.lens.depth_scale_error() * 100.0
+                } else {
+                    0.0
+                },
+                true_depth_scale_error_pct: truth.optics.depth_scale_error * 100.0,
             })
         })
         .collect();
@@ -276,14 +316,38 @@ pub fn evaluate_wand(
         translation_error_m: worst(|c| c.translation_error_m),
         work_volume_error_m: worst(|c| c.work_volume_error_m),
         latency_error_ms: worst(|c| c.latency_error_ms),
+        depth_scale_error_pct: if estimate_lens {
+            worst(|c| (c.depth_scale_error_pct - c.true_depth_scale_error_pct).abs())
+        } else {
+            0.0
+        },
         booth_frame: BoothFrameReport {
             robot_samples: log.len(),
             inliers: aligned.inliers,
             rms_m: aligned.rms_m,
             reference_latency_ms: aligned.offset_ns as f64 * 1e-6,
+            scale: aligned.scale,
         },
         cameras,
     })
+}
+
+/// What `camera`'s pipeline measures, without noise, of a point at `p_camera` (its true camera
+/// frame): the point imaged through the true intrinsics and lens, undistorted with the factory
+/// lens, deprojected with the factory intrinsics at the biased depth. Scoring only.
+fn factory_measurement(camera: &boothcap_sim::SimCamera, p_camera: &Point3<f64>) -> Point3<f64> {
+    let optics = &camera.optics;
+    let factory = camera.intrinsics;
+    let true_k = optics.true_intrinsics(&factory);
+    let Some((u, v)) = true_k.project_distorted(&optics.distortion, p_camera) else {
+        return *p_camera;
+    };
+    let ray = factory
+        .ray_z1_distorted(&optics.factory_distortion, u, v)
+        .normalize();
+    // The tracker keeps the distance along the ray; the depth bias scales it through z.
+    let z_read = optics.depth_reading_m(p_camera.z);
+    Point3::from(ray * (p_camera.coords.norm() * z_read / p_camera.z))
 }
 
 #[cfg(test)]
@@ -294,7 +358,7 @@ mod tests {
     fn wand_scenario_calibrates_three_cameras_within_a_tenth_of_a_degree() {
         let set = boothcap_sim::builtin("wand", 3).expect("wand");
         let s = &set[0];
-        let report = evaluate_wand(s, s.start_ns, s.duration_ns).expect("calibrates");
+        let report = evaluate_wand(s, s.start_ns, s.duration_ns, true).expect("calibrates");
         for c in &report.cameras {
             println!(
                 "{}: latency {:.2} ± {:.2} ms (error {:.2} ms)",

@@ -784,8 +784,11 @@ fn search_time_offset(
 pub struct TimeAlignment {
     /// How much later the points are stamped than the path for the same instant, ns.
     pub offset_ns: i64,
-    /// Maps the points' frame into the path's frame.
+    /// Maps the points' frame, scaled by `scale`, into the path's frame: a point `p` is at
+    /// `path_from_points · (scale · p)`.
     pub path_from_points: Isometry3<f64>,
+    /// The points' frame's scale against the path's (1 unless fitted).
+    pub scale: f64,
     /// RMS distance of the inlier pairs after the fit, metres.
     pub rms_m: f64,
     /// Pairs used (points with a path position at their time, within the inlier gate).
@@ -798,12 +801,14 @@ pub struct TimeAlignment {
 /// in 0.25 ms steps about the best, a parabola through the RMS² of the inliers there, and a
 /// final fit on the inliers (within `inlier_m`). `path` must be sorted by time. Used to put the
 /// cameras on a robot's clock and frame, from a ball the robot carries along a logged path.
+/// With `with_scale`, the final fit is a similarity (a frame whose scale is a gauge, as a wand
+/// calibration's that estimated its cameras' depth scales, gets the robot's).
 pub fn align_in_time(
     points: &[(i64, Point3<f64>)],
     path: &[(i64, Point3<f64>)],
-    lo_ns: i64,
-    hi_ns: i64,
+    (lo_ns, hi_ns): (i64, i64),
     inlier_m: f64,
+    with_scale: bool,
 ) -> Option<TimeAlignment> {
     let path_at = |t: i64| -> Option<Point3<f64>> {
         let i = path.partition_point(|(tp, _)| *tp <= t);
@@ -819,7 +824,7 @@ pub fn align_in_time(
             .unzip()
     };
     // The inlier RMS after a fit restricted to the inliers of a first fit, and that fit.
-    let fit_at = |offset_ns: i64| -> Option<(f64, Isometry3<f64>, usize)> {
+    let fit_at = |offset_ns: i64| -> Option<(f64, Isometry3<f64>, f64, usize)> {
         let (src, dst) = pairs_at(offset_ns);
         let first = crate::rigid::umeyama(&src, &dst, false).ok()?;
         let keep: Vec<usize> = (0..src.len())
@@ -827,7 +832,7 @@ pub fn align_in_time(
             .collect();
         let (s2, d2): (Vec<Point3<f64>>, Vec<Point3<f64>>) =
             keep.iter().map(|&i| (src[i], dst[i])).unzip();
-        let fit = crate::rigid::umeyama(&s2, &d2, false).ok()?;
+        let fit = crate::rigid::umeyama(&s2, &d2, with_scale).ok()?;
         let sum2: f64 = s2
             .iter()
             .zip(&d2)
@@ -837,7 +842,7 @@ pub fn align_in_time(
             Translation3::from(fit.translation),
             UnitQuaternion::from_rotation_matrix(&fit.rotation),
         );
-        Some(((sum2 / s2.len().max(1) as f64).sqrt(), iso, s2.len()))
+        Some(((sum2 / s2.len().max(1) as f64).sqrt(), iso, fit.scale, s2.len()))
     };
     let mut coarse = (f64::INFINITY, lo_ns);
     let mut t = lo_ns;
@@ -857,7 +862,7 @@ pub fn align_in_time(
     let fine: Vec<(i64, f64)> = (-12..=12)
         .filter_map(|k| {
             let t = coarse.1 + k * 250_000;
-            fit_at(t).map(|(rms, _, _)| (t, rms * rms))
+            fit_at(t).map(|(rms, _, _, _)| (t, rms * rms))
         })
         .collect();
     let best = fine.iter().min_by(|a, b| a.1.total_cmp(&b.1))?.0;
@@ -869,10 +874,11 @@ pub fn align_in_time(
         }
         _ => best,
     };
-    let (rms_m, path_from_points, inliers) = fit_at(offset_ns)?;
+    let (rms_m, path_from_points, scale, inliers) = fit_at(offset_ns)?;
     Some(TimeAlignment {
         offset_ns,
         path_from_points,
+        scale,
         rms_m,
         inliers,
     })
@@ -1178,12 +1184,20 @@ mod tests {
                 (t + 47_300_000, p)
             })
             .collect();
-        let a = align_in_time(&points, &path, 0, 200_000_000, 0.01).expect("aligned");
+        let a = align_in_time(&points, &path, (0, 200_000_000), 0.01, false).expect("aligned");
+        assert_eq!(a.scale, 1.0);
         assert!((a.offset_ns - 47_300_000).abs() < 1_000_000, "{a:?}");
         let err = a.path_from_points * camera_from_robot;
         assert!(err.rotation.angle().to_degrees() < 0.1, "{err:?}");
         assert!(err.translation.vector.norm() < 0.002, "{err:?}");
         assert!(a.inliers > 250 && a.rms_m < 0.002, "{a:?}");
+        // Points in a frame 0.4 % too large (a depth-scale gauge): the similarity finds it.
+        let scaled: Vec<(i64, Point3<f64>)> =
+            points.iter().map(|(t, p)| (*t, p * 1.004)).collect();
+        let a = align_in_time(&scaled, &path, (0, 200_000_000), 0.01, true).expect("aligned");
+        assert!((a.scale * 1.004 - 1.0).abs() < 2e-4, "{a:?}");
+        let err = a.path_from_points * camera_from_robot;
+        assert!(err.translation.vector.norm() < 0.002, "{err:?}");
     }
 
     #[test]

@@ -466,6 +466,8 @@ impl FrameSource for KinectSource {
                 DepthMode::Raw => "kinect-v1-raw".to_owned(),
             },
             intrinsics,
+            // libfreenect reports no lens model: pinhole.
+            distortion: Default::default(),
             depth_registered: depth_camera.is_none(),
             depth_camera,
             booth_from_camera: None,

@@ -139,6 +139,7 @@ pub async fn run_with_source(
     if let Some(depth_camera) = info.depth_camera {
         capture = capture.with_depth_camera(depth_camera);
     }
+    capture = capture.with_distortion(info.distortion);
     let hello = Hello {
         protocol: protocol_version(),
         node: options.name.clone(),

@@ -246,6 +246,7 @@ impl FrameSource for PipeSource {
         SourceInfo {
             model: "pipe".to_owned(),
             intrinsics: self.header.intrinsics,
+            distortion: Default::default(),
             depth_registered: true,
             depth_camera: None,
             booth_from_camera: None,

@@ -163,6 +163,8 @@ impl FrameSource for ReplaySource {
         SourceInfo {
             model: model.to_owned(),
             intrinsics: self.intrinsics,
+            // Neither format's camera file carries a lens model: pinhole.
+            distortion: Default::default(),
             // Both formats store depth registered to colour (OpenNI registration).
             depth_registered: true,
             depth_camera: None,

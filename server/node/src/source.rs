@@ -43,6 +43,8 @@ pub struct SourceInfo {
     pub model: String,
     /// The colour camera's intrinsics (and the depth camera's when registered).
     pub intrinsics: Intrinsics,
+    /// The colour camera's lens distortion, as its calibration says (zero when unknown).
+    pub distortion: boothcap_vision::Distortion,
     pub depth_registered: bool,
     /// The depth camera when depth is not registered to colour (Kinect v2); marker positions
     /// are then in its frame.
@@ -158,6 +160,8 @@ impl FrameSource for SimSource {
                 None => format!("sim-{}x{}", cam.intrinsics.width, cam.intrinsics.height),
             },
             intrinsics: cam.colour_intrinsics(),
+            // What the factory calibration says; the true lens differs a little.
+            distortion: cam.optics.factory_distortion,
             depth_registered: depth_camera.is_none(),
             depth_camera,
             booth_from_camera: self.pose_hint.then_some(cam.booth_from_camera),

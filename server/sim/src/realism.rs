@@ -29,7 +29,8 @@ pub struct Realism {
     /// The clock-sync pings cross a network with asymmetric delay (0.2–0.6 ms out,
     /// 0.5–1.5 ms back) and exponential jitter (mean 0.3 ms): a busy switched LAN.
     pub network: bool,
-    /// The device's true focal lengths (±1 %) and principal point (±5 px) differ from the
+    /// The device's true focal length (±1 %, the same for both axes: square pixels) and
+    /// principal point (±5 px) differ from the
     /// factory values its source reports (the spread of per-unit calibrations of Kinect v1/v2
     /// against their factory intrinsics).
     pub intrinsics: bool,
@@ -245,8 +246,10 @@ impl Realism {
         let spread = |salt: u64, half: f64| (2.0 * u(salt) - 1.0) * half;
         let optics = &mut camera.optics;
         (optics.focal_error, optics.principal_point_error_px) = if self.intrinsics {
+            // Square pixels: one focal error for both axes.
+            let focal = spread(0xF0C, 0.01);
             (
-                (spread(0xF0C, 0.01), spread(0xF0D, 0.01)),
+                (focal, focal),
                 (spread(0xCC0, 5.0), spread(0xCC1, 5.0)),
             )
         } else {
