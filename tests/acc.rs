@@ -51,6 +51,8 @@ fn dynamic_meets_the_timing_and_accuracy_bars_with_realism_on() {
     let c = r.calibration.as_ref().expect("calibrated");
     assert!(c.rotation_error_deg <= 0.1, "{c:?}");
     assert!(c.work_volume_error_m <= 0.002, "{c:?}");
+    // The cameras' depth scale errors, estimated by the wand solve, within 0.1 %.
+    assert!(c.depth_scale_error_pct <= 0.1, "{c:?}");
     for row in &r.by_speed {
         let bar_m = if row.speed_mps >= 1.0 { 0.005 } else { 0.002 };
         assert!(row.rmse_m <= bar_m, "{row:?} (bar {bar_m} m)");

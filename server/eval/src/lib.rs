@@ -13,8 +13,8 @@ pub use plots::{PlotError, write_plots};
 
 use boothcap_capture::{Capture, CaptureConfig, Frame};
 use boothcap_geometry::fusion::{FusedSample, Fuser, FusionConfig, Observation};
-use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_geometry::lens_correction::LensCorrection;
+use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_protocol::Data;
 use boothcap_sim::{Renderer, Scenario};
 use serde::Serialize;
@@ -465,9 +465,9 @@ fn run_one(
                 &booth_from_cameras[*i],
             );
             let truth = truth_at(scenario, &m.name, f.t_true_ns);
-            // Scored in the booth frame through the true pose: what the thing was, not how well
-            // the camera was calibrated.
-            let p_booth = cam.booth_from_camera * Point3::new(x, y, z);
+            // Scored in the booth frame through the true pose and optics: what the thing was,
+            // not how well the camera was calibrated.
+            let p_booth = cam.booth_from_camera * true_lens(cam).apply(&Point3::new(x, y, z));
             wrong.observations += 1;
             if truth.is_some_and(|t| (p_booth - t).norm() > MISIDENTIFIED_M) {
                 wrong.misidentified += 1;
@@ -725,7 +725,8 @@ fn realism_of(phases: &[EvalPhase]) -> std::collections::BTreeMap<String, bool> 
         (
             "intrinsics",
             cams().any(|c| {
-                c.optics.focal_error != (0.0, 0.0) || c.optics.principal_point_error_px != (0.0, 0.0)
+                c.optics.focal_error != (0.0, 0.0)
+                    || c.optics.principal_point_error_px != (0.0, 0.0)
             }),
         ),
         ("distortion", cams().any(|c| !c.optics.distortion.is_none())),
@@ -912,7 +913,9 @@ mod tests {
     #[test]
     fn booth_is_accurate_and_deterministic() {
         let options = EvalOptions::default();
-        let mut phases = builtin("booth", 2).expect("builtin");
+        // Three cameras, as the bars are stated: two cameras see each other's focal
+        // scale and principal point too weakly to pin them (0.2° with every realism factor on).
+        let mut phases = builtin("booth", 3).expect("builtin");
         phases[0].duration_ns = 2_000_000_000;
         let a = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");
         let b = evaluate("booth", &phases, &options, |_, _| {}).expect("runs");

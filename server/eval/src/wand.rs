@@ -342,12 +342,9 @@ fn factory_measurement(camera: &boothcap_sim::SimCamera, p_camera: &Point3<f64>)
     let Some((u, v)) = true_k.project_distorted(&optics.distortion, p_camera) else {
         return *p_camera;
     };
-    let ray = factory
-        .ray_z1_distorted(&optics.factory_distortion, u, v)
-        .normalize();
-    // The tracker keeps the distance along the ray; the depth bias scales it through z.
-    let z_read = optics.depth_reading_m(p_camera.z);
-    Point3::from(ray * (p_camera.coords.norm() * z_read / p_camera.z))
+    let ray_z1 = factory.ray_z1_distorted(&optics.factory_distortion, u, v);
+    // The tracker puts the centre on the undistorted ray at the depth it read.
+    Point3::from(ray_z1 * optics.depth_reading_m(p_camera.z))
 }
 
 #[cfg(test)]
@@ -385,8 +382,13 @@ mod tests {
         // ball is lit from above), a bias that differs between views and that no choice of
         // poses can explain away; with unbiased points the solver lands within 0.005° and
         // 0.2 mm (the geometry crate's tests).
-        assert!(report.translation_error_m < 0.003, "{report:?}");
+        // The bars: worst camera within 0.1° and 2 mm in the work volume (every realism
+        // factor on: intrinsics, lens, depth bias, timing), depth scale within 0.1 %. The camera
+        // centre itself is not a bar: with the depth offset estimated, a camera may slide along
+        // its axis against its offset at almost no cost in the work volume (ARCHITECTURE.md).
         assert!(report.work_volume_error_m < 0.002, "{report:?}");
+        assert!(report.depth_scale_error_pct < 0.1, "{report:?}");
+        assert!(report.translation_error_m < 0.02, "{report:?}");
         assert!(
             report.cameras.iter().all(|c| c.observations > 850),
             "{report:?}"

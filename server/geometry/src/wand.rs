@@ -333,10 +333,12 @@ type MatP = nalgebra::SMatrix<f64, P, P>;
 type MatPx3 = nalgebra::SMatrix<f64, P, 3>;
 type VecP = nalgebra::SVector<f64, P>;
 
-/// Prior standard deviations of the lens parameters about the identity: three times the spread
-/// of real devices' errors (focal ±1 %, principal point ±5 px at f ≈ 500, depth scale ±0.5 %,
-/// offset ±5 mm), so they only keep weakly seen directions from wandering.
-const LENS_PRIOR_SIGMA: [f64; LENS_ESTIMATED] = [0.03, 0.03, 0.03, 0.015, 0.015];
+/// Prior standard deviations of the lens parameters about the identity: the spread of real
+/// devices' errors (focal ±1 %, principal point ±5 px at f ≈ 500, depth scale ±0.5 %, offset
+/// ±5 mm, as uniform spreads: σ = half-width/√3). Well-seen parameters are the data's; the
+/// prior holds the weakly seen ones (two cameras see the focal scale and principal point
+/// hardly at all) where a factory calibration would be.
+const LENS_PRIOR_SIGMA: [f64; LENS_ESTIMATED] = [0.0058, 0.0055, 0.0055, 0.0029, 0.0029];
 
 /// One sample's contribution to the normal equations of its camera: the camera index, the P×P
 /// block JᵀWJ, the P×3 coupling with the step's point (−JᵀW) and the gradient JᵀWr.
@@ -842,7 +844,12 @@ pub fn align_in_time(
             Translation3::from(fit.translation),
             UnitQuaternion::from_rotation_matrix(&fit.rotation),
         );
-        Some(((sum2 / s2.len().max(1) as f64).sqrt(), iso, fit.scale, s2.len()))
+        Some((
+            (sum2 / s2.len().max(1) as f64).sqrt(),
+            iso,
+            fit.scale,
+            s2.len(),
+        ))
     };
     let mut coarse = (f64::INFINITY, lo_ns);
     let mut t = lo_ns;
@@ -1192,8 +1199,7 @@ mod tests {
         assert!(err.translation.vector.norm() < 0.002, "{err:?}");
         assert!(a.inliers > 250 && a.rms_m < 0.002, "{a:?}");
         // Points in a frame 0.4 % too large (a depth-scale gauge): the similarity finds it.
-        let scaled: Vec<(i64, Point3<f64>)> =
-            points.iter().map(|(t, p)| (*t, p * 1.004)).collect();
+        let scaled: Vec<(i64, Point3<f64>)> = points.iter().map(|(t, p)| (*t, p * 1.004)).collect();
         let a = align_in_time(&scaled, &path, (0, 200_000_000), 0.01, true).expect("aligned");
         assert!((a.scale * 1.004 - 1.0).abs() < 2e-4, "{a:?}");
         let err = a.path_from_points * camera_from_robot;

@@ -248,10 +248,7 @@ impl Realism {
         (optics.focal_error, optics.principal_point_error_px) = if self.intrinsics {
             // Square pixels: one focal error for both axes.
             let focal = spread(0xF0C, 0.01);
-            (
-                (focal, focal),
-                (spread(0xCC0, 5.0), spread(0xCC1, 5.0)),
-            )
+            ((focal, focal), (spread(0xCC0, 5.0), spread(0xCC1, 5.0)))
         } else {
             ((0.0, 0.0), (0.0, 0.0))
         };

@@ -164,8 +164,10 @@ impl Tracker {
     }
 
     /// The colour camera's lens distorts with `lens`: each ball centre is put on the
-    /// undistorted ray of its centroid (at the distance measured along the distorted one; over
-    /// a ball's few pixels the distortion is a shift, which moves the depth pixels with it).
+    /// undistorted ray of its centroid at the depth (z) measured along the distorted one: a
+    /// depth camera measures z, and over a ball's few pixels the distortion is a shift, which
+    /// moves the depth pixels with it (the distance along the distorted ray is not the
+    /// distance: the distorted ray has another direction).
     pub fn with_distortion(mut self, lens: Distortion) -> Self {
         self.lens = lens;
         self
@@ -248,15 +250,13 @@ impl Tracker {
                 let mut obs = obs;
                 if !self.lens.is_none() {
                     obs.position_m = obs.position_m.map(|p| {
-                        let ray = color_k
-                            .ray_z1_distorted(&self.lens, obs.u, obs.v)
-                            .normalize();
+                        let ray_z1 = color_k.ray_z1_distorted(&self.lens, obs.u, obs.v);
                         match self.depth_camera {
-                            None => Point3::from(ray * p.coords.norm()),
+                            None => Point3::from(ray_z1 * p.z),
                             Some(dc) => {
-                                let t = (dc.color_from_depth * p).coords.norm();
+                                let z = (dc.color_from_depth * p).z;
                                 dc.color_from_depth
-                                    .inverse_transform_point(&Point3::from(ray * t))
+                                    .inverse_transform_point(&Point3::from(ray_z1 * z))
                             }
                         }
                     });
