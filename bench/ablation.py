@@ -3,9 +3,10 @@
 
 Runs `boothcap eval --json` with every realism factor on, with each factor off alone
 (`--realism-off F`), with the estimated latencies left out of the observations (`--no-latency`:
-"latency unestimated") and on the ideal simulator (`--ideal`), and prints a Markdown table of
-the figures a reader compares: `dynamic` RMSE at 0.25 and 1.0 m/s and the worst latency and clock
-errors, `booth` RMSE and the gun's orientation. Progress goes to stderr.
+"latency unestimated"), without the wand's lens estimation (`--no-lens`: "optics unestimated")
+and on the ideal simulator (`--ideal`), and prints a Markdown table of
+the figures a reader compares: `dynamic` RMSE at 0.25 and 1.0 m/s, the worst latency and clock
+errors and the wand calibration's worst work-volume error, `booth` RMSE and the gun's orientation. Progress goes to stderr.
 
 Usage: python3 bench/ablation.py [--boothcap target/release/boothcap] [--seconds 6]
 """
@@ -16,7 +17,16 @@ import subprocess
 import sys
 import time
 
-FACTORS = ["latency", "usb_jitter", "clock_offset", "clock_drift", "network"]
+FACTORS = [
+    "latency",
+    "usb_jitter",
+    "clock_offset",
+    "clock_drift",
+    "network",
+    "intrinsics",
+    "distortion",
+    "depth_bias",
+]
 
 
 def configurations():
@@ -24,6 +34,7 @@ def configurations():
     for f in FACTORS:
         yield f"{f} off", ["--realism-off", f]
     yield "latency unestimated", ["--no-latency"]
+    yield "optics unestimated", ["--no-lens"]
     yield "ideal (all off)", ["--ideal"]
 
 
@@ -60,18 +71,19 @@ def main():
         booth = evaluate(args.boothcap, "booth", args.seconds, extra)
         rows.append((label, dyn, booth))
     print(f"| {args.seconds:g} s per phase, 3 cameras | dynamic 0.25 m/s | dynamic 1.0 m/s "
-          "| latency error | clock error | booth RMSE | booth gun orientation |")
-    print("|---|---|---|---|---|---|---|")
+          "| latency error | clock error | wand work volume | booth RMSE | booth gun orientation |")
+    print("|---|---|---|---|---|---|---|---|")
     for label, dyn, booth in rows:
         cells = [label]
         if "error" in dyn:
-            cells += [f"failed: {dyn['error']}"] + [""] * 3
+            cells += [f"failed: {dyn['error']}"] + [""] * 4
         else:
             cells += [
                 f"{mm(speed_rmse(dyn, 0.25))} mm",
                 f"{mm(speed_rmse(dyn, 1.0))} mm",
                 f"{dyn['timing']['latency_error_ms']:.2f} ms",
                 f"{dyn['timing']['clock_offset_error_ms']:.2f} ms",
+                f"{mm((dyn.get('calibration') or {}).get('work_volume_error_m'))} mm",
             ]
         if "error" in booth:
             cells += [f"failed: {booth['error']}", ""]

@@ -205,6 +205,11 @@ fn startup_wand(
     if let Some(model) = model {
         model.apply_all(std::slice::from_mut(&mut scenario));
     }
+    // The same cameras as the demo's live nodes.
+    scenario
+        .cameras
+        .iter_mut()
+        .for_each(boothcap_node::source::as_live_camera);
     scenario.motion = wand_motion(cameras)?;
     // Simulator camera `cam{i}` is demo node `cam{i+1}`.
     let node_name = |sim: &str| -> String {

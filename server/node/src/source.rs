@@ -87,18 +87,31 @@ pub struct SimSource {
     wand_phase: Option<(Renderer, Arc<AtomicBool>)>,
 }
 
+/// Takes out of a simulated camera the errors the live aggregator does not yet correct, so a
+/// live simulated camera (a `sim` source, the demo's start-up wand phase) has only the errors
+/// the live chain estimates. The live aggregator does not yet apply a wand run's latency
+/// estimate to incoming frames (only `eval` does): with 20–90 ms of unestimated latency per
+/// camera the fused path would lag and tear by up to speed × 70 ms. Nor the wand's lens
+/// correction (focal scale, principal point, depth scale and offset): live cameras keep their
+/// factory intrinsics and read depth without bias. What stays: clock offset and drift (live
+/// clock sync estimates those) and the lens distortion (the node undistorts with the factory
+/// coefficients its source reports).
+pub fn as_live_camera(c: &mut boothcap_sim::SimCamera) {
+    c.latency_ns = 0;
+    c.usb_jitter_ns = 0;
+    c.optics.focal_error = (0.0, 0.0);
+    c.optics.principal_point_error_px = (0.0, 0.0);
+    c.optics.depth_scale_error = 0.0;
+    c.optics.depth_offset_m = 0.0;
+}
+
 impl SimSource {
     pub fn new(mut scenario: Scenario, camera_index: usize) -> Result<Self, SourceError> {
         // The simulated host clock drifts from now on (not from the scenario's 2023 epoch).
         let started_ns = system_now_ns();
         for c in &mut scenario.cameras {
             c.drift_epoch_ns = started_ns;
-            // The live aggregator does not yet apply a wand run's latency estimate to incoming
-            // frames (only `eval` does), so live simulated cameras deliver on time: with 20–90 ms
-            // of unestimated latency per camera the fused path would lag and tear by up to
-            // speed × 70 ms. Clock offset and drift stay: live clock sync estimates those.
-            c.latency_ns = 0;
-            c.usb_jitter_ns = 0;
+            as_live_camera(c);
         }
         let renderer = Renderer::new(&scenario, camera_index)?;
         let now = system_now_ns() + renderer.camera().clock_offset_ns;
