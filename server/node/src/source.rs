@@ -93,16 +93,14 @@ pub struct SimSource {
 /// estimate to incoming frames (only `eval` does): with 20–90 ms of unestimated latency per
 /// camera the fused path would lag and tear by up to speed × 70 ms. Nor the wand's lens
 /// correction (focal scale, principal point, depth scale and offset): live cameras keep their
-/// factory intrinsics and read depth without bias. What stays: clock offset and drift (live
-/// clock sync estimates those) and the lens distortion (the node undistorts with the factory
-/// coefficients its source reports).
+/// factory intrinsics and read depth without bias. Nor a pinhole-free lens: the node undistorts
+/// ball centres, but its clouds are deprojected through a pinhole, and the floor found in a
+/// distorted cloud bends by 4 mm over 2 m. What stays: clock offset and drift (live clock sync
+/// estimates those).
 pub fn as_live_camera(c: &mut boothcap_sim::SimCamera) {
     c.latency_ns = 0;
     c.usb_jitter_ns = 0;
-    c.optics.focal_error = (0.0, 0.0);
-    c.optics.principal_point_error_px = (0.0, 0.0);
-    c.optics.depth_scale_error = 0.0;
-    c.optics.depth_offset_m = 0.0;
+    c.optics = boothcap_sim::realism::SimOptics::default();
 }
 
 impl SimSource {
