@@ -37,13 +37,30 @@ impl Demo {
             .stderr(Stdio::null())
             .spawn()
             .expect("spawn boothcap demo");
-        let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
+        // The banner is read on a thread of its own, so a demo that hangs before printing it
+        // fails the test after a deadline instead of blocking it.
+        let stdout_pipe = child.stdout.take().expect("stdout");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            // Read to the end (past the banner too), so the demo never writes to a closed pipe.
+            for line in std::io::BufReader::new(stdout_pipe).lines() {
+                let Ok(line) = line else { break };
+                let _ = tx.send(line);
+            }
+        });
+        let deadline = Instant::now() + Duration::from_secs(300);
         let mut stdout = String::new();
         let base = loop {
-            let line = lines
-                .next()
-                .expect("the demo prints its dashboard URL")
-                .expect("read");
+            let left = deadline.saturating_duration_since(Instant::now());
+            let line = match rx.recv_timeout(left) {
+                Ok(line) => line,
+                Err(e) => {
+                    let _ = child.kill();
+                    panic!(
+                        "the demo printed no dashboard URL within 300 s ({e}); it said:\n{stdout}"
+                    )
+                }
+            };
             stdout.push_str(&line);
             stdout.push('\n');
             if let Some(url) = line.strip_prefix("dashboard: ") {
@@ -64,18 +81,7 @@ impl Demo {
 
 impl Drop for Demo {
     fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        common::terminate(&mut self.child, Duration::from_secs(10));
     }
 }
 

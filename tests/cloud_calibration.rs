@@ -380,6 +380,7 @@ async fn icp_refinement_against_the_true_poses() {
                 .max();
             assert!(diff < 1e-9, "the reference stays: {record}");
         }
+        // Newer clouds for the next run: nodes send one a second (time passing on purpose).
         tokio::time::sleep(Duration::from_millis(1200)).await;
     }
     stop.cancel();

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{PATH_HEADER, parse_csv};
+use common::{PATH_HEADER, free_port, parse_csv};
 use fantoccini::actions::{
     InputSource, KeyAction, KeyActions, MOUSE_BUTTON_LEFT, MouseActions, PointerAction,
 };
@@ -323,6 +323,8 @@ async fn steps(b: Browser, base: String) {
             "the spray button to mark it",
         )
         .await;
+        // Spray phases 0.7 s apart, and a take of at least 3 s (time passing on purpose: the
+        // recording is what the session page below shows).
         tokio::time::sleep(Duration::from_millis(700)).await;
     }
     tokio::time::sleep(Duration::from_secs(3).saturating_sub(started.elapsed())).await;
@@ -386,7 +388,26 @@ async fn steps(b: Browser, base: String) {
         .json()
         .await
         .expect("session JSON");
+    // A 3 s take (time passing on purpose), with samples in it before it stops.
     tokio::time::sleep(Duration::from_secs(3)).await;
+    let second_id = second["id"].as_i64().expect("second session id");
+    common::wait_until(
+        "the reference take to hold fused samples",
+        PATIENCE,
+        || async {
+            let s: Value = b
+                .http
+                .get(format!("{base}/api/sessions/{second_id}"))
+                .send()
+                .await
+                .ok()?
+                .json()
+                .await
+                .ok()?;
+            (s["samples"].as_i64() > Some(0)).then_some(())
+        },
+    )
+    .await;
     let stopped = b
         .http
         .post(format!("{base}/api/sessions/{}/stop", second["id"]))
@@ -727,8 +748,13 @@ async fn steps(b: Browser, base: String) {
             "the page laid out for 768×1024",
         )
         .await;
-        // Let the resize observers redraw the views and plots at the new size.
-        tokio::time::sleep(Duration::from_millis(500)).await;
+        // The resize observers redraw the views and plots at the new size: until they have,
+        // a canvas drawn for 1280 px may still overflow.
+        b.wait_js(
+            "const d = document.documentElement; return d.scrollWidth <= window.innerWidth;",
+            "the page to fit 768 px once redrawn",
+        )
+        .await;
         b.assert_fits(&format!("{page} at 768×1024")).await;
         let name = if page.starts_with("sessions/") {
             "session"
@@ -1363,13 +1389,6 @@ fn artifacts_dir() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/artifacts"))
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("free port")
-}
-
 /// A child process stopped on drop: SIGTERM, a few seconds' grace, then SIGKILL.
 struct Reaped(Child);
 
@@ -1378,18 +1397,7 @@ impl Drop for Reaped {
         if matches!(self.0.try_wait(), Ok(Some(_))) {
             return;
         }
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.0.id().to_string()])
-            .status();
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if matches!(self.0.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        common::terminate(&mut self.0, Duration::from_secs(5));
     }
 }
 

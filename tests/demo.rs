@@ -7,14 +7,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{PATH_HEADER, parse_csv};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("free port")
-}
+use common::{PATH_HEADER, free_port, parse_csv, wait_until};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn demo_runs_end_to_end() {
@@ -38,40 +31,40 @@ async fn demo_runs_end_to_end() {
     );
 
     let c = reqwest::Client::new();
-    let mut healthy = false;
-    while started.elapsed() < Duration::from_secs(20) {
-        if let Ok(r) = c.get(format!("{base}/healthz")).send().await {
-            let body: serde_json::Value = r.json().await.expect("json");
-            assert_eq!(body["status"], "ok");
-            healthy = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    assert!(healthy, "healthz within 20 s");
+    let body: serde_json::Value = wait_until(
+        "healthz within 20 s",
+        Duration::from_secs(20).saturating_sub(started.elapsed()),
+        || async {
+            let r = c.get(format!("{base}/healthz")).send().await.ok()?;
+            Some(r.json().await.expect("json"))
+        },
+    )
+    .await;
+    assert_eq!(body["status"], "ok");
 
     // Three nodes connected (allow them a few seconds to come up and report a frame rate).
-    let mut nodes = serde_json::Value::Null;
-    for _ in 0..100 {
-        nodes = c
-            .get(format!("{base}/api/nodes"))
-            .send()
-            .await
-            .expect("nodes")
-            .json()
-            .await
-            .expect("json");
-        let connected = nodes
-            .as_array()
-            .expect("array")
-            .iter()
-            .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
-            .count();
-        if connected == 3 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let nodes: serde_json::Value = wait_until(
+        "three demo nodes connected at over 5 fps",
+        Duration::from_secs(15),
+        || async {
+            let nodes: serde_json::Value = c
+                .get(format!("{base}/api/nodes"))
+                .send()
+                .await
+                .expect("nodes")
+                .json()
+                .await
+                .expect("json");
+            let connected = nodes
+                .as_array()
+                .expect("array")
+                .iter()
+                .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
+                .count();
+            (connected == 3).then_some(nodes)
+        },
+    )
+    .await;
     let names: Vec<&str> = nodes
         .as_array()
         .expect("array")

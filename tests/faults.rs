@@ -13,7 +13,10 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use boothcap_loadtest::{SyntheticNode, SyntheticOptions, now_ns};
-use common::Aggregator;
+use common::{
+    Aggregator, free_port, spawn_aggregator, stored_frames, terminate, wait_healthy_at,
+    wait_nodes_named, wait_until,
+};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use tokio_util::sync::CancellationToken;
@@ -130,27 +133,30 @@ async fn post(url: &str) -> serde_json::Value {
     resp.json().await.expect("json")
 }
 
+/// How long nodes get to connect and sync their clocks (a loaded 2-core machine).
+const CONNECT: Duration = Duration::from_secs(30);
+
 async fn wait_connected(base: &str, names: &[&str]) {
-    for _ in 0..300 {
-        if let Ok(r) = reqwest::get(format!("{base}/api/nodes")).await {
-            if let Ok(v) = r.json::<serde_json::Value>().await {
-                let ready = v.as_array().map_or(0, |a| {
-                    a.iter()
-                        .filter(|n| {
-                            n["connected"] == true
-                                && !n["clock_offset_ms"].is_null()
-                                && names.iter().any(|m| n["name"] == *m)
-                        })
-                        .count()
-                });
-                if ready == names.len() {
-                    return;
-                }
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    panic!("nodes {names:?} never connected");
+    wait_nodes_named(base, names, CONNECT).await;
+}
+
+/// Every node's batches up to `upto` (the last of them by capture order, as a node sends in seq
+/// order) have been acknowledged, so they are stored; panics after `timeout`.
+async fn wait_acked(
+    nodes: &[SyntheticNode],
+    upto: impl Fn(&SyntheticNode) -> Option<u64>,
+    what: &str,
+) {
+    wait_until(what, Duration::from_secs(60), || async {
+        nodes
+            .iter()
+            .all(|n| match (upto(n), n.stats().acked_seq) {
+                (Some(want), Some(acked)) => acked >= want,
+                _ => false,
+            })
+            .then_some(())
+    })
+    .await
 }
 
 async fn stored(data_dir: &Path, session: i64, node: &str) -> Vec<(u64, i64)> {
@@ -182,11 +188,15 @@ async fn a_proxy_that_delays_and_cuts_loses_nothing() {
     wait_connected(&format!("http://{}", agg.addr), &names).await;
     let session = post(&agg.url("/api/sessions")).await;
     let id = session["id"].as_i64().expect("id");
+    // A margin, not a wait for a condition: the first batch's capture time, mapped to the
+    // aggregator's clock by an estimated offset (a few ms off), must fall after the start.
     tokio::time::sleep(Duration::from_millis(50)).await;
     for n in &nodes {
         n.begin();
     }
     // Cut every connection five times while traffic is delayed, once after holding it for 2 s.
+    // These sleeps are the traffic between the faults (time passing on purpose); what is
+    // asserted below is waited for by `join`, which ends once everything is acknowledged.
     for round in 0..5 {
         tokio::time::sleep(Duration::from_millis(1500)).await;
         if round == 2 {
@@ -196,6 +206,7 @@ async fn a_proxy_that_delays_and_cuts_loses_nothing() {
         proxy.cut();
         proxy.hold(false);
     }
+    // A second of traffic after the last cut, on purpose.
     tokio::time::sleep(Duration::from_secs(1)).await;
     proxy.delay_up_to(0);
     let mut produced = Vec::new();
@@ -232,56 +243,9 @@ async fn a_proxy_that_delays_and_cuts_loses_nothing() {
     agg.stop().await;
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
-}
-
-fn spawn_aggregator(port: u16, data_dir: &Path, log: &Path) -> Child {
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(log)
-        .expect("log file");
-    Command::new(env!("CARGO_BIN_EXE_boothcap"))
-        .args(["aggregator", "--listen", &format!("127.0.0.1:{port}")])
-        .arg("--data-dir")
-        .arg(data_dir)
-        .env_remove("BOOTHCAP_TOKEN")
-        .env_remove("BOOTHCAP_CONFIG")
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .expect("spawn aggregator")
-}
-
-async fn wait_healthy(base: &str) {
-    for _ in 0..400 {
-        if let Ok(r) = reqwest::get(format!("{base}/healthz")).await {
-            if r.status().is_success() {
-                return;
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!("{base} never became healthy");
-}
-
-fn terminate(child: &mut Child) {
-    let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status();
-    for _ in 0..100 {
-        if let Ok(Some(_)) = child.try_wait() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
+/// SIGTERM, then SIGKILL after 10 s.
+fn stop_child(child: &mut Child) {
+    terminate(child, Duration::from_secs(10));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -291,8 +255,8 @@ async fn aggregator_killed_mid_recording_loses_nothing_acknowledged() {
     let log = dir.path().join("aggregator.log");
     let port = free_port();
     let base = format!("http://127.0.0.1:{port}");
-    let mut child = spawn_aggregator(port, &data_dir, &log);
-    wait_healthy(&base).await;
+    let mut child = spawn_aggregator(port, &data_dir, &[], Some(&log));
+    wait_healthy_at(&base, Duration::from_secs(20)).await;
 
     let stop = CancellationToken::new();
     let names = ["k1", "k2", "k3"];
@@ -309,20 +273,27 @@ async fn aggregator_killed_mid_recording_loses_nothing_acknowledged() {
     wait_connected(&base, &names).await;
     let s1 = post(&format!("{base}/api/sessions")).await;
     let id1 = s1["id"].as_i64().expect("id");
+    // A margin for the clock offset's estimate, as above.
     tokio::time::sleep(Duration::from_millis(50)).await;
     for n in &nodes {
         n.begin();
     }
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    // About 3 s of recording (90 batches at 30 Hz), acknowledged, before the kill.
+    wait_acked(
+        &nodes,
+        |n| n.produced().get(89).map(|(seq, _)| *seq),
+        "every node's first 90 batches to be acknowledged",
+    )
+    .await;
 
     let acked_at_kill: Vec<Option<u64>> = nodes.iter().map(|n| n.stats().acked_seq).collect();
     child.kill().expect("SIGKILL");
     child.wait().expect("reaped");
     let killed_ns = now_ns();
-    // The nodes keep capturing while the aggregator is down.
+    // The nodes keep capturing while the aggregator is down: 2 s of downtime, on purpose.
     tokio::time::sleep(Duration::from_secs(2)).await;
-    let mut child = spawn_aggregator(port, &data_dir, &log);
-    wait_healthy(&base).await;
+    let mut child = spawn_aggregator(port, &data_dir, &[], Some(&log));
+    wait_healthy_at(&base, Duration::from_secs(20)).await;
     let restarted_ns = now_ns();
     let session: serde_json::Value = reqwest::get(format!("{base}/api/sessions/{id1}"))
         .await
@@ -332,12 +303,25 @@ async fn aggregator_killed_mid_recording_loses_nothing_acknowledged() {
         .expect("json");
     assert_eq!(session["status"], "interrupted", "{session}");
 
-    // Let the nodes reconnect and resend, then record a second session.
+    // Let the nodes reconnect and resend all they captured before the restart, then record a
+    // second session.
     wait_connected(&base, &names).await;
-    tokio::time::sleep(Duration::from_secs(2)).await;
+    wait_acked(
+        &nodes,
+        |n| {
+            n.produced()
+                .iter()
+                .take_while(|(_, t)| *t < restarted_ns)
+                .last()
+                .map(|(seq, _)| *seq)
+        },
+        "every node to resend what it captured while the aggregator was down",
+    )
+    .await;
     let s2 = post(&format!("{base}/api/sessions")).await;
     let id2 = s2["id"].as_i64().expect("id");
     let start2_ns = s2["started_at_ns"].as_i64().expect("start");
+    // 2 s of the second session, on purpose.
     tokio::time::sleep(Duration::from_secs(2)).await;
     let mut produced = Vec::new();
     for n in nodes {
@@ -355,7 +339,7 @@ async fn aggregator_killed_mid_recording_loses_nothing_acknowledged() {
         .await
         .expect("stop");
     assert_eq!(stopped.status(), 200);
-    terminate(&mut child);
+    stop_child(&mut child);
 
     for ((name, p), acked) in produced.iter().zip(acked_at_kill) {
         let got1 = stored(&data_dir, id1, name).await;
@@ -453,8 +437,16 @@ async fn node_killed_mid_recording_resends_its_disk_backlog() {
 
     let mut node = spawn_node(&proxy.ws(), &backlog, &log);
     wait_connected(&format!("http://{}", agg.addr), &["cam1"]).await;
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    // Hold the node's traffic so nothing more is acknowledged, then kill it.
+    // 2 s of capture stored (acknowledged) before the hold.
+    let database = agg.database();
+    wait_until("2 s of the node's frames to be stored", CONNECT, || async {
+        let got = stored_frames(&database, id, "cam1").await;
+        let span = got.last()?.1 - got.first()?.1;
+        (span >= 2_000_000_000).then_some(())
+    })
+    .await;
+    // Hold the node's traffic so nothing more is acknowledged, then kill it after 2 s of
+    // capture that only its disk backlog keeps (time passing on purpose).
     proxy.hold(true);
     let held_ns = now_ns();
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -465,8 +457,18 @@ async fn node_killed_mid_recording_resends_its_disk_backlog() {
     proxy.hold(false);
 
     let mut node = spawn_node(&proxy.ws(), &backlog, &log);
-    tokio::time::sleep(Duration::from_secs(3)).await;
-    terminate(&mut node);
+    // The restarted node resends its disk backlog before anything live (it sends in seq order),
+    // so a stored frame captured a second after the kill means the backlog is in.
+    wait_until(
+        "the restarted node's backlog and a second of live frames to be stored",
+        Duration::from_secs(60),
+        || async {
+            let got = stored_frames(&database, id, "cam1").await;
+            (got.last()?.1 >= killed_ns + 1_000_000_000).then_some(())
+        },
+    )
+    .await;
+    stop_child(&mut node);
     let stopped = reqwest::Client::new()
         .post(agg.url(&format!("/api/sessions/{id}/stop")))
         .header("x-boothcap", "1")

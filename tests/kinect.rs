@@ -227,7 +227,8 @@ fn a_kinect_whose_stream_ends_is_reported() {
         reported.contains("kinect 0: libfreenect's event loop failed"),
         "{reported}"
     );
-    // The node is still running (retrying its uplink with what it captured), not crashed.
+    // The node is still running (retrying its uplink with what it captured), not crashed: half
+    // a second in which it could have died (time passing on purpose).
     std::thread::sleep(Duration::from_millis(500));
     assert!(node.0.try_wait().expect("wait").is_none(), "the node died");
 }

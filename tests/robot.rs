@@ -12,14 +12,9 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const MODELS: [&str; 4] = ["irb52_7_145", "irb52_7_120", "irb4600_20_250", "ur10e"];
+use common::free_port;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("free port")
-}
+const MODELS: [&str; 4] = ["irb52_7_145", "irb52_7_120", "irb4600_20_250", "ur10e"];
 
 fn robots_dir() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robots")

@@ -387,37 +387,14 @@ struct Child {
 
 impl Child {
     async fn start(data_dir: &std::path::Path, args: &[&str]) -> Self {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .expect("bind")
-            .local_addr()
-            .expect("addr")
-            .port();
-        let child = std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"))
-            .args(["aggregator", "--listen", &format!("127.0.0.1:{port}")])
-            .arg("--data-dir")
-            .arg(data_dir)
-            .args(args)
-            .env_remove("BOOTHCAP_TOKEN")
-            .env_remove("BOOTHCAP_CONFIG")
-            .env("RUST_LOG", "warn")
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .expect("spawn aggregator");
+        let port = common::free_port();
         let me = Self {
-            child,
+            child: common::spawn_aggregator(port, data_dir, args, None),
             base: format!("http://127.0.0.1:{port}"),
             ws: format!("ws://127.0.0.1:{port}"),
         };
-        for _ in 0..400 {
-            if let Ok(r) = reqwest::get(format!("{}/healthz", me.base)).await {
-                if r.status().is_success() {
-                    return me;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        panic!("aggregator never became healthy");
+        common::wait_healthy_at(&me.base, Duration::from_secs(20)).await;
+        me
     }
 
     /// Resident memory, MB (`VmRSS`).
@@ -459,6 +436,7 @@ async fn memory_stays_bounded_against_withheld_pongs_many_names_and_idle_live_cl
         ],
     )
     .await;
+    // Half a second for the start-up to settle before the idle figure (time passing on purpose).
     tokio::time::sleep(Duration::from_millis(500)).await;
     let idle_mb = agg.rss_mb();
 
@@ -520,10 +498,17 @@ async fn memory_stays_bounded_against_withheld_pongs_many_names_and_idle_live_cl
     let known = nodes.as_array().expect("array").len();
     assert!(known <= 64, "{known} names kept");
     let after_names = agg.rss_mb();
-    // Forgotten after 2 s: none left.
-    tokio::time::sleep(Duration::from_secs(4)).await;
-    let nodes = json(&format!("{}/api/nodes", agg.base)).await;
-    assert_eq!(nodes.as_array().expect("array").len(), 0, "{nodes}");
+    // Forgotten after 2 s: none left within 4 s.
+    let nodes_url = format!("{}/api/nodes", agg.base);
+    common::wait_until(
+        "every disconnected name to be forgotten (after 2 s)",
+        Duration::from_secs(4),
+        || async {
+            let nodes = json(&nodes_url).await;
+            nodes.as_array().expect("array").is_empty().then_some(())
+        },
+    )
+    .await;
 
     // 3. 300 /ws/live clients that never read: 32 are served, the rest get 503.
     let mut live = Vec::new();
@@ -539,6 +524,8 @@ async fn memory_stays_bounded_against_withheld_pongs_many_names_and_idle_live_cl
         }
     }
     assert_eq!((live.len(), refused), (32, 268));
+    // The 32 clients that never read stay for 3 s before the figure is read (time passing on
+    // purpose: what is bounded is the memory they hold while they stay).
     tokio::time::sleep(Duration::from_secs(3)).await;
     let after_live = agg.rss_mb();
     eprintln!(

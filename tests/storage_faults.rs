@@ -4,6 +4,8 @@
 //! `/healthz`, stop acknowledgements while commits fail, and after it clears every marker batch
 //! the node produced must be stored exactly once (compared by sequence number).
 
+mod common;
+
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
@@ -118,21 +120,12 @@ async fn disk_full_and_busy_database_are_reported_and_lose_nothing() {
         SyntheticOptions::new("faulty-disk", &format!("ws://{addr}"), 0, 1),
         stop.clone(),
     );
-    for _ in 0..300 {
-        let nodes: serde_json::Value = reqwest::get(format!("http://{addr}/api/nodes"))
-            .await
-            .expect("GET")
-            .json()
-            .await
-            .expect("json");
-        if nodes.as_array().is_some_and(|a| {
-            a.iter()
-                .any(|n| n["connected"] == true && n["clock_offset_ms"].is_number())
-        }) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    common::wait_nodes_named(
+        &format!("http://{addr}"),
+        &["faulty-disk"],
+        Duration::from_secs(30),
+    )
+    .await;
     let session: serde_json::Value = reqwest::Client::new()
         .post(format!("http://{addr}/api/sessions"))
         .json(&serde_json::json!({"name": "storage faults"}))
@@ -143,6 +136,8 @@ async fn disk_full_and_busy_database_are_reported_and_lose_nothing() {
         .await
         .expect("json");
     let id = session["id"].as_i64().expect("session id");
+    // A margin, not a wait for a condition: the first batch's capture time, mapped by the
+    // node's estimated clock offset (a few ms off), must fall after the session's start.
     tokio::time::sleep(Duration::from_millis(50)).await;
     node.begin();
     wait_produced(&node, 30).await;

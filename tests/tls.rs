@@ -194,6 +194,8 @@ async fn a_node_trusting_the_ca_streams_over_wss_and_one_that_does_not_is_refuse
         .await
         .expect("json");
     let id = session["id"].as_i64().expect("id");
+    // A margin, not a wait for a condition: the first batch's capture time, mapped by the
+    // node's estimated clock offset (a few ms off), must fall after the session's start.
     tokio::time::sleep(Duration::from_millis(50)).await;
     good.begin();
     bad.begin();

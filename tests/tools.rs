@@ -253,6 +253,7 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
     let id = session["id"].as_i64().expect("id");
     let (status, answer) = send(&client, Method::POST, &gun("/pivot/start"), None).await;
     assert_eq!(status, 201, "{answer}");
+    // The pivot run collects for 5 s of the gun turning (time passing on purpose).
     tokio::time::sleep(Duration::from_secs(5)).await;
     let (status, result) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
     println!("pivot {result}");

@@ -69,15 +69,7 @@ impl Aggregator {
     }
 
     pub async fn wait_healthy(&self) {
-        for _ in 0..200 {
-            if let Ok(r) = reqwest::get(self.url("/healthz")).await {
-                if r.status().is_success() {
-                    return;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        panic!("aggregator never became healthy");
+        wait_healthy_at(&self.url(""), Duration::from_secs(10)).await;
     }
 
     /// Graceful stop; returns within 5 s or panics.
@@ -89,6 +81,100 @@ impl Aggregator {
             .expect("task joins")
             .expect("aggregator ran cleanly");
     }
+}
+
+/// Waits until `GET {base}/healthz` answers a success, or panics after `timeout`.
+pub async fn wait_healthy_at(base: &str, timeout: Duration) {
+    let url = format!("{base}/healthz");
+    wait_until(&format!("{url} to answer"), timeout, || async {
+        let r = reqwest::get(&url).await.ok()?;
+        r.status().is_success().then_some(())
+    })
+    .await
+}
+
+/// A free TCP port on loopback, for a child process told to listen on it.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// Starts `boothcap aggregator` on 127.0.0.1:`port` with `data_dir` and `extra` flags (no token,
+/// no config file from the environment), its log appended to `log` (or dropped).
+pub fn spawn_aggregator(
+    port: u16,
+    data_dir: &Path,
+    extra: &[&str],
+    log: Option<&Path>,
+) -> std::process::Child {
+    let stderr = match log {
+        Some(path) => std::process::Stdio::from(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path)
+                .expect("log file"),
+        ),
+        None => std::process::Stdio::null(),
+    };
+    std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(["aggregator", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--data-dir")
+        .arg(data_dir)
+        .args(extra)
+        .env_remove("BOOTHCAP_TOKEN")
+        .env_remove("BOOTHCAP_CONFIG")
+        .stdout(std::process::Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("spawn aggregator")
+}
+
+/// Sends SIGTERM and waits up to `grace` for the child to exit; returns its status, or kills
+/// it and returns `None` when it did not stop in time.
+pub fn terminate(
+    child: &mut std::process::Child,
+    grace: Duration,
+) -> Option<std::process::ExitStatus> {
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    None
+}
+
+/// Polls `{base}/api/nodes` until every node of `names` is connected with a clock offset, or
+/// panics after `timeout`.
+pub async fn wait_nodes_named(base: &str, names: &[&str], timeout: Duration) {
+    let url = format!("{base}/api/nodes");
+    wait_until(
+        &format!("nodes {names:?} to connect and sync their clocks"),
+        timeout,
+        || async {
+            let v: serde_json::Value = reqwest::get(&url).await.ok()?.json().await.ok()?;
+            let ready = v.as_array().map_or(0, |a| {
+                a.iter()
+                    .filter(|n| {
+                        n["connected"] == true
+                            && !n["clock_offset_ms"].is_null()
+                            && names.iter().any(|m| n["name"] == *m)
+                    })
+                    .count()
+            });
+            (ready == names.len()).then_some(())
+        },
+    )
+    .await
 }
 
 /// Starts a simulated node for camera `index` of a booth with `cameras` cameras.
@@ -268,6 +354,28 @@ pub async fn wait_keyframes(agg: &Aggregator, id: i64, nodes: i64, timeout: Dura
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// `(seq, t_ns)` of the frames stored for `node` in session `session`, read from the SQLite file
+/// `database` through a read-only connection (the aggregator may be writing meanwhile); empty
+/// while the file or its rows are not there yet.
+pub async fn stored_frames(database: &Path, session: i64, node: &str) -> Vec<(u64, i64)> {
+    use sqlx::Connection;
+    let url = format!("sqlite://{}?mode=ro", database.display());
+    let Ok(mut db) = sqlx::SqliteConnection::connect(&url).await else {
+        return Vec::new();
+    };
+    sqlx::query_as::<_, (i64, i64)>(
+        "SELECT seq, t_ns FROM frames WHERE session_id = ? AND node = ? ORDER BY seq",
+    )
+    .bind(session)
+    .bind(node)
+    .fetch_all(&mut db)
+    .await
+    .unwrap_or_default()
+    .into_iter()
+    .map(|(seq, t)| (seq as u64, t))
+    .collect()
 }
 
 /// A child process that is killed when dropped, so a test that fails leaves no server behind
