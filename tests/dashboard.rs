@@ -1410,50 +1410,17 @@ struct Demo {
 impl Demo {
     async fn start(data_dir: &Path) -> Self {
         let port = free_port();
-        let child = Command::new(env!("CARGO_BIN_EXE_boothcap"))
-            .args([
-                "demo",
-                "--listen",
-                &format!("127.0.0.1:{port}"),
-                "--data-dir",
-            ])
-            .arg(data_dir)
+        let child = common::demo_command(&format!("127.0.0.1:{port}"), data_dir)
             .arg("--robots-dir")
             .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robots"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
             .spawn()
             .expect("spawn boothcap demo");
         let demo = Self {
             base: format!("http://127.0.0.1:{port}"),
             _child: Reaped(child),
         };
-        let http = reqwest::Client::new();
-        let deadline = Instant::now() + PATIENCE;
-        loop {
-            let nodes: Option<Value> =
-                match http.get(format!("{}/api/nodes", demo.base)).send().await {
-                    Ok(r) => r.json().await.ok(),
-                    Err(_) => None,
-                };
-            let ready = nodes
-                .as_ref()
-                .and_then(Value::as_array)
-                .map(|a| {
-                    a.iter()
-                        .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
-                        .count()
-                })
-                .unwrap_or(0);
-            if ready == 3 {
-                return demo;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "boothcap demo had no three connected cameras within {PATIENCE:?}: {nodes:?}"
-            );
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        }
+        common::wait_nodes_at(&demo.base, 3, 5.0, PATIENCE).await;
+        demo
     }
 }
 

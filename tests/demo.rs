@@ -16,16 +16,8 @@ async fn demo_runs_end_to_end() {
     let base = format!("http://127.0.0.1:{port}");
     let started = Instant::now();
     let mut child = common::ChildGuard(
-        Command::new(env!("CARGO_BIN_EXE_boothcap"))
-            .args([
-                "demo",
-                "--listen",
-                &format!("127.0.0.1:{port}"),
-                "--data-dir",
-            ])
-            .arg(dir.path())
+        common::demo_command(&format!("127.0.0.1:{port}"), dir.path())
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
             .spawn()
             .expect("spawn boothcap demo"),
     );
@@ -43,28 +35,7 @@ async fn demo_runs_end_to_end() {
     assert_eq!(body["status"], "ok");
 
     // Three nodes connected (allow them a few seconds to come up and report a frame rate).
-    let nodes: serde_json::Value = wait_until(
-        "three demo nodes connected at over 5 fps",
-        Duration::from_secs(15),
-        || async {
-            let nodes: serde_json::Value = c
-                .get(format!("{base}/api/nodes"))
-                .send()
-                .await
-                .expect("nodes")
-                .json()
-                .await
-                .expect("json");
-            let connected = nodes
-                .as_array()
-                .expect("array")
-                .iter()
-                .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
-                .count();
-            (connected == 3).then_some(nodes)
-        },
-    )
-    .await;
+    let nodes = common::wait_nodes_at(&base, 3, 5.0, Duration::from_secs(15)).await;
     let names: Vec<&str> = nodes
         .as_array()
         .expect("array")

@@ -9,7 +9,7 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use common::free_port;
@@ -95,43 +95,14 @@ async fn demo_sessions_check_ok_over_rest_and_the_cli() {
     let port = free_port();
     let base = format!("http://127.0.0.1:{port}");
     let mut child = common::ChildGuard(
-        Command::new(env!("CARGO_BIN_EXE_boothcap"))
-            .args([
-                "demo",
-                "--listen",
-                &format!("127.0.0.1:{port}"),
-                "--robots-dir",
-            ])
+        common::demo_command(&format!("127.0.0.1:{port}"), dir.path())
+            .arg("--robots-dir")
             .arg(robots_dir())
-            .arg("--data-dir")
-            .arg(dir.path())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
             .spawn()
             .expect("spawn boothcap demo"),
     );
     let c = reqwest::Client::new();
-    let started = Instant::now();
-    loop {
-        let nodes: Option<serde_json::Value> = match c.get(format!("{base}/api/nodes")).send().await
-        {
-            Ok(r) => r.json().await.ok(),
-            Err(_) => None,
-        };
-        let connected = nodes.as_ref().and_then(|n| n.as_array()).map_or(0, |a| {
-            a.iter()
-                .filter(|n| n["connected"] == true && n["fps"].as_f64() > Some(5.0))
-                .count()
-        });
-        if connected == 3 {
-            break;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(60),
-            "demo nodes up within 60 s"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    common::wait_nodes_at(&base, 3, 5.0, Duration::from_secs(60)).await;
     let session: serde_json::Value = c
         .post(format!("{base}/api/sessions"))
         .json(&serde_json::json!({"name": "robot check"}))

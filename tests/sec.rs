@@ -47,7 +47,11 @@ impl Fake {
         ws.send(Message::text(hello_json.to_owned()))
             .await
             .expect("hello");
-        let first = ws.next().await.expect("welcome").expect("ok");
+        let first = tokio::time::timeout(Duration::from_secs(5), ws.next())
+            .await
+            .expect("a welcome within 5 s")
+            .expect("welcome")
+            .expect("ok");
         let welcome: Value = serde_json::from_str(first.to_text().expect("text")).expect("json");
         assert_eq!(welcome["type"], "welcome", "{welcome}");
         Self { ws, welcome }

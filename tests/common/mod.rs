@@ -132,6 +132,35 @@ pub fn spawn_aggregator(
         .expect("spawn aggregator")
 }
 
+/// `boothcap demo` listening on `listen` with `data_dir` (no token, no config file from the
+/// environment), its output dropped; callers add flags (and pipes) before spawning it.
+pub fn demo_command(listen: &str, data_dir: &Path) -> std::process::Command {
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"));
+    command
+        .args(["demo", "--listen", listen, "--data-dir"])
+        .arg(data_dir)
+        .env_remove("BOOTHCAP_TOKEN")
+        .env_remove("BOOTHCAP_CONFIG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    command
+}
+
+/// Waits until `n` nodes are connected and report over `min_fps` frames a second; returns the
+/// list. Panics after `timeout`.
+pub async fn wait_nodes_at(
+    base: &str,
+    n: usize,
+    min_fps: f64,
+    timeout: Duration,
+) -> serde_json::Value {
+    let what = format!("{n} nodes connected at over {min_fps} fps");
+    wait_nodes_where(base, n, &what, timeout, |x| {
+        x["connected"] == true && x["fps"].as_f64() > Some(min_fps)
+    })
+    .await
+}
+
 /// Sends SIGTERM and waits up to `grace` for the child to exit; returns its status, or kills
 /// it and returns `None` when it did not stop in time.
 pub fn terminate(
@@ -153,28 +182,42 @@ pub fn terminate(
     None
 }
 
-/// Polls `{base}/api/nodes` until every node of `names` is connected with a clock offset, or
-/// panics after `timeout`.
-pub async fn wait_nodes_named(base: &str, names: &[&str], timeout: Duration) {
+/// Polls `{base}/api/nodes` until at least `n` nodes are `ready`, and returns the list; panics
+/// after `timeout` with `what` and the last answer.
+pub async fn wait_nodes_where(
+    base: &str,
+    n: usize,
+    what: &str,
+    timeout: Duration,
+    ready: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
     let url = format!("{base}/api/nodes");
-    wait_until(
-        &format!("nodes {names:?} to connect and sync their clocks"),
-        timeout,
-        || async {
-            let v: serde_json::Value = reqwest::get(&url).await.ok()?.json().await.ok()?;
-            let ready = v.as_array().map_or(0, |a| {
-                a.iter()
-                    .filter(|n| {
-                        n["connected"] == true
-                            && !n["clock_offset_ms"].is_null()
-                            && names.iter().any(|m| n["name"] == *m)
-                    })
-                    .count()
-            });
-            (ready == names.len()).then_some(())
-        },
-    )
-    .await
+    let deadline = Instant::now() + timeout;
+    let mut last = serde_json::Value::Null;
+    while Instant::now() < deadline {
+        if let Ok(r) = reqwest::get(&url).await {
+            last = r.json().await.unwrap_or_default();
+            let count = last
+                .as_array()
+                .map_or(0, |a| a.iter().filter(|x| ready(x)).count());
+            if count >= n {
+                return last;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("timed out after {timeout:?} waiting for {what}; last answer {last}");
+}
+
+/// Waits until every node of `names` is connected with a clock offset, or panics after `timeout`.
+pub async fn wait_nodes_named(base: &str, names: &[&str], timeout: Duration) {
+    let what = format!("nodes {names:?} to connect and sync their clocks");
+    wait_nodes_where(base, names.len(), &what, timeout, |x| {
+        x["connected"] == true
+            && !x["clock_offset_ms"].is_null()
+            && names.iter().any(|m| x["name"] == *m)
+    })
+    .await;
 }
 
 /// Starts a simulated node for camera `index` of a booth with `cameras` cameras.
@@ -201,27 +244,11 @@ pub async fn json(url: &str) -> serde_json::Value {
 
 /// Polls `/api/nodes` until `n` nodes are connected with a clock offset, or panics after 20 s.
 pub async fn wait_nodes(agg: &Aggregator, n: usize) -> serde_json::Value {
-    for _ in 0..400 {
-        let nodes = json(&agg.url("/api/nodes")).await;
-        let ready = nodes
-            .as_array()
-            .expect("array")
-            .iter()
-            .filter(|n| {
-                n["connected"] == true
-                    && n["clock_offset_ms"].is_number()
-                    && n["fps"].as_f64() > Some(10.0)
-            })
-            .count();
-        if ready >= n {
-            return nodes;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!(
-        "nodes never connected: {}",
-        json(&agg.url("/api/nodes")).await
-    );
+    let what = format!("{n} nodes connected with a clock offset at over 10 fps");
+    wait_nodes_where(&agg.url(""), n, &what, Duration::from_secs(20), |x| {
+        x["connected"] == true && x["clock_offset_ms"].is_number() && x["fps"].as_f64() > Some(10.0)
+    })
+    .await
 }
 
 /// Parsed `path.csv`: header and rows of cells.
