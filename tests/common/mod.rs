@@ -69,15 +69,7 @@ impl Aggregator {
     }
 
     pub async fn wait_healthy(&self) {
-        for _ in 0..200 {
-            if let Ok(r) = reqwest::get(self.url("/healthz")).await {
-                if r.status().is_success() {
-                    return;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        panic!("aggregator never became healthy");
+        wait_healthy_at(&self.url(""), Duration::from_secs(10)).await;
     }
 
     /// Graceful stop; returns within 5 s or panics.
@@ -89,6 +81,143 @@ impl Aggregator {
             .expect("task joins")
             .expect("aggregator ran cleanly");
     }
+}
+
+/// Waits until `GET {base}/healthz` answers a success, or panics after `timeout`.
+pub async fn wait_healthy_at(base: &str, timeout: Duration) {
+    let url = format!("{base}/healthz");
+    wait_until(&format!("{url} to answer"), timeout, || async {
+        let r = reqwest::get(&url).await.ok()?;
+        r.status().is_success().then_some(())
+    })
+    .await
+}
+
+/// A free TCP port on loopback, for a child process told to listen on it.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// Starts `boothcap aggregator` on 127.0.0.1:`port` with `data_dir` and `extra` flags (no token,
+/// no config file from the environment), its log appended to `log` (or dropped).
+pub fn spawn_aggregator(
+    port: u16,
+    data_dir: &Path,
+    extra: &[&str],
+    log: Option<&Path>,
+) -> std::process::Child {
+    let stderr = match log {
+        Some(path) => std::process::Stdio::from(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path)
+                .expect("log file"),
+        ),
+        None => std::process::Stdio::null(),
+    };
+    std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(["aggregator", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--data-dir")
+        .arg(data_dir)
+        .args(extra)
+        .env_remove("BOOTHCAP_TOKEN")
+        .env_remove("BOOTHCAP_CONFIG")
+        .stdout(std::process::Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("spawn aggregator")
+}
+
+/// `boothcap demo` listening on `listen` with `data_dir` (no token, no config file from the
+/// environment), its output dropped; callers add flags (and pipes) before spawning it.
+pub fn demo_command(listen: &str, data_dir: &Path) -> std::process::Command {
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"));
+    command
+        .args(["demo", "--listen", listen, "--data-dir"])
+        .arg(data_dir)
+        .env_remove("BOOTHCAP_TOKEN")
+        .env_remove("BOOTHCAP_CONFIG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    command
+}
+
+/// Waits until `n` nodes are connected and report over `min_fps` frames a second; returns the
+/// list. Panics after `timeout`.
+pub async fn wait_nodes_at(
+    base: &str,
+    n: usize,
+    min_fps: f64,
+    timeout: Duration,
+) -> serde_json::Value {
+    let what = format!("{n} nodes connected at over {min_fps} fps");
+    wait_nodes_where(base, n, &what, timeout, |x| {
+        x["connected"] == true && x["fps"].as_f64() > Some(min_fps)
+    })
+    .await
+}
+
+/// Sends SIGTERM and waits up to `grace` for the child to exit; returns its status, or kills
+/// it and returns `None` when it did not stop in time.
+pub fn terminate(
+    child: &mut std::process::Child,
+    grace: Duration,
+) -> Option<std::process::ExitStatus> {
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    None
+}
+
+/// Polls `{base}/api/nodes` until at least `n` nodes are `ready`, and returns the list; panics
+/// after `timeout` with `what` and the last answer.
+pub async fn wait_nodes_where(
+    base: &str,
+    n: usize,
+    what: &str,
+    timeout: Duration,
+    ready: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let url = format!("{base}/api/nodes");
+    let deadline = Instant::now() + timeout;
+    let mut last = serde_json::Value::Null;
+    while Instant::now() < deadline {
+        if let Ok(r) = reqwest::get(&url).await {
+            last = r.json().await.unwrap_or_default();
+            let count = last
+                .as_array()
+                .map_or(0, |a| a.iter().filter(|x| ready(x)).count());
+            if count >= n {
+                return last;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("timed out after {timeout:?} waiting for {what}; last answer {last}");
+}
+
+/// Waits until every node of `names` is connected with a clock offset, or panics after `timeout`.
+pub async fn wait_nodes_named(base: &str, names: &[&str], timeout: Duration) {
+    let what = format!("nodes {names:?} to connect and sync their clocks");
+    wait_nodes_where(base, names.len(), &what, timeout, |x| {
+        x["connected"] == true
+            && !x["clock_offset_ms"].is_null()
+            && names.iter().any(|m| x["name"] == *m)
+    })
+    .await;
 }
 
 /// Starts a simulated node for camera `index` of a booth with `cameras` cameras.
@@ -115,27 +244,11 @@ pub async fn json(url: &str) -> serde_json::Value {
 
 /// Polls `/api/nodes` until `n` nodes are connected with a clock offset, or panics after 20 s.
 pub async fn wait_nodes(agg: &Aggregator, n: usize) -> serde_json::Value {
-    for _ in 0..400 {
-        let nodes = json(&agg.url("/api/nodes")).await;
-        let ready = nodes
-            .as_array()
-            .expect("array")
-            .iter()
-            .filter(|n| {
-                n["connected"] == true
-                    && n["clock_offset_ms"].is_number()
-                    && n["fps"].as_f64() > Some(10.0)
-            })
-            .count();
-        if ready >= n {
-            return nodes;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!(
-        "nodes never connected: {}",
-        json(&agg.url("/api/nodes")).await
-    );
+    let what = format!("{n} nodes connected with a clock offset at over 10 fps");
+    wait_nodes_where(&agg.url(""), n, &what, Duration::from_secs(20), |x| {
+        x["connected"] == true && x["clock_offset_ms"].is_number() && x["fps"].as_f64() > Some(10.0)
+    })
+    .await
 }
 
 /// Parsed `path.csv`: header and rows of cells.
@@ -268,6 +381,28 @@ pub async fn wait_keyframes(agg: &Aggregator, id: i64, nodes: i64, timeout: Dura
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// `(seq, t_ns)` of the frames stored for `node` in session `session`, read from the SQLite file
+/// `database` through a read-only connection (the aggregator may be writing meanwhile); empty
+/// while the file or its rows are not there yet.
+pub async fn stored_frames(database: &Path, session: i64, node: &str) -> Vec<(u64, i64)> {
+    use sqlx::Connection;
+    let url = format!("sqlite://{}?mode=ro", database.display());
+    let Ok(mut db) = sqlx::SqliteConnection::connect(&url).await else {
+        return Vec::new();
+    };
+    sqlx::query_as::<_, (i64, i64)>(
+        "SELECT seq, t_ns FROM frames WHERE session_id = ? AND node = ? ORDER BY seq",
+    )
+    .bind(session)
+    .bind(node)
+    .fetch_all(&mut db)
+    .await
+    .unwrap_or_default()
+    .into_iter()
+    .map(|(seq, t)| (seq as u64, t))
+    .collect()
 }
 
 /// A child process that is killed when dropped, so a test that fails leaves no server behind
