@@ -9,7 +9,7 @@ use serde::Deserialize;
 use subtle::ConstantTimeEq;
 
 use crate::AppState;
-use crate::api::{ApiError, ApiJson};
+use crate::error::{ApiError, ApiJson};
 
 /// Name of the dashboard's login cookie.
 pub const COOKIE: &str = "boothcap_token";

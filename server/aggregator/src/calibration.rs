@@ -30,7 +30,7 @@ use boothcap_protocol::{MarkerSample, check_name};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 
-use crate::api::{ApiError, ApiPath};
+use crate::error::{ApiError, ApiPath};
 use crate::moved::{MovedDetector, MovedOptions};
 use crate::storage::{CalibrationRow, rfc3339};
 use crate::{AggregatorError, AppState, now_ns};

@@ -21,8 +21,8 @@ use boothcap_geometry::plane::{PlaneRansacOptions, f_from_booth_on_floor, fit_fl
 use boothcap_protocol::CloudMsg;
 use serde::Serialize;
 
-use crate::api::{ApiError, ApiPath};
 use crate::calibration::{NewRecord, Record, apply, body, internal, record, store, unprocessable};
+use crate::error::{ApiError, ApiPath};
 use crate::{AppState, now_ns};
 
 /// A camera's cloud is used only if it arrived this recently, ns (clouds come at about 1 Hz).

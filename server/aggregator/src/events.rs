@@ -13,7 +13,8 @@ use axum::http::StatusCode;
 use boothcap_geometry::trigger::{TriggerConfig, trigger_events_from};
 use serde::Deserialize;
 
-use crate::api::{ApiError, ApiJson, ApiPath, session_or_404};
+use crate::api::session_or_404;
+use crate::error::{ApiError, ApiJson, ApiPath};
 use crate::storage::{EventRow, Storage, StorageError};
 use crate::{AppState, now_ns};
 

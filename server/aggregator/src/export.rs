@@ -31,7 +31,7 @@ use nalgebra::Quaternion;
 use serde::Serialize;
 
 use crate::AppState;
-use crate::api::{ApiError, ApiPath};
+use crate::error::{ApiError, ApiPath};
 use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, Session, Storage};
 
 /// How the points of a cloud export are coloured.
@@ -119,17 +119,6 @@ pub enum ExportError {
     NoData(String),
     #[error("writing the export: {0}")]
     Write(String),
-}
-
-impl From<ExportError> for ApiError {
-    fn from(e: ExportError) -> Self {
-        let status = match e {
-            ExportError::BadOption(_) => StatusCode::BAD_REQUEST,
-            ExportError::NoData(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ExportError::Write(_) => StatusCode::INTERNAL_SERVER_ERROR,
-        };
-        ApiError::new(status, e.to_string())
-    }
 }
 
 fn number(name: &str, value: &str, min: f64) -> Result<f64, ExportError> {

@@ -17,7 +17,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
 use crate::AppState;
-use crate::api::ApiError;
+use crate::error::ApiError;
 
 /// The header a bodiless `POST` carries to show it is not a cross-site form or beacon.
 pub const CUSTOM_HEADER: &str = "x-boothcap";

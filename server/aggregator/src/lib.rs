@@ -10,6 +10,7 @@ pub mod calibration;
 pub mod clock;
 pub mod cloud_calibration;
 pub mod cors;
+pub mod error;
 pub mod events;
 pub mod export;
 pub mod guard;

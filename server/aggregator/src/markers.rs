@@ -13,7 +13,7 @@ use serde_json::Value;
 use tokio::sync::watch;
 
 use crate::AppState;
-use crate::api::{ApiError, ApiJson};
+use crate::error::{ApiError, ApiJson};
 
 /// Most markers in one list (the hello's limit too).
 pub const MAX_MARKERS: usize = 64;

@@ -25,7 +25,7 @@ use boothcap_robot::{Catalog, RobotError};
 use nalgebra::Quaternion;
 
 use crate::AppState;
-use crate::api::{ApiError, ApiPath};
+use crate::error::{ApiError, ApiPath};
 use crate::export::{ExportError, ExportOptions, SessionData, process_samples};
 use crate::storage::Storage;
 

@@ -23,7 +23,7 @@ use serde_json::json;
 use tokio::sync::watch;
 
 use crate::AppState;
-use crate::api::{ApiError, ApiJson, ApiPath};
+use crate::error::{ApiError, ApiJson, ApiPath};
 
 /// Grid ticks of fused marker positions kept for defining a tool from them (1 s at 30 Hz).
 const RECENT_TICKS: usize = 30;
