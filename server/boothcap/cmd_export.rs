@@ -157,7 +157,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     };
     let body = export_session(&storage, args.session, &options, Some(robots))
         .await
-        .map_err(|e| anyhow!("{}", e.message))?
+        .map_err(|e| anyhow!("{e}"))?
         .ok_or_else(|| anyhow!("no session {}", args.session))?;
     match &args.output {
         Some(path) => {

@@ -83,7 +83,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("opening {}", args.data_dir.display()))?;
     let report = check_session(&storage, &args.robots_dir, None, args.session, &options)
         .await
-        .map_err(|e| anyhow!("{}", e.message))?
+        .map_err(|e| anyhow!("{e}"))?
         .ok_or_else(|| anyhow!("no session {}", args.session))?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

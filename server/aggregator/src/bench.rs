@@ -260,7 +260,7 @@ pub async fn export(dir: &Path, samples: usize, runs: usize) -> Result<ExportRep
         let t = Instant::now();
         let body = crate::export::export_session(&storage, session.id, &options, None)
             .await
-            .map_err(|e| BenchError::Export(e.message))?
+            .map_err(|e| BenchError::Export(e.to_string()))?
             .unwrap_or_default();
         total.push(t.elapsed().as_secs_f64() * 1e3);
         bytes = body.len();

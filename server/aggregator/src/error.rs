@@ -8,8 +8,13 @@ use axum::extract::{FromRequest, FromRequestParts};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
+use crate::calibration::CalibrationError;
+use crate::events::EventError;
 use crate::export::ExportError;
+use crate::markers::MarkerError;
+use crate::sessions::SessionError;
 use crate::storage::StorageError;
+use crate::tools::ToolError;
 
 /// An error answered as `{"error": "..."}` with a status.
 #[derive(Debug)]
@@ -44,6 +49,13 @@ impl ApiError {
     }
     pub fn conflict(message: impl Into<String>) -> Self {
         Self::new(StatusCode::CONFLICT, message)
+    }
+    pub fn unprocessable(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::UNPROCESSABLE_ENTITY, message)
+    }
+    /// A 500: its message goes to the log only (see `IntoResponse`).
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, message)
     }
 }
 
@@ -114,9 +126,83 @@ pub struct ApiPath<T>(pub T);
 impl From<ExportError> for ApiError {
     fn from(e: ExportError) -> Self {
         let status = match e {
+            ExportError::Storage(e) => return e.into(),
             ExportError::BadOption(_) => StatusCode::BAD_REQUEST,
+            ExportError::NoSession(_) => StatusCode::NOT_FOUND,
             ExportError::NoData(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ExportError::Write(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ExportError::RobotsUnavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ExportError::Write(_) | ExportError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<SessionError> for ApiError {
+    fn from(e: SessionError) -> Self {
+        let status = match e {
+            SessionError::Storage(e) => return e.into(),
+            SessionError::NotFound(_) | SessionError::NoCalibration(_) => StatusCode::NOT_FOUND,
+            SessionError::Recording(_) => StatusCode::CONFLICT,
+            SessionError::Invalid(_) => StatusCode::BAD_REQUEST,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<EventError> for ApiError {
+    fn from(e: EventError) -> Self {
+        let status = match e {
+            EventError::Storage(e) => return e.into(),
+            EventError::Session(e) => return e.into(),
+            EventError::Invalid(_) => StatusCode::BAD_REQUEST,
+            EventError::NotRecording { .. } => StatusCode::CONFLICT,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<CalibrationError> for ApiError {
+    fn from(e: CalibrationError) -> Self {
+        let status = match e {
+            CalibrationError::Storage(e) => return e.into(),
+            CalibrationError::RobotFitRefused {
+                message,
+                rms_m,
+                residuals_m,
+            } => {
+                return ApiError::unprocessable(message)
+                    .with("rms_m", serde_json::json!(rms_m))
+                    .with("residuals_m", serde_json::json!(residuals_m));
+            }
+            CalibrationError::NotFound(_) => StatusCode::NOT_FOUND,
+            CalibrationError::Recording(_) | CalibrationError::Conflict(_) => StatusCode::CONFLICT,
+            CalibrationError::Invalid(_) => StatusCode::BAD_REQUEST,
+            CalibrationError::Unsolvable(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            CalibrationError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<MarkerError> for ApiError {
+    fn from(e: MarkerError) -> Self {
+        let status = match e {
+            MarkerError::Invalid(_) => StatusCode::BAD_REQUEST,
+            MarkerError::Save(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<ToolError> for ApiError {
+    fn from(e: ToolError) -> Self {
+        let status = match e {
+            ToolError::Storage(e) => return e.into(),
+            ToolError::Invalid(_) => StatusCode::BAD_REQUEST,
+            ToolError::NotFound(_) => StatusCode::NOT_FOUND,
+            ToolError::Conflict(_) => StatusCode::CONFLICT,
+            ToolError::Unsolvable(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ToolError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
         ApiError::new(status, e.to_string())
     }

@@ -1,5 +1,6 @@
 //! Session events: spray on/off derived from the trigger marker when a session's samples become
-//! final, and events posted to `POST /api/sessions/{id}/events`; `GET` lists both.
+//! final, and events posted during a recording (`POST /api/sessions/{id}/events`, routed in
+//! `crate::http::sessions`); `GET` lists both.
 //!
 //! Trigger events appear while a session records (`crate::spray`, from the frames as they
 //! arrive), and are derived again from the stored raw frames (whether any camera's frame detected
@@ -7,16 +8,28 @@
 //! and whenever the session is fused again, replacing the earlier derived ones; posted events
 //! stay as they are.
 
-use axum::Json;
-use axum::extract::State;
-use axum::http::StatusCode;
 use boothcap_geometry::trigger::{TriggerConfig, trigger_events_from};
 use serde::Deserialize;
+use thiserror::Error;
 
-use crate::api::session_or_404;
-use crate::error::{ApiError, ApiJson, ApiPath};
+use crate::sessions::{self, SessionError};
 use crate::storage::{EventRow, Storage, StorageError};
 use crate::{AppState, now_ns};
+
+/// Why an event could not be listed or added; `crate::error` maps each to its status.
+#[derive(Debug, Error)]
+pub enum EventError {
+    /// The event does not check (400).
+    #[error("{0}")]
+    Invalid(String),
+    /// The session does not record (409).
+    #[error("session {id} is {status}: events are added during a recording")]
+    NotRecording { id: i64, status: String },
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Storage(#[from] StorageError),
+}
 
 /// The marker whose light means "spraying" (the simulator's green LED on the gun).
 pub const TRIGGER_MARKER: &str = "trigger";
@@ -52,46 +65,39 @@ pub struct EventBody {
     pub t_s: Option<f64>,
 }
 
-/// `GET /api/sessions/{id}/events`: the session's events in time order.
-pub async fn list(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-) -> Result<Json<Vec<EventRow>>, ApiError> {
-    let session = session_or_404(&state, id).await?;
-    Ok(Json(state.storage.events(id, session.started_at_ns).await?))
+/// The session's events in time order.
+pub async fn list(state: &AppState, id: i64) -> Result<Vec<EventRow>, EventError> {
+    let session = sessions::get(state, id).await?;
+    Ok(state.storage.events(id, session.started_at_ns).await?)
 }
 
-/// `POST /api/sessions/{id}/events`: records an event of the session that is recording.
-pub async fn post(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    ApiJson(body): ApiJson<EventBody>,
-) -> Result<(StatusCode, Json<EventRow>), ApiError> {
+/// Records an event of the session that is recording; returns it as stored.
+pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow, EventError> {
     let now = now_ns();
     let kind = body.kind.trim();
     boothcap_protocol::check_name("field `kind`", kind).map_err(|e| {
-        ApiError::bad_request(format!(
+        EventError::Invalid(format!(
             "{e} (use spray_on, spray_off or another event name)"
         ))
     })?;
-    let session = session_or_404(&state, id).await?;
+    let session = sessions::get(state, id).await?;
     if session.status != "recording" {
-        return Err(ApiError::conflict(format!(
-            "session {id} is {}: events are added during a recording",
-            session.status
-        )));
+        return Err(EventError::NotRecording {
+            id,
+            status: session.status,
+        });
     }
     let start = session.started_at_ns;
     let t_ns = match (body.t_ns, body.t_s) {
         (Some(_), Some(_)) => {
-            return Err(ApiError::bad_request(
-                "give field `t_ns` or field `t_s`, not both",
+            return Err(EventError::Invalid(
+                "give field `t_ns` or field `t_s`, not both".to_owned(),
             ));
         }
         (Some(t), None) => t,
         (None, Some(t_s)) => {
             if !t_s.is_finite() || t_s < 0.0 {
-                return Err(ApiError::bad_request(format!(
+                return Err(EventError::Invalid(format!(
                     "field `t_s`: {t_s} is not a number of seconds >= 0 from the session start"
                 )));
             }
@@ -100,13 +106,13 @@ pub async fn post(
         (None, None) => now,
     };
     if t_ns < start {
-        return Err(ApiError::bad_request(format!(
+        return Err(EventError::Invalid(format!(
             "the event time is {:.3} s before the session started",
             (start - t_ns) as f64 * 1e-9
         )));
     }
     if t_ns > now {
-        return Err(ApiError::bad_request(format!(
+        return Err(EventError::Invalid(format!(
             "the event time is {:.3} s in the future",
             (t_ns - now) as f64 * 1e-9
         )));
@@ -116,14 +122,11 @@ pub async fn post(
         "session {id}: event {kind} at {:.3} s",
         (t_ns - start) as f64 * 1e-9
     );
-    Ok((
-        StatusCode::CREATED,
-        Json(EventRow {
-            id: event_id,
-            t_ns,
-            t_s: (t_ns - start) as f64 * 1e-9,
-            kind: kind.to_owned(),
-            source: "api".to_owned(),
-        }),
-    ))
+    Ok(EventRow {
+        id: event_id,
+        t_ns,
+        t_s: (t_ns - start) as f64 * 1e-9,
+        kind: kind.to_owned(),
+        source: "api".to_owned(),
+    })
 }

@@ -1,6 +1,6 @@
-//! Session exports (`GET /api/sessions/{id}/export?format=F`) and comparisons
-//! (`GET /api/sessions/{id}/compare?reference=ID`), and the library functions behind them that
-//! `boothcap export` calls without a server.
+//! Session exports and comparisons: the library functions behind
+//! `GET /api/sessions/{id}/export?format=F` and `GET /api/sessions/{id}/compare?reference=ID`
+//! (routed in `crate::http::exports`) that `boothcap export` calls without a server.
 //!
 //! Processing options shared by every format: `smooth=none|ma:N|sg:N:P`, `simplify_m=`,
 //! `resample_hz=`, `max_gap_s=`, `from_s=`, `to_s=` (seconds from the session start),
@@ -16,10 +16,6 @@
 
 use std::collections::BTreeMap;
 
-use axum::extract::rejection::QueryRejection;
-use axum::extract::{Query, State};
-use axum::http::{StatusCode, header};
-use axum::response::{IntoResponse, Response};
 use boothcap_formats::cloud::{ColouredPoint, camera_colour};
 use boothcap_formats::program::{Frame, ProgramOptions, ProgramTarget, program_name};
 use boothcap_formats::rapid::{RapidOptions, RapidTarget};
@@ -30,9 +26,7 @@ use boothcap_geometry::path::{self, Outliers, PathPoint, ProcessOptions, Smooth}
 use nalgebra::Quaternion;
 use serde::Serialize;
 
-use crate::AppState;
-use crate::error::{ApiError, ApiPath};
-use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, Session, Storage};
+use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, Session, Storage, StorageError};
 
 /// How the points of a cloud export are coloured.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -110,18 +104,33 @@ fn index(name: &str, value: &str) -> Result<u32, ExportError> {
     })
 }
 
-/// Why an export could not be made.
+/// Why an export, a comparison or a robot check could not be made; `crate::error` maps each
+/// to its status.
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
+    /// An option does not check (400).
     #[error("{0}")]
     BadOption(String),
+    /// The session has nothing to export or compare (422).
     #[error("{0}")]
     NoData(String),
     #[error("writing the export: {0}")]
     Write(String),
+    /// A session named by an option does not exist (404).
+    #[error("no session {0}")]
+    NoSession(i64),
+    /// The robot models cannot be read: the server's configuration, not the request (503).
+    #[error("{0}")]
+    RobotsUnavailable(String),
+    /// A task failed, or the server's own configuration does not load (500).
+    #[error("{0}")]
+    Internal(String),
+    #[error(transparent)]
+    Storage(#[from] StorageError),
 }
 
-fn number(name: &str, value: &str, min: f64) -> Result<f64, ExportError> {
+/// An option's number, at least `min`.
+pub(crate) fn number(name: &str, value: &str, min: f64) -> Result<f64, ExportError> {
     match value.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v >= min => Ok(v),
         _ => Err(ExportError::BadOption(format!(
@@ -963,7 +972,7 @@ pub async fn session_data(
     storage: &Storage,
     session: &Session,
     clouds: bool,
-) -> Result<SessionData, ApiError> {
+) -> Result<SessionData, ExportError> {
     let id = session.id;
     let (samples, robot_frame) = if clouds {
         (Vec::new(), false)
@@ -1005,7 +1014,7 @@ pub async fn export_session(
     id: i64,
     options: &ExportOptions,
     robots: Option<Robots<'_>>,
-) -> Result<Option<Vec<u8>>, ApiError> {
+) -> Result<Option<Vec<u8>>, ExportError> {
     let Some(session) = storage.session(id).await? else {
         return Ok(None);
     };
@@ -1025,54 +1034,11 @@ pub async fn export_session(
         _ if options.robot.is_some() => {
             return Err(ExportError::BadOption(
                 "option `robot`: no robot models here (give --robots-dir)".into(),
-            )
-            .into());
+            ));
         }
         _ => None,
     };
     Ok(Some(render(&session, data, options, cell.as_ref())?))
-}
-
-fn query_pairs(
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
-) -> Result<Vec<(String, String)>, ApiError> {
-    query
-        .map(|Query(q)| q)
-        .map_err(|e| ApiError::bad_request(format!("invalid query: {}", e.body_text())))
-}
-
-/// `GET /api/sessions/{id}/export?format=F&...`
-pub async fn export(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
-) -> Result<Response, ApiError> {
-    let pairs = query_pairs(query)?;
-    let options = ExportOptions::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
-    let robots = Robots {
-        dir: &state.config.robots_dir,
-        default_cell: state.config.robot_cell.as_ref(),
-    };
-    let body = export_session(&state.storage, id, &options, Some(robots))
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
-    Ok((
-        [
-            (
-                header::CONTENT_TYPE,
-                options.format.content_type().to_owned(),
-            ),
-            (
-                header::CONTENT_DISPOSITION,
-                format!(
-                    "attachment; filename=\"session-{id}.{}\"",
-                    options.format.extension()
-                ),
-            ),
-        ],
-        body,
-    )
-        .into_response())
 }
 
 /// The answer of `GET /api/sessions/{id}/compare`.
@@ -1100,58 +1066,33 @@ fn timed(samples: &[PathSample], t0_ns: i64, target: Option<&str>) -> Vec<TimedP
         .collect()
 }
 
-/// `GET /api/sessions/{id}/compare?reference=ID[&align=][&assoc=][&max_dt_s=][&target=]`:
-/// times count from each session's start, so repeated recordings of one motion line up.
+/// Compares session `id`'s path (the estimate) with session `reference`'s: times count from
+/// each session's start, so repeated recordings of one motion line up.
 pub async fn compare_sessions(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
-) -> Result<axum::Json<CompareAnswer>, ApiError> {
-    let mut reference = None;
-    let mut options = CompareOptions::default();
-    let mut target = None;
-    for (name, value) in query_pairs(query)? {
-        let bad = |why: String| ApiError::bad_request(format!("option `{name}`: {why}"));
-        match name.as_str() {
-            "reference" => {
-                reference = Some(
-                    value
-                        .parse::<i64>()
-                        .map_err(|_| bad(format!("{value:?} is not a session id")))?,
-                )
-            }
-            "align" => options.align = value.parse().map_err(bad)?,
-            "assoc" => options.assoc = value.parse().map_err(bad)?,
-            "max_dt_s" => options.max_dt_s = number(&name, &value, 0.0).map_err(ApiError::from)?,
-            "target" => target = Some(value),
-            _ => {
-                return Err(ApiError::bad_request(format!(
-                    "unknown option `{name}`; options are reference, align, assoc, max_dt_s, target"
-                )));
-            }
-        }
-    }
-    let reference =
-        reference.ok_or_else(|| ApiError::bad_request("option `reference` is required"))?;
+    storage: &Storage,
+    id: i64,
+    reference: i64,
+    options: &CompareOptions,
+    target: Option<&str>,
+) -> Result<CompareAnswer, ExportError> {
     let mut paths = Vec::new();
     for sid in [reference, id] {
-        let session = state
-            .storage
+        let session = storage
             .session(sid)
             .await?
-            .ok_or_else(|| ApiError::not_found(format!("no session {sid}")))?;
-        let samples = state.storage.path(sid).await?;
-        paths.push(timed(&samples, session.started_at_ns, target.as_deref()));
+            .ok_or(ExportError::NoSession(sid))?;
+        let samples = storage.path(sid).await?;
+        paths.push(timed(&samples, session.started_at_ns, target));
     }
-    let result = compare(&paths[0], &paths[1], &options)
-        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
-    Ok(axum::Json(CompareAnswer {
+    let result =
+        compare(&paths[0], &paths[1], options).map_err(|e| ExportError::NoData(e.to_string()))?;
+    Ok(CompareAnswer {
         stats: result.stats,
         align: options.align,
         assoc: options.assoc,
         reference,
         estimate: id,
-    }))
+    })
 }
 
 #[cfg(test)]

@@ -597,7 +597,7 @@ impl Connection {
                     .markers
                     .iter()
                     .any(|m| m.name == crate::events::TRIGGER_MARKER);
-                if let Some(rec) = state.session_for(t_ns) {
+                if let Some(rec) = state.sessions.session_for(t_ns) {
                     let _ = state
                         .writer
                         .send(WriteOp::Frame {
@@ -673,7 +673,7 @@ impl Connection {
         t_ns: i64,
         pose: Option<&boothcap_geometry::math::Isometry3<f64>>,
     ) {
-        let recording = *self.state.recording.borrow();
+        let recording = self.state.sessions.recording();
         let Some(rec) = recording.filter(|r| r.covers(t_ns)) else {
             return;
         };

@@ -3,17 +3,16 @@
 //!
 //! Built as `app(state) -> Router` for tests and `run(config, listener, shutdown)` for the binary.
 
-pub mod api;
 pub mod auth;
 pub mod bench;
 pub mod calibration;
 pub mod clock;
-pub mod cloud_calibration;
 pub mod cors;
 pub mod error;
 pub mod events;
 pub mod export;
 pub mod guard;
+pub mod http;
 pub mod ingest;
 pub mod live;
 pub mod maintenance;
@@ -25,6 +24,7 @@ pub mod registry;
 pub mod robot_check;
 pub mod sample_blocks;
 pub mod serve;
+pub mod sessions;
 pub mod spray;
 pub mod storage;
 pub mod tls;
@@ -34,16 +34,17 @@ pub mod web;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, RwLock};
+use std::sync::Arc;
 
-use axum::Router;
 use boothcap_geometry::fusion::FusionConfig;
 use boothcap_geometry::math::{Isometry3, RowMajor4, from_row_major};
 use thiserror::Error;
 use tokio::net::TcpListener;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
+pub use http::app;
+pub use sessions::Recording;
 pub use storage::{Storage, StorageError};
 
 /// Nanoseconds since the Unix epoch on the aggregator's clock, the time base of fusion.
@@ -62,7 +63,7 @@ pub enum AggregatorError {
     #[error("refusing to listen on {0} without a token: set --token or BOOTHCAP_TOKEN")]
     TokenRequired(SocketAddr),
     #[error("start-up: {0}")]
-    Startup(String),
+    Startup(#[source] calibration::CalibrationError),
     #[error("calibration file {path}: {why}")]
     Calibration { path: String, why: String },
     #[error(transparent)]
@@ -179,22 +180,6 @@ impl Config {
     }
 }
 
-/// The state of a recording, as ingest and fusion see it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Recording {
-    pub session_id: i64,
-    pub start_ns: i64,
-    /// Set while a stop is draining the last samples.
-    pub stop_ns: Option<i64>,
-}
-
-impl Recording {
-    /// Whether a sample at `t_ns` belongs to this recording.
-    pub fn covers(&self, t_ns: i64) -> bool {
-        t_ns >= self.start_ns && self.stop_ns.is_none_or(|s| t_ns <= s)
-    }
-}
-
 /// Shared state of a running aggregator.
 #[derive(Clone, Debug)]
 pub struct AppState(pub Arc<Inner>);
@@ -205,20 +190,14 @@ pub struct Inner {
     pub storage: Storage,
     pub writer: mpsc::Sender<storage::WriteOp>,
     pub registry: registry::Registry,
-    /// `booth_from_camera` per node: the active calibration's poses.
-    pub calibration: RwLock<BTreeMap<String, Isometry3<f64>>>,
-    /// Calibration records, wand runs, robot points, moved-camera flags.
+    /// The active calibration's poses, wand runs, robot points, moved-camera flags.
     pub calibrations: calibration::Calibrations,
-    pub recording: watch::Sender<Option<Recording>>,
+    /// The running recording and the sessions a crash interrupted.
+    pub sessions: sessions::Sessions,
     pub fusion: mpsc::Sender<pipeline::FusionInput>,
     pub live: live::LiveHub,
     pub shutdown: CancellationToken,
-    /// Serialises session starts and stops.
-    pub session_lock: tokio::sync::Mutex<()>,
     pub health: Arc<maintenance::Health>,
-    /// Sessions a crash interrupted, found at this start-up, each covering the time up to the
-    /// start-up: marker batches captured then that nodes resend are stored into them.
-    pub backfill: Vec<Recording>,
     /// The marker list pushed to every node (`/api/markers`).
     pub markers: markers::MarkerConfig,
     /// Tools (rigid bodies): definitions, pivot runs.
@@ -233,24 +212,9 @@ impl std::ops::Deref for AppState {
 }
 
 impl AppState {
-    /// The session a marker batch captured at `t_ns` (aggregator time) belongs to, if any: the
-    /// running recording, or a session a crash interrupted before this start-up.
-    pub fn session_for(&self, t_ns: i64) -> Option<Recording> {
-        let recording = *self.recording.borrow();
-        recording
-            .filter(|r| r.covers(t_ns))
-            .or_else(|| self.backfill.iter().find(|r| r.covers(t_ns)).copied())
-    }
-
     /// The pose used for a node: a calibration first, the node's own hint second.
     pub fn booth_from_camera(&self, node: &str) -> Option<Isometry3<f64>> {
-        let from_calibration = self
-            .calibration
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(node)
-            .copied();
-        from_calibration.or_else(|| {
+        self.calibrations.pose(node).or_else(|| {
             self.config
                 .pose_hints
                 .then(|| self.registry.hint(node))
@@ -260,19 +224,14 @@ impl AppState {
 
     /// The pose used for a registry entry (for use inside registry callbacks, which hold its lock).
     pub fn pose_of(&self, entry: &registry::NodeEntry) -> Option<Isometry3<f64>> {
-        self.calibration
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(&entry.name)
-            .copied()
-            .or(entry
-                .booth_from_camera_hint
-                .filter(|_| self.config.pose_hints))
+        self.calibrations.pose(&entry.name).or(entry
+            .booth_from_camera_hint
+            .filter(|_| self.config.pose_hints))
     }
 
     /// Installs `booth_from_camera` poses (e.g. from a simulator that knows them).
     pub fn set_calibration(&self, poses: BTreeMap<String, Isometry3<f64>>) {
-        *self.calibration.write().unwrap_or_else(|e| e.into_inner()) = poses;
+        self.calibrations.set_poses(poses);
     }
 }
 
@@ -344,21 +303,17 @@ pub async fn start(
     let health = Arc::new(maintenance::Health::default());
     let (writer, writer_task) = storage.spawn_writer(8192, health.clone());
     let (fusion_tx, fusion_rx) = mpsc::channel(4096);
-    let (recording, _) = watch::channel(None);
     let state = AppState(Arc::new(Inner {
         fusion: fusion_tx,
         config: config.clone(),
         storage,
         writer,
         registry: registry::Registry::default(),
-        calibration: RwLock::new(BTreeMap::new()),
         calibrations: calibration::Calibrations::start(config.wand_signal.clone()),
-        recording,
+        sessions: sessions::Sessions::new(backfill),
         live: live::LiveHub::new(),
         shutdown: shutdown.clone(),
-        session_lock: tokio::sync::Mutex::new(()),
         health,
-        backfill,
         markers: markers::MarkerConfig::load(&config.data_dir),
         tools,
     }));
@@ -384,11 +339,6 @@ pub async fn start(
             maintenance,
         },
     ))
-}
-
-/// The HTTP application: REST, WebSockets, dashboard.
-pub fn app(state: AppState) -> Router {
-    api::router(state)
 }
 
 /// Serves until `shutdown`, then stops a running recording cleanly and flushes storage.
@@ -490,10 +440,10 @@ impl Server {
 
 /// Ends a running recording as `stopped`, then lets the writer commit everything queued.
 pub async fn close(state: AppState, tasks: Tasks) {
-    if let Some(rec) = *state.recording.borrow() {
+    if let Some(rec) = state.sessions.recording() {
         tracing::info!("shutting down: stopping session {}", rec.session_id);
     }
-    if let Err(e) = api::stop_recording(&state, None).await {
+    if let Err(e) = sessions::stop_recording(&state, None).await {
         tracing::error!("stopping the recording at shutdown: {e}");
     }
     tasks.ticker.abort();

@@ -1,11 +1,9 @@
-//! The marker colours every node tracks: `GET /api/markers` and `PUT /api/markers`. A list put
-//! here is checked, kept in `DATA_DIR/markers.json`, and pushed to every node as a
+//! The marker colours every node tracks (`GET /api/markers` and `PUT /api/markers`, routed in
+//! `crate::http::markers`). A list put is checked, kept in `DATA_DIR/markers.json`, and pushed to every node as a
 //! `Control::Config` (by ingest: to connected nodes at once, to later ones when they connect).
 
 use std::path::{Path, PathBuf};
 
-use axum::Json;
-use axum::extract::State;
 use boothcap_protocol::{NodeConfig, check_name};
 use boothcap_vision::MarkerSpec;
 use serde::Serialize;
@@ -13,7 +11,17 @@ use serde_json::Value;
 use tokio::sync::watch;
 
 use crate::AppState;
-use crate::error::{ApiError, ApiJson};
+
+/// Why a marker list was not taken; `crate::error` maps each to its status.
+#[derive(Debug, thiserror::Error)]
+pub enum MarkerError {
+    /// The list does not check; the text names the field (400).
+    #[error("{0}")]
+    Invalid(String),
+    /// The list could not be kept in the data dir (500).
+    #[error("storing the marker list: {0}")]
+    Save(String),
+}
 
 /// Most markers in one list (the hello's limit too).
 pub const MAX_MARKERS: usize = 64;
@@ -36,7 +44,7 @@ impl MarkerConfig {
         let configured = match std::fs::read_to_string(&path) {
             Ok(text) => match serde_json::from_str::<Value>(&text)
                 .map_err(|e| e.to_string())
-                .and_then(|v| parse_specs(&v).map_err(|e| e.message))
+                .and_then(|v| parse_specs(&v).map_err(|e| e.to_string()))
             {
                 Ok(specs) => Some(specs),
                 Err(e) => {
@@ -62,7 +70,8 @@ impl MarkerConfig {
         self.configured.subscribe()
     }
 
-    async fn set(&self, specs: Vec<MarkerSpec>) -> Result<(), ApiError> {
+    /// Keeps `specs` in the data dir and pushes them to every node.
+    pub async fn set(&self, specs: Vec<MarkerSpec>) -> Result<(), MarkerError> {
         let text = serde_json::to_string_pretty(&specs).map_err(internal)?;
         let tmp = self.path.with_extension("json.tmp");
         tokio::fs::write(&tmp, text).await.map_err(internal)?;
@@ -74,11 +83,8 @@ impl MarkerConfig {
     }
 }
 
-fn internal(e: impl std::fmt::Display) -> ApiError {
-    ApiError::new(
-        axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-        format!("storing the marker list: {e}"),
-    )
+fn internal(e: impl std::fmt::Display) -> MarkerError {
+    MarkerError::Save(e.to_string())
 }
 
 /// The configuration to push to a node whose last report was `reported`, or None when it
@@ -121,7 +127,8 @@ pub struct MarkersView {
     pub nodes: Vec<NodeMarkers>,
 }
 
-fn view(state: &AppState) -> MarkersView {
+/// The configured list and what each node tracks.
+pub fn view(state: &AppState) -> MarkersView {
     let configured = state.markers.get();
     let nodes: Vec<NodeMarkers> = state
         .registry
@@ -166,19 +173,9 @@ fn view(state: &AppState) -> MarkersView {
     }
 }
 
-/// `GET /api/markers`.
-pub async fn get(State(state): State<AppState>) -> Json<MarkersView> {
-    Json(view(&state))
-}
-
-/// `PUT /api/markers`: body `[spec, ...]` or `{"markers": [spec, ...]}`, each spec an object
-/// `{"name", "hue": [lo, hi], "sat": [lo, hi], "val": [lo, hi], "radius_m"?}` (OpenCV HSV: hue
-/// 0–179 and may wrap, `lo > hi`; saturation and value 0–255) or the CLI's text form.
-pub async fn put(
-    State(state): State<AppState>,
-    ApiJson(body): ApiJson<Value>,
-) -> Result<Json<MarkersView>, ApiError> {
-    let specs = parse_specs(&body)?;
+/// Checks and sets the marker list: kept in the data dir and pushed to every node.
+pub async fn put(state: &AppState, body: &Value) -> Result<MarkersView, MarkerError> {
+    let specs = parse_specs(body)?;
     state.markers.set(specs.clone()).await?;
     tracing::info!(
         "marker list set: {}",
@@ -188,41 +185,41 @@ pub async fn put(
             .collect::<Vec<_>>()
             .join("; ")
     );
-    Ok(Json(view(&state)))
+    Ok(view(state))
 }
 
 /// Checks a marker list, with an error naming the field (`markers[1].sat`).
-pub fn parse_specs(body: &Value) -> Result<Vec<MarkerSpec>, ApiError> {
+pub fn parse_specs(body: &Value) -> Result<Vec<MarkerSpec>, MarkerError> {
     let list = match body {
         Value::Array(list) => list,
         Value::Object(map) => match map.get("markers") {
             Some(Value::Array(list)) if map.len() == 1 => list,
             Some(Value::Array(_)) => {
                 let extra = map.keys().find(|k| *k != "markers").cloned();
-                return Err(ApiError::bad_request(format!(
+                return Err(MarkerError::Invalid(format!(
                     "unknown field `{}` (expected only `markers`)",
                     extra.unwrap_or_default()
                 )));
             }
             _ => {
-                return Err(ApiError::bad_request(
-                    "field `markers` must be a list of marker specs",
+                return Err(MarkerError::Invalid(
+                    "field `markers` must be a list of marker specs".to_owned(),
                 ));
             }
         },
         _ => {
-            return Err(ApiError::bad_request(
-                "body must be a list of marker specs or {\"markers\": [...]}",
+            return Err(MarkerError::Invalid(
+                "body must be a list of marker specs or {\"markers\": [...]}".to_owned(),
             ));
         }
     };
     if list.is_empty() {
-        return Err(ApiError::bad_request(
-            "field `markers` must hold at least one marker",
+        return Err(MarkerError::Invalid(
+            "field `markers` must hold at least one marker".to_owned(),
         ));
     }
     if list.len() > MAX_MARKERS {
-        return Err(ApiError::bad_request(format!(
+        return Err(MarkerError::Invalid(format!(
             "field `markers` holds {} markers; at most {MAX_MARKERS}",
             list.len()
         )));
@@ -230,9 +227,9 @@ pub fn parse_specs(body: &Value) -> Result<Vec<MarkerSpec>, ApiError> {
     let mut specs: Vec<MarkerSpec> = Vec::with_capacity(list.len());
     for (i, item) in list.iter().enumerate() {
         let spec =
-            parse_spec(item).map_err(|e| ApiError::bad_request(format!("markers[{i}]{e}")))?;
+            parse_spec(item).map_err(|e| MarkerError::Invalid(format!("markers[{i}]{e}")))?;
         if specs.iter().any(|s| s.name == spec.name) {
-            return Err(ApiError::bad_request(format!(
+            return Err(MarkerError::Invalid(format!(
                 "markers[{i}].name: {:?} is given twice",
                 spec.name
             )));
@@ -322,7 +319,7 @@ mod tests {
                 let got: Vec<String> = specs.iter().map(ToString::to_string).collect();
                 assert_eq!(got.join(";"), want, "{body}");
             }
-            (Err(e), Err(want)) => assert!(e.message.contains(want), "{body}: {}", e.message),
+            (Err(e), Err(want)) => assert!(e.to_string().contains(want), "{body}: {e}"),
             (got, want) => panic!("{body}: got {got:?}, want {want:?}"),
         }
     }

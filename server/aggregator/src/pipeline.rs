@@ -143,7 +143,7 @@ pub async fn fusion_task(state: AppState, mut rx: mpsc::Receiver<FusionInput>) {
             input = rx.recv() => match input {
                 Some(FusionInput::Frame { node, t_ns, observations, trigger_seen }) => {
                     let now = now_ns();
-                    let recording = *state.recording.borrow();
+                    let recording = state.sessions.recording();
                     let out = spray.frame(recording, t_ns, trigger_seen);
                     publish_spray(&state, &spray, out).await;
                     state.calibrations.observe(&observations);
@@ -228,7 +228,7 @@ async fn route(
     for s in &samples {
         state.live.event(sample_json(s));
     }
-    let recording = *state.recording.borrow();
+    let recording = state.sessions.recording();
     if let Some(rec) = recording {
         let mine: Vec<FusedSample> = samples.into_iter().filter(|s| rec.covers(s.t_ns)).collect();
         if !mine.is_empty() {

@@ -3,9 +3,9 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::Mutex;
 
-use axum::body::Bytes;
 use boothcap_geometry::math::{Isometry3, to_row_major};
 use boothcap_protocol::{CameraInfo, NodeConfig};
+use bytes::Bytes;
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 

@@ -1,5 +1,6 @@
-//! The robot check of a session (`GET /api/sessions/{id}/robot-check?robot=NAME&...`) and the
-//! library function behind it that `boothcap robot-check` calls without a server.
+//! The robot check of a session: the library function behind
+//! `GET /api/sessions/{id}/robot-check?robot=NAME&...` (routed in `crate::http::robots`) that
+//! `boothcap robot-check` calls without a server.
 //!
 //! Options: `robot=` (a model name of the robots directory; the cell's default when missing),
 //! `base=x,y,z,qw,qx,qy,qz` (the robot base in the session's frame), `tcp=x,y,z,qw,qx,qy,qz`
@@ -13,9 +14,6 @@
 
 use std::path::{Path, PathBuf};
 
-use axum::Json;
-use axum::extract::rejection::QueryRejection;
-use axum::extract::{Query, State};
 use boothcap_formats::PathSample;
 use boothcap_geometry::math::{Isometry3, Translation3, UnitQuaternion};
 use boothcap_robot::check::{
@@ -24,8 +22,6 @@ use boothcap_robot::check::{
 use boothcap_robot::{Catalog, RobotError};
 use nalgebra::Quaternion;
 
-use crate::AppState;
-use crate::error::{ApiError, ApiPath};
 use crate::export::{ExportError, ExportOptions, SessionData, process_samples};
 use crate::storage::Storage;
 
@@ -275,14 +271,14 @@ pub async fn check_session(
     defaults: Option<&CellDefaults>,
     id: i64,
     options: &RobotCheckOptions,
-) -> Result<Option<CheckReport>, ApiError> {
+) -> Result<Option<CheckReport>, ExportError> {
     let name = options
         .robot
         .clone()
         .or_else(|| defaults.map(|d| d.robot.clone()));
     let catalog = served_catalog(robots_dir)?;
     let Some(name) = name else {
-        return Err(ApiError::bad_request(format!(
+        return Err(ExportError::BadOption(format!(
             "option `robot` is required: one of {}",
             catalog.names().join(", ")
         )));
@@ -320,36 +316,9 @@ pub async fn check_session(
         Ok::<_, RobotError>(report)
     })
     .await
-    .map_err(|e| {
-        ApiError::new(
-            axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-            format!("the robot check failed: {e}"),
-        )
-    })?
+    .map_err(|e| ExportError::Internal(format!("the robot check failed: {e}")))?
     .map_err(robot_error)?;
     Ok(Some(report))
-}
-
-/// `GET /api/sessions/{id}/robot-check?robot=NAME&...`
-pub async fn robot_check(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
-) -> Result<Json<CheckReport>, ApiError> {
-    let pairs = query
-        .map(|Query(q)| q)
-        .map_err(|e| ApiError::bad_request(format!("invalid query: {}", e.body_text())))?;
-    let options = RobotCheckOptions::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
-    let report = check_session(
-        &state.storage,
-        &state.config.robots_dir,
-        state.config.robot_cell.as_ref(),
-        id,
-        &options,
-    )
-    .await?
-    .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
-    Ok(Json(report))
 }
 
 /// The default cell as `GET /api/robots` gives it.
@@ -378,16 +347,13 @@ pub struct RobotsView {
 /// The robot models for a request: a robots directory that cannot be read is the server's
 /// configuration, not the client's request, so it is a 503 that says how to fix it (not a
 /// masked 500).
-fn served_catalog(robots_dir: &Path) -> Result<Catalog, ApiError> {
+fn served_catalog(robots_dir: &Path) -> Result<Catalog, ExportError> {
     load_catalog(robots_dir).map_err(|e| {
-        ApiError::new(
-            axum::http::StatusCode::SERVICE_UNAVAILABLE,
-            format!(
-                "cannot read the robot models in {} ({e}); start the aggregator with \
-                 --robots-dir pointing at them",
-                robots_dir.display()
-            ),
-        )
+        ExportError::RobotsUnavailable(format!(
+            "cannot read the robot models in {} ({e}); start the aggregator with \
+             --robots-dir pointing at them",
+            robots_dir.display()
+        ))
     })
 }
 
@@ -395,18 +361,15 @@ fn served_catalog(robots_dir: &Path) -> Result<Catalog, ApiError> {
 pub fn robots_view(
     robots_dir: &Path,
     defaults: Option<&CellDefaults>,
-) -> Result<RobotsView, ApiError> {
+) -> Result<RobotsView, ExportError> {
     let catalog = served_catalog(robots_dir)?;
     let default_cell = match defaults {
         None => None,
         Some(d) => {
             let cell = Cell {
-                model: catalog.model(&d.robot).map_err(|e| {
-                    ApiError::new(
-                        axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-                        format!("the default robot cell: {e}"),
-                    )
-                })?,
+                model: catalog
+                    .model(&d.robot)
+                    .map_err(|e| ExportError::Internal(format!("the default robot cell: {e}")))?,
                 frame_from_base: d.frame_from_base,
                 flange_from_tcp: d.flange_from_tcp,
             };
@@ -424,20 +387,15 @@ pub fn robots_view(
     })
 }
 
-/// `GET /api/robots`: what the dashboard's robot chooser offers and the live view draws.
-pub async fn robots(State(state): State<AppState>) -> Result<Json<RobotsView>, ApiError> {
-    let dir = state.config.robots_dir.clone();
-    let defaults = state.config.robot_cell.clone();
+/// What the dashboard's robot chooser offers and the live view draws (`GET /api/robots`).
+pub async fn robots(
+    robots_dir: PathBuf,
+    defaults: Option<CellDefaults>,
+) -> Result<RobotsView, ExportError> {
     // Reads the model files and parses one URDF: off the async workers.
-    tokio::task::spawn_blocking(move || robots_view(&dir, defaults.as_ref()))
+    tokio::task::spawn_blocking(move || robots_view(&robots_dir, defaults.as_ref()))
         .await
-        .map_err(|e| {
-            ApiError::new(
-                axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-                format!("listing the robots failed: {e}"),
-            )
-        })?
-        .map(Json)
+        .map_err(|e| ExportError::Internal(format!("listing the robots failed: {e}")))?
 }
 
 /// The default robots directory as a path.

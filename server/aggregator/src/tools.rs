@@ -1,29 +1,19 @@
 //! Tools (rigid bodies) in the aggregator: their definitions (stored in SQLite, from `--tool`
 //! flags, or made over REST from the markers' current fused positions), the fusion post-stage
-//! that adds each tool's pose to every grid tick, pivot calibration runs, and the REST routes
-//! of `/api/tools` (README "Tools").
+//! that adds each tool's pose to every grid tick, and pivot calibration runs: the service behind
+//! `/api/tools` (README "Tools"; routed in `crate::http::tools`).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::Mutex;
 
-use axum::extract::State;
-use axum::http::StatusCode;
-use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post, put};
-use axum::{Json, Router};
 use boothcap_geometry::fusion::FusedSample;
-use boothcap_geometry::math::{
-    Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3,
-};
-use boothcap_geometry::rigid_body::{
-    RigidBodies, ToolDefinition, ToolMarker, pivot_calibration, tcp_rotation_from_spray_axis,
-};
-use serde::Deserialize;
+use boothcap_geometry::math::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use boothcap_geometry::rigid_body::{RigidBodies, ToolDefinition, ToolMarker, pivot_calibration};
 use serde_json::json;
 use tokio::sync::watch;
 
 use crate::AppState;
-use crate::error::{ApiError, ApiJson, ApiPath};
+use crate::storage::StorageError;
 
 /// Grid ticks of fused marker positions kept for defining a tool from them (1 s at 30 Hz).
 const RECENT_TICKS: usize = 30;
@@ -248,101 +238,37 @@ pub fn tool_json(tool: &ToolDefinition) -> serde_json::Value {
     })
 }
 
-/// The TCP orientation of a PUT or define body: `tcp_quat_wxyz` (w, x, y, z), or
-/// `spray_axis_tool` (the spray direction in the tool frame; the TCP frame's z is turned onto it
-/// by the smallest rotation), not both; identity when neither is given.
-fn tcp_rotation(
-    quat: Option<[f64; 4]>,
-    axis: Option<[f64; 3]>,
-) -> Result<UnitQuaternion<f64>, ApiError> {
-    match (quat, axis) {
-        (Some(_), Some(_)) => Err(ApiError::bad_request(
-            "give tcp_quat_wxyz or spray_axis_tool, not both",
-        )),
-        (Some([w, x, y, z]), None) => {
-            let n = (w * w + x * x + y * y + z * z).sqrt();
-            if !n.is_finite() || n < 1e-9 {
-                return Err(ApiError::bad_request(format!(
-                    "tcp_quat_wxyz: {:?} is not a rotation (w, x, y, z)",
-                    [w, x, y, z]
-                )));
-            }
-            Ok(UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
-        }
-        (None, Some(v)) => tcp_rotation_from_spray_axis(Vector3::from(v)).ok_or_else(|| {
-            ApiError::bad_request(format!(
-                "spray_axis_tool: {v:?} is not a direction (finite, not zero)"
-            ))
-        }),
-        (None, None) => Ok(UnitQuaternion::identity()),
-    }
+/// Why a tool operation failed; `crate::error` maps each to its status.
+#[derive(Debug, thiserror::Error)]
+pub enum ToolError {
+    /// The request's tool does not check (400).
+    #[error("{0}")]
+    Invalid(String),
+    /// No tool of that name (404).
+    #[error("no tool {0:?}")]
+    NotFound(String),
+    /// A pivot run is (not) running (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// The markers or poses do not make a tool (422).
+    #[error("{0}")]
+    Unsolvable(String),
+    /// A solver task failed (500).
+    #[error("{0}")]
+    Internal(String),
+    #[error(transparent)]
+    Storage(#[from] StorageError),
 }
 
-/// The `/api/tools` routes (merged into the protected API router).
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/api/tools", get(list))
-        .route("/api/tools/{name}", put(put_tool).delete(delete_tool))
-        .route("/api/tools/{name}/define", post(define))
-        .route("/api/tools/{name}/pivot/start", post(pivot_start))
-        .route("/api/tools/{name}/pivot/stop", post(pivot_stop))
+/// A tool name must be a valid name (as node and marker names).
+pub fn check_tool_name(name: &str) -> Result<(), ToolError> {
+    boothcap_protocol::check_name("tool name", name).map_err(ToolError::Invalid)
 }
 
-fn unprocessable(message: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
-}
-
-fn check_tool_name(name: &str) -> Result<(), ApiError> {
-    boothcap_protocol::check_name("tool name", name).map_err(ApiError::bad_request)
-}
-
-fn finite3(field: &str, v: [f64; 3]) -> Result<Vector3<f64>, ApiError> {
-    if v.iter().all(|c| c.is_finite()) {
-        Ok(Vector3::from(v))
-    } else {
-        Err(ApiError::bad_request(format!(
-            "{field}: not finite numbers"
-        )))
-    }
-}
-
-async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
-    Json(json!(
-        state
-            .tools
-            .definitions()
-            .iter()
-            .map(tool_json)
-            .collect::<Vec<_>>()
-    ))
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct MarkerBody {
-    marker: String,
-    tool_m: [f64; 3],
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PutBody {
-    markers: Vec<MarkerBody>,
-    #[serde(default)]
-    tcp_tool_m: Option<[f64; 3]>,
-    #[serde(default)]
-    tcp_quat_wxyz: Option<[f64; 4]>,
-    #[serde(default)]
-    spray_axis_tool: Option<[f64; 3]>,
-}
-
-/// Stores a tool, makes fusion use it, and answers it.
-async fn store(
-    state: &AppState,
-    tool: ToolDefinition,
-) -> Result<Json<serde_json::Value>, ApiError> {
+/// Stores a tool, makes fusion use it, and returns it as JSON.
+async fn store(state: &AppState, tool: ToolDefinition) -> Result<serde_json::Value, ToolError> {
     if tool.markers.iter().any(|m| m.marker == tool.name) {
-        return Err(ApiError::bad_request(format!(
+        return Err(ToolError::Invalid(format!(
             "name: the tool {:?} must not be named like one of its markers",
             tool.name
         )));
@@ -350,36 +276,15 @@ async fn store(
     state.storage.put_tool(&tool).await?;
     let body = tool_json(&tool);
     state.tools.publish(&tool.name.clone(), Some(tool));
-    Ok(Json(body))
+    Ok(body)
 }
 
-fn definition_error(e: boothcap_geometry::rigid_body::RigidBodyError) -> ApiError {
-    ApiError::bad_request(e.to_string())
-}
-
-async fn put_tool(
-    State(state): State<AppState>,
-    ApiPath(name): ApiPath<String>,
-    ApiJson(body): ApiJson<PutBody>,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    check_tool_name(&name)?;
-    let mut markers = Vec::new();
-    for (i, m) in body.markers.into_iter().enumerate() {
-        let tool_m = finite3(&format!("markers[{i}].tool_m"), m.tool_m)?;
-        boothcap_protocol::check_name(&format!("markers[{i}].marker"), &m.marker)
-            .map_err(ApiError::bad_request)?;
-        markers.push(ToolMarker {
-            marker: m.marker,
-            tool_m: tool_m.into(),
-        });
-    }
-    let tcp = match body.tcp_tool_m {
-        Some(v) => finite3("tcp_tool_m", v)?,
-        None => Vector3::zeros(),
-    };
-    let mut tool = ToolDefinition::new(name, markers, tcp).map_err(definition_error)?;
-    tool.tool_from_tcp = tcp_rotation(body.tcp_quat_wxyz, body.spray_axis_tool)?;
-    // The same TCP as before (only the spray axis edited): it keeps its pivot RMS.
+/// Stores a tool defined by hand (`PUT /api/tools/{name}`); with the same TCP as before (only
+/// the spray axis edited) it keeps its pivot RMS.
+pub async fn put(
+    state: &AppState,
+    mut tool: ToolDefinition,
+) -> Result<serde_json::Value, ToolError> {
     if let Some(old) = state
         .tools
         .definitions()
@@ -388,130 +293,86 @@ async fn put_tool(
     {
         tool.pivot_rms_m = old.pivot_rms_m;
     }
-    store(&state, tool).await
+    store(state, tool).await
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct DefineBody {
-    markers: Vec<String>,
-    #[serde(default)]
-    tcp_tool_m: Option<[f64; 3]>,
-    #[serde(default)]
-    tcp_quat_wxyz: Option<[f64; 4]>,
-    #[serde(default)]
-    spray_axis_tool: Option<[f64; 3]>,
-}
-
-async fn define(
-    State(state): State<AppState>,
-    ApiPath(name): ApiPath<String>,
-    ApiJson(body): ApiJson<DefineBody>,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    check_tool_name(&name)?;
-    for (i, m) in body.markers.iter().enumerate() {
-        boothcap_protocol::check_name(&format!("markers[{i}]"), m)
-            .map_err(ApiError::bad_request)?;
-        if body.markers[..i].contains(m) {
-            return Err(ApiError::bad_request(format!(
-                "markers: {m:?} is listed twice"
-            )));
-        }
-    }
-    if body.markers.len() < boothcap_geometry::rigid_body::MIN_MARKERS {
-        return Err(ApiError::bad_request(format!(
-            "markers: a tool needs at least {} markers, got {}",
-            boothcap_geometry::rigid_body::MIN_MARKERS,
-            body.markers.len()
-        )));
-    }
-    let tcp = match body.tcp_tool_m {
-        Some(v) => finite3("tcp_tool_m", v)?,
-        None => Vector3::zeros(),
-    };
-    let tool_from_tcp = tcp_rotation(body.tcp_quat_wxyz, body.spray_axis_tool)?;
-    let observed = state
-        .tools
-        .seen_together(&body.markers)
-        .map_err(|missing| {
-            unprocessable(format!(
-                "markers not seen now: {}; every marker of the tool must be in view of a camera",
-                missing.join(", ")
-            ))
-        })?;
+/// Defines and stores a tool from where its `markers` are seen together now.
+pub async fn define(
+    state: &AppState,
+    name: String,
+    markers: &[String],
+    tcp: Vector3<f64>,
+    tool_from_tcp: UnitQuaternion<f64>,
+) -> Result<serde_json::Value, ToolError> {
+    let observed = state.tools.seen_together(markers).map_err(|missing| {
+        ToolError::Unsolvable(format!(
+            "markers not seen now: {}; every marker of the tool must be in view of a camera",
+            missing.join(", ")
+        ))
+    })?;
     let (mut tool, _) = ToolDefinition::from_observed(name, &observed, tcp).map_err(|e| {
-        unprocessable(format!(
+        ToolError::Unsolvable(format!(
             "cannot define the tool from where its markers are now: {e}"
         ))
     })?;
     tool.tool_from_tcp = tool_from_tcp;
-    store(&state, tool).await
+    store(state, tool).await
 }
 
-async fn delete_tool(
-    State(state): State<AppState>,
-    ApiPath(name): ApiPath<String>,
-) -> Result<Response, ApiError> {
-    check_tool_name(&name)?;
-    if !state.storage.delete_tool(&name).await? {
-        return Err(ApiError::not_found(format!("no tool {name:?}")));
+/// Deletes a tool (and its pivot run).
+pub async fn delete(state: &AppState, name: &str) -> Result<(), ToolError> {
+    check_tool_name(name)?;
+    if !state.storage.delete_tool(name).await? {
+        return Err(ToolError::NotFound(name.to_owned()));
     }
-    state.tools.publish(&name, None);
+    state.tools.publish(name, None);
     let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
     if pivot.as_ref().is_some_and(|r| r.tool == name) {
         *pivot = None;
     }
-    Ok(StatusCode::NO_CONTENT.into_response())
+    Ok(())
 }
 
-fn known_tool(state: &AppState, name: &str) -> Result<ToolDefinition, ApiError> {
+fn known_tool(state: &AppState, name: &str) -> Result<ToolDefinition, ToolError> {
     check_tool_name(name)?;
     state
         .tools
         .definitions()
         .into_iter()
         .find(|t| t.name == name)
-        .ok_or_else(|| ApiError::not_found(format!("no tool {name:?}")))
+        .ok_or_else(|| ToolError::NotFound(name.to_owned()))
 }
 
-async fn pivot_start(
-    State(state): State<AppState>,
-    ApiPath(name): ApiPath<String>,
-) -> Result<Response, ApiError> {
-    known_tool(&state, &name)?;
+/// Starts collecting a pivot calibration of tool `name`; returns the run.
+pub fn pivot_start(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+    known_tool(state, name)?;
     let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(run) = pivot.as_ref() {
-        return Err(ApiError::conflict(format!(
+        return Err(ToolError::Conflict(format!(
             "a pivot calibration of tool {:?} is running; stop it first",
             run.tool
         )));
     }
     let started_ns = crate::now_ns();
     *pivot = Some(PivotRun {
-        tool: name.clone(),
+        tool: name.to_owned(),
         started_ns,
         poses: Vec::new(),
     });
-    Ok((
-        StatusCode::CREATED,
-        Json(json!({
-            "tool": name,
-            "state": "collecting",
-            "started_at": crate::storage::rfc3339(started_ns),
-        })),
-    )
-        .into_response())
+    Ok(json!({
+        "tool": name,
+        "state": "collecting",
+        "started_at": crate::storage::rfc3339(started_ns),
+    }))
 }
 
-async fn pivot_stop(
-    State(state): State<AppState>,
-    ApiPath(name): ApiPath<String>,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    let mut tool = known_tool(&state, &name)?;
+/// Ends tool `name`'s pivot run and solves its TCP; the tool is stored with it.
+pub async fn pivot_stop(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+    let mut tool = known_tool(state, name)?;
     let run = {
         let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
         if pivot.as_ref().is_none_or(|r| r.tool != name) {
-            return Err(ApiError::conflict(format!(
+            return Err(ToolError::Conflict(format!(
                 "no pivot calibration of tool {name:?} is running; POST /api/tools/{name}/pivot/start first"
             )));
         }
@@ -520,19 +381,19 @@ async fn pivot_stop(
     let poses = run.map(|r| r.poses).unwrap_or_default();
     let result = tokio::task::spawn_blocking(move || pivot_calibration(&poses))
         .await
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
-        .map_err(|e| unprocessable(e.to_string()))?;
+        .map_err(|e| ToolError::Internal(e.to_string()))?
+        .map_err(|e| ToolError::Unsolvable(e.to_string()))?;
     tool.tcp_tool_m = result.tcp_tool_m;
     tool.pivot_rms_m = Some(result.rms_m);
-    let Json(tool_body) = store(&state, tool).await?;
+    let tool_body = store(state, tool).await?;
     let p = result.pivot_booth_m;
-    Ok(Json(json!({
+    Ok(json!({
         "tool": tool_body,
         "pivot_booth_m": [p.x, p.y, p.z],
         "rms_m": result.rms_m,
         "poses": result.poses,
         "turn_deg": result.turn_deg,
-    })))
+    }))
 }
 
 #[cfg(test)]

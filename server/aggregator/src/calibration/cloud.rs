@@ -10,9 +10,6 @@
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 
-use axum::Json;
-use axum::body::Bytes;
-use axum::extract::State;
 use boothcap_geometry::icp::{IcpMethod, IcpOptions, IcpTarget, estimate_normals, icp};
 use boothcap_geometry::math::{
     Isometry3, Point3, RowMajor4, Vector3, from_row_major, to_row_major,
@@ -21,8 +18,9 @@ use boothcap_geometry::plane::{PlaneRansacOptions, f_from_booth_on_floor, fit_fl
 use boothcap_protocol::CloudMsg;
 use serde::Serialize;
 
-use crate::calibration::{NewRecord, Record, apply, body, internal, record, store, unprocessable};
-use crate::error::{ApiError, ApiPath};
+use super::{
+    CalibrationError, NewRecord, Record, active_record, apply, refuse_while_recording, store,
+};
 use crate::{AppState, now_ns};
 
 /// A camera's cloud is used only if it arrived this recently, ns (clouds come at about 1 Hz).
@@ -122,65 +120,6 @@ fn booth_points(cloud: &CameraCloud, booth_from_camera: &Isometry3<f64>) -> Vec<
         .collect()
 }
 
-/// An optional `[x, y, z]` field in metres.
-fn point_field(
-    map: &serde_json::Map<String, serde_json::Value>,
-    name: &str,
-) -> Result<Option<Point3<f64>>, ApiError> {
-    match map.get(name) {
-        None | Some(serde_json::Value::Null) => Ok(None),
-        Some(v) => serde_json::from_value::<[f64; 3]>(v.clone())
-            .ok()
-            .filter(|p| p.iter().all(|x| x.is_finite() && x.abs() <= 1000.0))
-            .map(|p| Some(Point3::from(p)))
-            .ok_or_else(|| {
-                ApiError::bad_request(format!(
-                    "field `{name}` must be [x, y, z], three numbers in metres within ±1000, got {v}"
-                ))
-            }),
-    }
-}
-
-/// An optional number field within `range`.
-fn number_field(
-    map: &serde_json::Map<String, serde_json::Value>,
-    name: &str,
-    range: std::ops::RangeInclusive<f64>,
-) -> Result<Option<f64>, ApiError> {
-    match map.get(name) {
-        None | Some(serde_json::Value::Null) => Ok(None),
-        Some(v) => v
-            .as_f64()
-            .filter(|x| range.contains(x))
-            .map(Some)
-            .ok_or_else(|| {
-                ApiError::bad_request(format!(
-                    "field `{name}` must be a number from {} to {}, got {v}",
-                    range.start(),
-                    range.end()
-                ))
-            }),
-    }
-}
-
-fn refuse_while_recording(state: &AppState) -> Result<(), ApiError> {
-    match *state.recording.borrow() {
-        Some(rec) => Err(ApiError::conflict(format!(
-            "session {} is recording; stop it before applying a calibration",
-            rec.session_id
-        ))),
-        None => Ok(()),
-    }
-}
-
-/// The active record, if any.
-async fn active_record(state: &AppState) -> Result<Option<Record>, ApiError> {
-    match state.calibrations.active_id() {
-        Some(id) => Ok(Some(record(state, id).await?)),
-        None => Ok(None),
-    }
-}
-
 /// How the floor fit went, as `POST /api/calibrations/floor` answers it.
 #[derive(Clone, Debug, Serialize)]
 pub struct FloorFit {
@@ -198,35 +137,42 @@ pub struct FloorFit {
     pub height_corrected_m: f64,
 }
 
-/// `POST /api/calibrations/floor`: the booth frame from the floor in the latest clouds of the
-/// calibrated cameras; a `floor` record, stored and applied.
+/// What a floor fit is asked for (`POST /api/calibrations/floor`'s body, checked).
+#[derive(Clone, Debug)]
+pub struct FloorRequest {
+    /// The new origin, in the current booth frame.
+    pub origin: Point3<f64>,
+    /// A point the new x axis points toward.
+    pub x_axis_toward: Option<Point3<f64>>,
+    /// The up direction to seek the floor around (unit), else the cameras' mean up.
+    pub up: Option<Vector3<f64>>,
+    /// Most tilt of the floor from up, degrees.
+    pub max_tilt_deg: Option<f64>,
+}
+
+/// The booth frame from the floor in the latest clouds of the calibrated cameras; a `floor`
+/// record, stored and applied. Returns the fit and the record.
 pub async fn floor(
-    State(state): State<AppState>,
-    bytes: Bytes,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    let b = body(&bytes, &["origin", "x_axis_toward", "up", "max_tilt_deg"])?;
-    let origin = point_field(&b, "origin")?.unwrap_or_else(Point3::origin);
-    let toward = point_field(&b, "x_axis_toward")?;
-    let up_field = match point_field(&b, "up")? {
-        Some(u) => Some(u.coords.try_normalize(1e-9).ok_or_else(|| {
-            ApiError::bad_request("field `up` must be a direction, not [0, 0, 0]")
-        })?),
-        None => None,
-    };
-    let max_tilt_deg = number_field(&b, "max_tilt_deg", 0.1..=60.0)?.unwrap_or(FLOOR_MAX_TILT_DEG);
+    state: &AppState,
+    request: FloorRequest,
+) -> Result<serde_json::Value, CalibrationError> {
+    let FloorRequest {
+        origin,
+        x_axis_toward: toward,
+        up: up_field,
+        max_tilt_deg,
+    } = request;
+    let max_tilt_deg = max_tilt_deg.unwrap_or(FLOOR_MAX_TILT_DEG);
     let x_hint = match toward {
         Some(p) => p - origin,
         None => Vector3::x(),
     };
-    refuse_while_recording(&state)?;
-    let poses = state
-        .calibration
-        .read()
-        .unwrap_or_else(|e| e.into_inner())
-        .clone();
+    refuse_while_recording(state)?;
+    let poses = state.calibrations.poses();
     if poses.is_empty() {
-        return Err(unprocessable(
-            "no calibrated cameras: calibrate them first (a wand run or a --calibration file)",
+        return Err(CalibrationError::Unsolvable(
+            "no calibrated cameras: calibrate them first (a wand run or a --calibration file)"
+                .to_owned(),
         ));
     }
     let clouds = state
@@ -234,7 +180,7 @@ pub async fn floor(
         .clouds
         .recent(poses.keys().cloned(), now_ns());
     if clouds.is_empty() {
-        return Err(unprocessable(format!(
+        return Err(CalibrationError::Unsolvable(format!(
             "no clouds yet from the calibrated cameras ({}): nodes send about one a second; \
              try again shortly",
             poses.keys().cloned().collect::<Vec<_>>().join(", ")
@@ -267,9 +213,9 @@ pub async fn floor(
     let fit =
         tokio::task::spawn_blocking(move || fit_floor(&points, &up, FLOOR_MAX_PLANES, &options))
             .await
-            .map_err(|e| internal(format!("floor fit panicked: {e}")))?
+            .map_err(|e| CalibrationError::Internal(format!("floor fit panicked: {e}")))?
             .map_err(|e| {
-                unprocessable(format!(
+                CalibrationError::Unsolvable(format!(
                     "no floor found in {n_points} points of {}: {e} (a floor is a plane within \
              {max_tilt_deg}° of up, [{:.3}, {:.3}, {:.3}] in the booth frame, holding \
              {FLOOR_MIN_INLIERS} points within {FLOOR_THRESHOLD_M} m)",
@@ -281,13 +227,14 @@ pub async fn floor(
             })?;
     let old_from_new =
         f_from_booth_on_floor(&fit.plane, &origin, &x_hint, &up).ok_or_else(|| {
-            ApiError::bad_request(
+            CalibrationError::Invalid(
                 "field `x_axis_toward`: the direction from `origin` to it is (nearly) along the \
-                 floor's normal",
+                 floor's normal"
+                    .to_owned(),
             )
         })?;
     let new_from_old = old_from_new.inverse();
-    let active = active_record(&state).await?;
+    let active = active_record(state).await?;
     let robot_from_booth = active
         .as_ref()
         .and_then(|a| a.robot_from_booth.as_ref())
@@ -316,8 +263,8 @@ pub async fn floor(
         up: [up.x, up.y, up.z],
         height_corrected_m: old_from_new.translation.vector.z,
     };
-    let rec = store(&state, &new).await?;
-    let rec = apply(&state, rec.id).await?;
+    let rec = store(state, &new).await?;
+    let rec = apply(state, rec.id).await?;
     tracing::info!(
         "floor frame {}: {} of {} points, rms {:.1} mm, tilt {:.3}°, height {:.1} mm",
         rec.id,
@@ -327,9 +274,7 @@ pub async fn floor(
         report.tilt_corrected_deg,
         report.height_corrected_m * 1e3
     );
-    Ok(Json(
-        serde_json::json!({ "fit": report, "calibration": rec }),
-    ))
+    Ok(serde_json::json!({ "fit": report, "calibration": rec }))
 }
 
 /// What ICP did to one camera, as `POST /api/calibrations/{id}/refine` answers it.
@@ -555,38 +500,17 @@ fn refine_camera(
     (correction, report)
 }
 
-/// `POST /api/calibrations/{id}/refine`: point-to-plane ICP of each camera's latest cloud
-/// against the reference camera's, in the booth frame of record `id`'s poses; an `icp` record
-/// with the corrections that passed the guard (stored, not applied).
+/// Point-to-plane ICP of each camera's latest cloud against the `reference` camera's, in the
+/// booth frame of record `base`'s poses, matching points within `max_m` (else the default); an
+/// `icp` record with the corrections that passed the guard (stored, not applied).
 pub async fn refine(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    bytes: Bytes,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    let b = body(&bytes, &["reference", "max_correspondence_m"])?;
-    let base = record(&state, id).await?;
-    let reference = match b.get("reference") {
-        None | Some(serde_json::Value::Null) => base
-            .reference
-            .clone()
-            .or_else(|| base.poses.keys().next().cloned()),
-        Some(serde_json::Value::String(r)) => {
-            if !base.poses.contains_key(r) {
-                return Err(ApiError::bad_request(format!(
-                    "field `reference`: calibration {id} has no pose for {r:?}"
-                )));
-            }
-            Some(r.clone())
-        }
-        Some(other) => {
-            return Err(ApiError::bad_request(format!(
-                "field `reference` must be a string, got {other}"
-            )));
-        }
-    }
-    .ok_or_else(|| unprocessable(format!("calibration {id} has no camera poses")))?;
-    let max_m =
-        number_field(&b, "max_correspondence_m", 0.002..=0.1)?.unwrap_or(ICP_MAX_CORRESPONDENCE_M);
+    state: &AppState,
+    base: Record,
+    reference: String,
+    max_m: Option<f64>,
+) -> Result<serde_json::Value, CalibrationError> {
+    let id = base.id;
+    let max_m = max_m.unwrap_or(ICP_MAX_CORRESPONDENCE_M);
     let poses: BTreeMap<String, Isometry3<f64>> = base
         .poses
         .iter()
@@ -597,13 +521,13 @@ pub async fn refine(
         .clouds
         .recent(poses.keys().cloned(), now_ns());
     let Some(reference_cloud) = clouds.get(&reference) else {
-        return Err(unprocessable(format!(
+        return Err(CalibrationError::Unsolvable(format!(
             "no cloud yet from the reference camera {reference:?}: nodes send about one a \
              second; try again shortly"
         )));
     };
     if clouds.len() < 2 {
-        return Err(unprocessable(format!(
+        return Err(CalibrationError::Unsolvable(format!(
             "need clouds from the reference and at least one other camera of calibration {id}; \
              have {}",
             clouds.keys().cloned().collect::<Vec<_>>().join(", ")
@@ -625,7 +549,7 @@ pub async fn refine(
             .collect::<Vec<_>>()
     })
     .await
-    .map_err(|e| internal(format!("ICP panicked: {e}")))?;
+    .map_err(|e| CalibrationError::Internal(format!("ICP panicked: {e}")))?;
     let mut refined = poses.clone();
     for (correction, report) in &reports {
         if report.accepted {
@@ -652,11 +576,11 @@ pub async fn refine(
         cameras.push(r);
     }
     if !cameras.iter().any(|c| c.accepted) {
-        return Ok(Json(serde_json::json!({
+        return Ok(serde_json::json!({
             "reference": reference,
             "cameras": cameras,
             "calibration": null,
-        })));
+        }));
     }
     let new = NewRecord {
         kind: "icp",
@@ -666,7 +590,7 @@ pub async fn refine(
         robot_from_booth: base.robot_from_booth.as_ref().and_then(from_row_major),
         robot_rms_m: base.robot_rms_m,
     };
-    let rec = store(&state, &new).await?;
+    let rec = store(state, &new).await?;
     tracing::info!(
         "ICP refinement of calibration {id} as {}: {}",
         rec.id,
@@ -684,9 +608,9 @@ pub async fn refine(
             .collect::<Vec<_>>()
             .join("; ")
     );
-    Ok(Json(serde_json::json!({
+    Ok(serde_json::json!({
         "reference": reference,
         "cameras": cameras,
         "calibration": rec,
-    })))
+    }))
 }
