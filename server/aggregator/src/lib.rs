@@ -26,6 +26,7 @@ pub mod sample_blocks;
 pub mod serve;
 pub mod sessions;
 pub mod spray;
+pub mod stats;
 pub mod storage;
 pub mod tls;
 pub mod tools;

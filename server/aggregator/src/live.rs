@@ -82,7 +82,7 @@ pub fn nodes_json(state: &AppState) -> String {
 
 /// The `{"type":"session"}` event for the current recording.
 pub async fn session_json(state: &AppState) -> String {
-    let session = match state.storage.recording_session().await {
+    let session = match crate::sessions::recording_session(state).await {
         Ok(s) => s,
         Err(e) => {
             tracing::error!("reading the recording session: {e}");

@@ -3,13 +3,13 @@
 //! start-up (the sessions a crash interrupted) use it alike; it returns [`SessionError`], never
 //! an HTTP type.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use thiserror::Error;
 use tokio::sync::watch;
 
 use crate::pipeline::FusionInput;
-use crate::storage::{NewSession, Session, StorageError, WriteOp};
+use crate::storage::{NewSession, Session, SessionStats, StorageError, WriteOp};
 use crate::{AppState, live, now_ns};
 
 /// Why a session operation failed; `crate::error` maps each to its status.
@@ -56,7 +56,13 @@ pub struct Sessions {
     /// Sessions a crash interrupted, found at this start-up, each covering the time up to the
     /// start-up: marker batches captured then that nodes resend are stored into them.
     backfill: Vec<Recording>,
+    /// The recording session's statistics and when they were computed: a list polled by
+    /// dashboards reads them from here instead of every stored sample on each request.
+    recording_stats: std::sync::Mutex<Option<(i64, Instant, SessionStats)>>,
 }
+
+/// How long a recording session's statistics are served before they are computed again.
+const RECORDING_STATS_TTL: Duration = Duration::from_secs(2);
 
 impl Sessions {
     pub fn new(backfill: Vec<Recording>) -> Self {
@@ -64,6 +70,7 @@ impl Sessions {
             recording: watch::channel(None).0,
             lock: tokio::sync::Mutex::new(()),
             backfill,
+            recording_stats: std::sync::Mutex::new(None),
         }
     }
 
@@ -126,7 +133,7 @@ pub async fn start(state: &AppState, body: StartSession) -> Result<Session, Sess
         return Err(SessionError::Recording(rec.session_id));
     }
     let start_ns = now_ns();
-    let session = state.storage.create_session(&new, start_ns).await?;
+    let session = with_stats(state, state.storage.create_session(&new, start_ns).await?).await?;
     state.sessions.recording.send_replace(Some(Recording {
         session_id: session.id,
         start_ns,
@@ -200,7 +207,10 @@ pub async fn stop_recording(
     }
     state.live.event(live::session_json(state).await);
     tracing::info!("stopped session {}", rec.session_id);
-    Ok(state.storage.session(rec.session_id).await?)
+    Ok(match state.storage.session(rec.session_id).await? {
+        Some(session) => Some(with_stats(state, session).await?),
+        None => None,
+    })
 }
 
 /// Stops session `id` if it records; stopping a stopped session is idempotent (it is returned).
@@ -208,11 +218,7 @@ pub async fn stop(state: &AppState, id: i64) -> Result<Session, SessionError> {
     if let Some(session) = stop_recording(state, Some(id)).await? {
         return Ok(session);
     }
-    state
-        .storage
-        .session(id)
-        .await?
-        .ok_or(SessionError::NotFound(id))
+    get(state, id).await
 }
 
 /// Makes a stopped session's derived data final: the smoothed path (every sample uses the
@@ -230,7 +236,7 @@ pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> 
     crate::events::derive_trigger_events(&state.storage, id).await?;
     if let Some(session) = state.storage.session(id).await? {
         // Computed again and overwritten, so no read racing the re-fuse leaves stale figures.
-        let stats = state.storage.compute_stats(id, session.duration_s).await?;
+        let stats = compute_stats(state, id, session.duration_s).await?;
         state.storage.store_stats(id, &stats, true).await?;
     }
     Ok(samples)
@@ -274,16 +280,74 @@ pub async fn refuse(
 
 /// The session `id` with its statistics.
 pub async fn get(state: &AppState, id: i64) -> Result<Session, SessionError> {
-    state
+    let session = state
         .storage
         .session(id)
         .await?
-        .ok_or(SessionError::NotFound(id))
+        .ok_or(SessionError::NotFound(id))?;
+    Ok(with_stats(state, session).await?)
 }
 
 /// All sessions with their statistics, newest first.
 pub async fn list(state: &AppState) -> Result<Vec<Session>, SessionError> {
-    Ok(state.storage.sessions().await?)
+    let sessions = state.storage.sessions().await?;
+    let mut out = Vec::with_capacity(sessions.len());
+    for session in sessions {
+        out.push(with_stats(state, session).await?);
+    }
+    Ok(out)
+}
+
+/// The recording session with its statistics, if one records.
+pub async fn recording_session(state: &AppState) -> Result<Option<Session>, StorageError> {
+    match state.storage.recording_session().await? {
+        Some(session) => Ok(Some(with_stats(state, session).await?)),
+        None => Ok(None),
+    }
+}
+
+/// The statistics of a session's stored samples over `duration_s`.
+async fn compute_stats(
+    state: &AppState,
+    id: i64,
+    duration_s: f64,
+) -> Result<SessionStats, StorageError> {
+    let tracks = state.storage.target_tracks(id).await?;
+    Ok(crate::stats::session_stats(&tracks, duration_s))
+}
+
+/// Fills in a session's statistics: the stored ones, or computed from its samples (and stored
+/// once the session no longer records, since its samples are then final).
+async fn with_stats(state: &AppState, mut session: Session) -> Result<Session, StorageError> {
+    if session.stats_cached {
+        return Ok(session);
+    }
+    let cache = &state.sessions.recording_stats;
+    if session.status == "recording" {
+        let cached = cache.lock().ok().and_then(|c| {
+            c.as_ref()
+                .filter(|(id, at, _)| *id == session.id && at.elapsed() < RECORDING_STATS_TTL)
+                .map(|(_, _, stats)| stats.clone())
+        });
+        session.stats = match cached {
+            Some(stats) => stats,
+            None => {
+                let stats = compute_stats(state, session.id, session.duration_s).await?;
+                if let Ok(mut c) = cache.lock() {
+                    *c = Some((session.id, Instant::now(), stats.clone()));
+                }
+                stats
+            }
+        };
+        return Ok(session);
+    }
+    session.stats = compute_stats(state, session.id, session.duration_s).await?;
+    state
+        .storage
+        .store_stats(session.id, &session.stats, false)
+        .await?;
+    session.stats_cached = true;
+    Ok(session)
 }
 
 /// Deletes a session that is not recording.
