@@ -162,8 +162,6 @@ pub struct RawObservation {
     pub sigma_m: [f64; 3],
 }
 
-/// A batch of live data for the writer.
-
 /// Formats ns since the epoch as RFC 3339 UTC with milliseconds.
 pub fn rfc3339(t_ns: i64) -> String {
     boothcap_formats::date::rfc3339_millis(t_ns)

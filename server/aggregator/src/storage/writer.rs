@@ -15,6 +15,7 @@ use super::{Keyframe, Storage};
 /// One raw observation row: session, node, seq, index in its batch, the sample.
 type ObservationRow<'a> = (i64, &'a str, u64, usize, &'a MarkerSample);
 
+/// A batch of live data for the writer.
 #[derive(Debug)]
 pub enum WriteOp {
     /// One camera frame of a recording, with its raw observations.
