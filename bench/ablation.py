@@ -17,21 +17,9 @@ import subprocess
 import sys
 import time
 
-FACTORS = [
-    "latency",
-    "usb_jitter",
-    "clock_offset",
-    "clock_drift",
-    "network",
-    "intrinsics",
-    "distortion",
-    "depth_bias",
-]
-
-
-def configurations():
+def configurations(factors):
     yield "all on", []
-    for f in FACTORS:
+    for f in factors:
         yield f"{f} off", ["--realism-off", f]
     yield "latency unestimated", ["--no-latency"]
     yield "optics unestimated", ["--no-lens"]
@@ -62,7 +50,12 @@ def main():
     p.add_argument("--boothcap", default="target/release/boothcap")
     p.add_argument("--seconds", type=float, default=6.0, help="simulated seconds per phase")
     args = p.parse_args()
-    configs = list(configurations())
+    # The factors are the simulator's own: the "realism" map of an all-on run names them.
+    print("[0] listing the realism factors", file=sys.stderr)
+    probe = evaluate(args.boothcap, "dynamic", 0.5, [])
+    if "error" in probe:
+        sys.exit(f"boothcap eval failed: {probe['error']}")
+    configs = list(configurations(sorted(probe["realism"])))
     rows = []
     started = time.time()
     for k, (label, extra) in enumerate(configs):

@@ -425,6 +425,12 @@ fn run_one(
     let mut emitted_at: Vec<(i64, i64)> = Vec::new();
     let mut all_obs = Vec::new();
     let mut wrong = WrongObservations::default();
+    // Scoring only: each camera's exact optics correction.
+    let true_lenses: Vec<LensCorrection> = scenario
+        .cameras
+        .iter()
+        .map(|c| c.optics.correction(&c.intrinsics))
+        .collect();
     for (i, f) in &frames {
         let cam = &scenario.cameras[*i];
         let Data::Markers(batch) = &f.data else {
@@ -467,7 +473,7 @@ fn run_one(
             let truth = truth_at(scenario, &m.name, f.t_true_ns);
             // Scored in the booth frame through the true pose and optics: what the thing was,
             // not how well the camera was calibrated.
-            let p_booth = cam.booth_from_camera * true_lens(cam).apply(&Point3::new(x, y, z));
+            let p_booth = cam.booth_from_camera * true_lenses[*i].apply(&Point3::new(x, y, z));
             wrong.observations += 1;
             if truth.is_some_and(|t| (p_booth - t).norm() > MISIDENTIFIED_M) {
                 wrong.misidentified += 1;
@@ -582,7 +588,11 @@ pub fn evaluate(
             let cams = &phase.scenario.cameras;
             Calibrated {
                 poses: cams.iter().map(|c| c.booth_from_camera).collect(),
-                lenses: cams.iter().map(true_lens).collect(),
+                // The ideal calibration only: the exact optics from the simulator's truth.
+                lenses: cams
+                    .iter()
+                    .map(|c| c.optics.correction(&c.intrinsics))
+                    .collect(),
                 latencies_ns: cams.iter().map(|c| c.latency_ns).collect(),
                 sigmas_ns: vec![0.0; cams.len()],
             }
@@ -747,24 +757,6 @@ struct Calibrated {
     lenses: Vec<LensCorrection>,
     latencies_ns: Vec<i64>,
     sigmas_ns: Vec<f64>,
-}
-
-/// The exact correction of a camera's optics, from the simulator's truth: the ideal calibration
-/// (`--true-poses`) only. The lens distortion's residual (true against factory coefficients)
-/// has no place in it and stays.
-fn true_lens(camera: &boothcap_sim::SimCamera) -> LensCorrection {
-    let o = &camera.optics;
-    let k = camera.intrinsics;
-    let t = o.true_intrinsics(&k);
-    let s = 1.0 + o.depth_scale_error;
-    LensCorrection {
-        a_x: k.fx / t.fx,
-        b_x: -(t.cx - k.cx) / t.fx,
-        a_y: k.fy / t.fy,
-        b_y: -(t.cy - k.cy) / t.fy,
-        depth_scale: 1.0 / s,
-        depth_offset_m: -o.depth_offset_m / s,
-    }
 }
 
 /// Identifies a set of cameras (names and true poses) so each set is calibrated once.

@@ -8,6 +8,7 @@
 
 use crate::noise::mix64;
 use crate::scenario::{Scenario, SimCamera};
+use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_vision::camera::{Distortion, Intrinsics};
 use serde::{Deserialize, Serialize};
 
@@ -87,6 +88,22 @@ impl SimOptics {
             cx: factory.cx + self.principal_point_error_px.0,
             cy: factory.cy + self.principal_point_error_px.1,
             ..*factory
+        }
+    }
+
+    /// The exact correction of what a camera with factory intrinsics `factory` and these optics
+    /// measures (the lens distortion's residual, true against factory coefficients, has no
+    /// place in it). Truth: for scoring and the ideal calibration, never an estimate's input.
+    pub fn correction(&self, factory: &Intrinsics) -> LensCorrection {
+        let t = self.true_intrinsics(factory);
+        let s = 1.0 + self.depth_scale_error;
+        LensCorrection {
+            a_x: factory.fx / t.fx,
+            b_x: -(t.cx - factory.cx) / t.fx,
+            a_y: factory.fy / t.fy,
+            b_y: -(t.cy - factory.cy) / t.fy,
+            depth_scale: 1.0 / s,
+            depth_offset_m: -self.depth_offset_m / s,
         }
     }
 
