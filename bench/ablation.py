@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """The realism ablation of issue 14: each simulated error's effect on `dynamic` and `booth`.
 
-Runs `boothcap eval --json` with every realism factor on, with each factor off alone
-(`--realism-off F`), with the estimated latencies left out of the observations (`--no-latency`:
+Runs `boothcap eval --json` with every realism factor on (those on by default), with each
+factor off alone (`--realism-off F`), each factor that is off by default on alone
+(`--realism-on F`), with the estimated latencies left out of the observations (`--no-latency`:
 "latency unestimated"), without the wand's lens estimation (`--no-lens`: "optics unestimated")
 and on the ideal simulator (`--ideal`), and prints a Markdown table of
 the figures a reader compares: `dynamic` RMSE at 0.25 and 1.0 m/s, the worst latency and clock
@@ -18,9 +19,14 @@ import sys
 import time
 
 def configurations(factors):
+    """`factors` maps each factor to whether it is on by default."""
     yield "all on", []
-    for f in factors:
-        yield f"{f} off", ["--realism-off", f]
+    for f, on in factors:
+        if on:
+            yield f"{f} off", ["--realism-off", f]
+    for f, on in factors:
+        if not on:
+            yield f"{f} on", ["--realism-on", f]
     yield "latency unestimated", ["--no-latency"]
     yield "optics unestimated", ["--no-lens"]
     yield "ideal (all off)", ["--ideal"]
@@ -55,7 +61,7 @@ def main():
     probe = evaluate(args.boothcap, "dynamic", 0.5, [])
     if "error" in probe:
         sys.exit(f"boothcap eval failed: {probe['error']}")
-    configs = list(configurations(sorted(probe["realism"])))
+    configs = list(configurations(sorted(probe["realism"].items())))
     rows = []
     started = time.time()
     for k, (label, extra) in enumerate(configs):

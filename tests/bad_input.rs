@@ -262,6 +262,22 @@ async fn bad_rest_requests_get_json_errors() {
         "no session",
     )
     .await;
+    // The robot-frame solve's query is strict and answers JSON errors.
+    for (query, expected) in [
+        ("force=maybe", "query `force` must be true or false"),
+        ("forse=true", "unknown query parameter `forse`"),
+    ] {
+        error_of(
+            c.post(agg.url(&format!("/api/calibrations/robot/solve?{query}")))
+                .header("x-boothcap", "1")
+                .send()
+                .await
+                .expect("send"),
+            400,
+            expected,
+        )
+        .await;
+    }
     assert!(
         c.get(agg.url("/healthz"))
             .send()
@@ -275,8 +291,9 @@ async fn bad_rest_requests_get_json_errors() {
 
 #[tokio::test]
 async fn token_guards_every_api_and_ws_route() {
+    const TOKEN: &str = "s3cret-bad-input-token";
     let dir = tempfile::tempdir().expect("tempdir");
-    let agg = Aggregator::start(dir.path(), Some("s3cret")).await;
+    let agg = Aggregator::start(dir.path(), Some(TOKEN)).await;
     let c = reqwest::Client::new();
     let routes = [
         ("GET", "/api/nodes"),
@@ -292,9 +309,16 @@ async fn token_guards_every_api_and_ws_route() {
         ("GET", "/ws/live"),
         ("GET", "/api/no/such/route"),
     ];
-    for (method, path) in routes {
+    // Wrong tokens count against this address (10 a minute, then 429), so only the first
+    // routes get one; no token, or the token without "Bearer ", on every route.
+    let wrong_budget = boothcap_aggregator::access::MAX_FAILURES - 2;
+    for (i, (method, path)) in routes.into_iter().enumerate() {
         let m = reqwest::Method::from_bytes(method.as_bytes()).expect("method");
-        for auth in [None, Some("Bearer wrong"), Some("s3cret")] {
+        let mut auths = vec![None, Some(TOKEN)];
+        if i < wrong_budget {
+            auths.push(Some("Bearer wrong"));
+        }
+        for auth in auths {
             let mut req = c.request(m.clone(), agg.url(path));
             if let Some(a) = auth {
                 req = req.header("authorization", a);
@@ -306,7 +330,7 @@ async fn token_guards_every_api_and_ws_route() {
     // The right token passes, by header or by the login cookie.
     let ok = c
         .get(agg.url("/api/nodes"))
-        .bearer_auth("s3cret")
+        .bearer_auth(TOKEN)
         .send()
         .await
         .expect("send");
@@ -323,7 +347,7 @@ async fn token_guards_every_api_and_ws_route() {
     .await;
     let login = c
         .post(agg.url("/api/login"))
-        .json(&serde_json::json!({"token": "s3cret"}))
+        .json(&serde_json::json!({"token": TOKEN}))
         .send()
         .await
         .expect("send");
@@ -351,8 +375,10 @@ async fn token_guards_every_api_and_ws_route() {
     let mut req = format!("{}/ws/ingest", agg.ws())
         .into_client_request()
         .expect("request");
-    req.headers_mut()
-        .insert("authorization", "Bearer s3cret".parse().expect("header"));
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {TOKEN}").parse().expect("header"),
+    );
     let (mut ws, _) = tokio_tungstenite::connect_async(req)
         .await
         .expect("connect with token");

@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 
 use boothcap_geometry::math::{
     Isometry3, Point3, RowMajor4, Translation3, UnitQuaternion, Vector3, from_row_major,
-    to_row_major,
 };
 use serde_json::{Value, json};
 use tokio_util::sync::CancellationToken;
@@ -169,6 +168,80 @@ fn pose_errors(est: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<(f64, f6
         .collect()
 }
 
+/// What `camera`'s pipeline measures, without noise, of a point at `p_camera` (its true camera
+/// frame): imaged through the true intrinsics and lens, undistorted with the factory lens,
+/// deprojected with the factory intrinsics at the biased depth reading (as `eval` scores).
+fn measured(camera: &boothcap_sim::SimCamera, p_camera: &Point3<f64>) -> Point3<f64> {
+    let optics = &camera.optics;
+    let factory = camera.intrinsics;
+    let true_k = optics.true_intrinsics(&factory);
+    let Some((u, v)) = true_k.project_distorted(&optics.distortion, p_camera) else {
+        return *p_camera;
+    };
+    let ray = factory.ray_z1_distorted(&optics.factory_distortion, u, v);
+    Point3::from(ray * optics.depth_reading_m(p_camera.z))
+}
+
+/// Per camera of a calibration record (`names[i]` is simulator camera i of the demo booth):
+/// rotation error (degrees) and RMS error over the work volume of where the record puts what
+/// the camera measures (its lens correction, then its pose) against where the point is. With
+/// `wand_gauges` the record's frame is first put on the truth by the one similarity (rotation,
+/// translation, scale) that fits all cameras' points best: a wand of one ball sees none of the
+/// seven (the record's booth frame is its reference camera's lens-corrected frame, on that
+/// camera's depth scale), and that similarity's scale is returned; without, the record is
+/// scored in the booth frame as it is.
+fn record_errors(record: &Value, names: &[&str], wand_gauges: bool) -> (Vec<(f64, f64)>, f64) {
+    let booth = boothcap_sim::booth(names.len());
+    let grid: Vec<Point3<f64>> = (0..27)
+        .map(|k| {
+            let f = |d: i32| f64::from(d - 1) * 0.4;
+            Point3::new(f(k % 3), f((k / 3) % 3), 1.2 + f(k / 9))
+        })
+        .collect();
+    let est: Vec<Isometry3<f64>> = names.iter().map(|n| pose(&record["poses"][n])).collect();
+    let lens: Vec<boothcap_geometry::lens_correction::LensCorrection> = names
+        .iter()
+        .map(|n| {
+            serde_json::from_value(record["corrections"][n]["lens"].clone()).unwrap_or_default()
+        })
+        .collect();
+    let truth = |i: usize| booth.cameras[i].booth_from_camera;
+    // Where the record puts each grid point, per camera.
+    let placed: Vec<Vec<Point3<f64>>> = (0..names.len())
+        .map(|i| {
+            grid.iter()
+                .map(|x| {
+                    let m = measured(&booth.cameras[i], &(truth(i).inverse() * x));
+                    est[i] * lens[i].apply(&m)
+                })
+                .collect()
+        })
+        .collect();
+    let gauge = if wand_gauges {
+        let src: Vec<Point3<f64>> = placed.iter().flatten().copied().collect();
+        let dst: Vec<Point3<f64>> = placed.iter().flat_map(|_| grid.iter().copied()).collect();
+        boothcap_geometry::rigid::umeyama(&src, &dst, true).expect("similarity")
+    } else {
+        boothcap_geometry::rigid::Similarity::identity()
+    };
+    let errors = (0..names.len())
+        .map(|i| {
+            let r_est = gauge.rotation * est[i].rotation.to_rotation_matrix();
+            let r_true = truth(i).rotation.to_rotation_matrix();
+            let rot = (r_est.inverse() * r_true).angle();
+            let volume = (placed[i]
+                .iter()
+                .zip(&grid)
+                .map(|(e, x)| (gauge.apply(e) - x).norm_squared())
+                .sum::<f64>()
+                / grid.len() as f64)
+                .sqrt();
+            (rot.to_degrees(), volume)
+        })
+        .collect();
+    (errors, gauge.scale)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
     let _serial = SERIAL.lock().await;
@@ -275,6 +348,8 @@ async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
         tokio::time::sleep(Duration::from_millis(500)).await;
     };
     println!("wand run before stop: {progress}");
+    let (_, nodes) = get(&c, &nodes_url).await;
+    println!("nodes before stop: {nodes}");
     assert_eq!(progress["state"], "collecting", "{progress}");
     let (status, record) = post(&c, &demo.url("/api/calibrations/wand/stop"), None).await;
     assert_eq!(status, 200, "{record}");
@@ -292,16 +367,42 @@ async fn uncalibrated_demo_is_calibrated_with_the_wand_over_rest() {
     }
     let names = ["cam1", "cam2", "cam3"];
     let est: Vec<Isometry3<f64>> = names.iter().map(|n| pose(&record["poses"][n])).collect();
-    let errors = pose_errors(&est, &demo_truth(3));
-    for (name, (rot_deg, centre_m, volume_m)) in names.iter().zip(&errors) {
+    // The camera centres, for the record: with the depth offsets estimated a camera may slide
+    // along its axis against its offset at almost no cost, so they are not what is asserted.
+    let centres = pose_errors(&est, &demo_truth(3));
+    let (errors, scale) = record_errors(&record, &names, true);
+    println!(
+        "wand over REST: the frame's scale {:.3} % off (a gauge of a one-ball wand, with its \
+         rotation and translation)",
+        (1.0 / scale - 1.0) * 100.0
+    );
+    for ((name, (rot_deg, volume_m)), (_, centre_m, _)) in names.iter().zip(&errors).zip(&centres) {
+        let latency = &record["corrections"][name];
         println!(
-            "{name}: rotation {rot_deg:.4}°, camera centre {:.2} mm, work volume {:.2} mm RMS",
+            "{name}: rotation {rot_deg:.4}°, work volume {:.2} mm RMS (camera centre {:.2} \
+             mm), latency {:.2} ± {:.2} ms against cam1",
+            volume_m * 1e3,
             centre_m * 1e3,
-            volume_m * 1e3
+            latency["latency_ns"].as_f64().unwrap_or(0.0) * 1e-6,
+            latency["latency_sigma_ns"].as_f64().unwrap_or(0.0) * 1e-6,
         );
         assert!(*rot_deg < 0.1, "{name}: {rot_deg}°");
-        assert!(*centre_m < 0.002, "{name}: camera centre {centre_m} m");
         assert!(*volume_m < 0.002, "{name}: {volume_m} m");
+    }
+    // Within the spread of real devices' depth scales (±0.5 %).
+    assert!((scale - 1.0).abs() < 0.01, "scale {scale}");
+    // Each camera's latency against the reference, within 2 ms of the simulator's truth.
+    let booth = boothcap_sim::booth(3);
+    for (i, name) in names.iter().enumerate() {
+        let est_ms = record["corrections"][name]["latency_ns"]
+            .as_f64()
+            .expect("latency")
+            * 1e-6;
+        let true_ms = (booth.cameras[i].latency_ns - booth.cameras[0].latency_ns) as f64 * 1e-6;
+        assert!(
+            (est_ms - true_ms).abs() < 2.0,
+            "{name}: {est_ms} ms, true {true_ms} ms"
+        );
     }
 
     let (status, applied) = post(
@@ -383,32 +484,38 @@ async fn default_demo_is_calibrated_within_20_s_and_reuses_its_calibration() {
         assert_eq!(list[0]["kind"], "wand");
         assert_eq!(list[0]["active"], true);
         let names = ["cam1", "cam2", "cam3"];
-        let est: Vec<Isometry3<f64>> = names.iter().map(|n| pose(&list[0]["poses"][n])).collect();
-        for (name, (rot_deg, centre_m, volume_m)) in
-            names.iter().zip(pose_errors(&est, &demo_truth(3)))
-        {
+        // In the booth frame as the record has it (the simulated robot phase gave frame,
+        // scale and the reference's latency), through each camera's true optics.
+        let (errors, _) = record_errors(&list[0], &names, false);
+        let booth = boothcap_sim::booth(3);
+        for (i, (name, (rot_deg, volume_m))) in names.iter().zip(errors).enumerate() {
+            let latency_ms = list[0]["corrections"][name]["latency_ns"]
+                .as_f64()
+                .unwrap_or(0.0)
+                * 1e-6;
+            let true_ms = booth.cameras[i].latency_ns as f64 * 1e-6;
             println!(
-                "start-up wand phase, {name}: {rot_deg:.4}°, centre {:.2} mm, work volume {:.2} mm",
-                centre_m * 1e3,
-                volume_m * 1e3
+                "start-up wand phase, {name}: {rot_deg:.4}°, work volume {:.2} mm, latency \
+                 {latency_ms:.2} ms (true {true_ms:.2} ms)",
+                volume_m * 1e3,
             );
             assert!(rot_deg < 0.2 && volume_m < 0.004, "{name}");
+            assert!((latency_ms - true_ms).abs() < 2.0, "{name}");
         }
     }
 }
 
-/// Writes `booth_from_camera` poses as a `--calibration` file.
+/// Writes `booth_from_camera` poses as a `--calibration` file, with the three-camera booth's
+/// true latencies and lens corrections (the nodes stream with every realism factor on).
 fn calibration_file(
     dir: &std::path::Path,
     poses: &[(String, Isometry3<f64>)],
 ) -> std::path::PathBuf {
-    let cameras: serde_json::Map<String, Value> = poses
-        .iter()
-        .map(|(n, p)| (n.clone(), json!(to_row_major(p))))
-        .collect();
-    let path = dir.join("calibration.json");
-    std::fs::write(&path, json!({"cameras": cameras}).to_string()).expect("write");
-    path
+    common::write_calibration_corrected(
+        &dir.join("calibration.json"),
+        poses,
+        &common::booth_corrections(3),
+    )
 }
 
 async fn start_aggregator(config: boothcap_aggregator::Config) -> common::Aggregator {

@@ -4,7 +4,8 @@
 //! plots, quality strip and 3D path and trims its download by a drag on a plot, its robot panel
 //! draws the path coloured by the check's verdicts and the arm at the slider's target, a colour picked
 //! on the markers page's preview is pushed to the nodes, the calibration page renders (and runs
-//! a wand calibration when the aggregator has that API), the page logs no errors, input is
+//! a wand calibration when the aggregator has that API), the page logs no errors, the
+//! Access page makes the first token, signs in with it and revokes it, input is
 //! answered within 100 ms while three clouds stream, and screenshots of each page at 1280×800 and
 //! 768×1024 are saved under `target/artifacts/` (or `$BOOTHCAP_ARTIFACTS`).
 //!
@@ -19,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{PATH_HEADER, free_port, parse_csv};
+use common::{EXPORT_CSV_HEADER, PATH_HEADER, free_port, parse_csv};
 use fantoccini::actions::{
     InputSource, KeyAction, KeyActions, MOUSE_BUTTON_LEFT, MouseActions, PointerAction,
 };
@@ -136,6 +137,18 @@ async fn dashboard_in_headless_chromium() {
         .connect(&driver.url)
         .await
         .expect("a Chromium session through ChromeDriver");
+    // A script may run for up to two minutes, not ChromeDriver's 30 s: on a loaded two-core
+    // machine, software WebGL rendering a 3D frame before a pixel count took longer than 30 s
+    // (the page answering other scripts meanwhile). How fast the page is, the latency figures
+    // below measure.
+    client
+        .update_timeouts(fantoccini::wd::TimeoutConfiguration::new(
+            Some(Duration::from_secs(120)),
+            None,
+            None,
+        ))
+        .await
+        .expect("script timeout");
     let session = client
         .session_id()
         .await
@@ -554,7 +567,7 @@ async fn steps(b: Browser, base: String) {
     let trimmed = b.http.get(href).send().await.expect("GET the trimmed CSV");
     assert_eq!(trimmed.status().as_u16(), 200, "{href}");
     let (header, trimmed_rows) = parse_csv(&trimmed.text().await.expect("CSV"));
-    assert_eq!(header.join(","), PATH_HEADER);
+    assert_eq!(header.join(","), EXPORT_CSV_HEADER);
     assert!(
         !trimmed_rows.is_empty() && trimmed_rows.len() < rows.len(),
         "the trimmed download has {} of {} rows",
@@ -562,23 +575,54 @@ async fn steps(b: Browser, base: String) {
         rows.len()
     );
     // Every format downloads with the processing options the form offers.
-    for format in ["json", "kinectlog", "trc", "tum", "rapid", "ply", "pcd"] {
+    for format in [
+        "json",
+        "kinectlog",
+        "trc",
+        "tum",
+        "c3d",
+        "mcap",
+        "rapid",
+        "krl",
+        "fanuc",
+        "urscript",
+        "ply",
+        "pcd",
+    ] {
         let url = b
             .js(&format!(
                 "const f = document.getElementById('dl-format'); f.value = {format:?};
                  document.getElementById('dl-smooth').value = 'ma:5';
                  f.dispatchEvent(new Event('input', {{ bubbles: true }}));
-                 return document.getElementById('dl-link').href;"
+                 const a = document.getElementById('dl-link');
+                 return [a.href, a.download];"
             ))
             .await;
-        let url = url.as_str().expect("href");
+        let (url, file) = (
+            url[0].as_str().expect("href"),
+            url[1].as_str().expect("download"),
+        );
         let r = b.http.get(url).send().await.expect("GET an export");
+        // The link saves under the name the server gives the file.
+        let named = r
+            .headers()
+            .get("content-disposition")
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or_default()
+            .to_owned();
+        if r.status().is_success() {
+            assert!(
+                named.contains(&format!("filename=\"{file}\"")),
+                "{format}: {file} vs {named}"
+            );
+        }
         let mut status = r.status().as_u16();
-        let mut body = r.text().await.expect("export body");
+        let mut body = String::from_utf8_lossy(&r.bytes().await.expect("export body")).into_owned();
         // The demo has a robot cell, so a robot program is checked first: a demonstration the
         // robot cannot follow at its timing (a loaded machine's frame jitter can read as a
         // too-fast wrist) is refused, saying so, and `force=true` writes it anyway.
-        if format == "rapid" && status == 400 {
+        let robot_program = ["rapid", "krl", "fanuc", "urscript"].contains(&format);
+        if robot_program && status == 400 {
             assert!(body.contains("failed the robot check"), "{url}: {body}");
             let r = b
                 .http
@@ -587,7 +631,7 @@ async fn steps(b: Browser, base: String) {
                 .await
                 .expect("GET a forced export");
             status = r.status().as_u16();
-            body = r.text().await.expect("export body");
+            body = String::from_utf8_lossy(&r.bytes().await.expect("export body")).into_owned();
         }
         assert_eq!(status, 200, "{url}: {body}");
         assert!(!body.is_empty(), "{url}: empty");
@@ -799,6 +843,16 @@ async fn steps(b: Browser, base: String) {
     assert_eq!(hooked, json!([]), "the page reported errors");
     assert!(severe.is_empty(), "the browser logged errors: {severe:#?}");
 
+    // (8) The Access page, last (it turns sign-in on and off again, and the 401s it meets
+    // are logged by the browser): the first token is made here, the page asks for it, and
+    // revoking it opens the tokenless demo again.
+    access_page(&b, &base).await;
+
+    // (9) The robot frame from the Calibration page: points that do not fit are refused with
+    // each point's residual in the table, and "Apply anyway" forces the fit (last: it changes
+    // the booth's frame).
+    robot_frame_from_page(&b, &base).await;
+
     // The figures, and the issue's bar on them.
     println!(
         "render time per frame (JS, software WebGL): mean {:.2} ms, median {:.2} ms, \
@@ -860,6 +914,235 @@ async fn steps(b: Browser, base: String) {
             l.reacted_ms
         );
     }
+}
+
+/// Takes four robot points on the Calibration page whose typed robot coordinates (a 1 m
+/// tetrahedron) cannot fit the marker's booth positions, solves: the page shows the server's
+/// refusal, every point's residual (the worst marked) and an "Apply anyway" button, which then
+/// applies the fit as a robot record.
+async fn robot_frame_from_page(b: &Browser, base: &str) {
+    b.goto_page(base, "calibration").await;
+    b.wait_js(
+        "return document.getElementById('rob-points') ? true : null",
+        "the robot-frame panel",
+    )
+    .await;
+    let cleared = b
+        .http
+        .delete(format!("{base}/api/calibrations/robot/points"))
+        .header("x-boothcap", "1")
+        .send()
+        .await
+        .expect("clear points");
+    assert!(cleared.status().is_success(), "{}", cleared.status());
+    b.js("window.boothcap.calibrationPage.loadPoints()").await;
+    b.wait_js(
+        "return document.querySelectorAll('#rob-points tr').length === 0 || null",
+        "the cleared point table",
+    )
+    .await;
+    for (i, xyz) in [[0, 0, 0], [1000, 0, 0], [0, 1000, 0], [0, 0, 1000]]
+        .iter()
+        .enumerate()
+    {
+        for (id, v) in ["rob-x", "rob-y", "rob-z"].iter().zip(xyz) {
+            let field = b.client.find(Locator::Id(id)).await.expect("field");
+            field.clear().await.expect("clear");
+            field.send_keys(&v.to_string()).await.expect("type");
+        }
+        b.client
+            .find(Locator::Id("rob-add"))
+            .await
+            .expect("add button")
+            .click()
+            .await
+            .expect("click add");
+        b.wait_js(
+            &format!(
+                "return document.querySelectorAll('#rob-points tr').length === {} || null",
+                i + 1
+            ),
+            "the point in the table",
+        )
+        .await;
+        // The marker moves on between points, so their booth positions spread out.
+        tokio::time::sleep(Duration::from_millis(600)).await;
+    }
+    b.client
+        .find(Locator::Id("rob-solve"))
+        .await
+        .expect("solve button")
+        .click()
+        .await
+        .expect("click solve");
+    let refused = b
+        .wait_js(
+            "const e = document.getElementById('rob-error');
+             const f = document.getElementById('rob-force');
+             const cells = [...document.querySelectorAll('#rob-points td.residual')];
+             return !e.hidden && !f.hidden
+               ? { error: e.textContent, residuals: cells.map((c) => c.textContent),
+                   worst: cells.filter((c) => c.classList.contains('worst')).length }
+               : null;",
+            "the refused fit with its residuals",
+        )
+        .await;
+    assert!(
+        refused["error"].as_str().is_some_and(|e| e.contains("RMS")),
+        "{refused}"
+    );
+    let residuals: Vec<f64> = refused["residuals"]
+        .as_array()
+        .expect("cells")
+        .iter()
+        .map(|c| {
+            c.as_str()
+                .and_then(|t| t.parse().ok())
+                .expect("a residual in mm")
+        })
+        .collect();
+    assert_eq!(residuals.len(), 4, "{refused}");
+    assert!(
+        residuals.iter().cloned().fold(0.0, f64::max) > 5.0,
+        "a refused fit has a point over the 5 mm gate: {refused}"
+    );
+    assert!(refused["worst"].as_u64() >= Some(1), "{refused}");
+    b.client
+        .find(Locator::Id("rob-force"))
+        .await
+        .expect("apply-anyway button")
+        .click()
+        .await
+        .expect("click apply anyway");
+    let applied = b
+        .wait_js(
+            r"const t = document.getElementById('rob-result').textContent;
+             const m = /forced\) \(calibration #(\d+)\)/.exec(t);
+             return m && document.getElementById('rob-error').hidden
+               && document.getElementById('rob-force').hidden ? Number(m[1]) : null;",
+            "the forced robot frame applied",
+        )
+        .await;
+    let record: Value = b
+        .http
+        .get(format!("{base}/api/calibrations/{applied}"))
+        .send()
+        .await
+        .expect("GET the record")
+        .json()
+        .await
+        .expect("record JSON");
+    assert_eq!(record["kind"], "robot", "{record}");
+    assert!(
+        record["robot_rms_m"].as_f64().is_some_and(|r| r > 0.005),
+        "the forced fit's RMS is over the gate: {record}"
+    );
+    b.screenshot("calibration-robot-forced-1280x800").await;
+}
+
+/// Creates an admin token on the Access page (the secret shown once), signs in with it when
+/// the page meets its first 401, sees the token and the audit entries, revokes it.
+async fn access_page(b: &Browser, base: &str) {
+    let open = |b: &Browser| {
+        let url = format!("{base}/api/sessions");
+        let http = b.http.clone();
+        async move {
+            http.get(url)
+                .send()
+                .await
+                .expect("GET sessions")
+                .status()
+                .as_u16()
+        }
+    };
+    assert_eq!(open(b).await, 200, "the demo starts tokenless");
+    b.goto_page(base, "access").await;
+    b.wait_js(
+        "return document.getElementById('tok-rows').textContent.includes('No named tokens')",
+        "the empty token list",
+    )
+    .await;
+    b.js("document.getElementById('tok-role').value = 'admin'")
+        .await;
+    let name = b
+        .client
+        .find(Locator::Id("tok-name"))
+        .await
+        .expect("name box");
+    name.send_keys("browser-admin")
+        .await
+        .expect("type the name");
+    b.client
+        .find(Locator::Id("tok-create"))
+        .await
+        .expect("create button")
+        .click()
+        .await
+        .expect("click create");
+    let secret = b
+        .wait_js(
+            "const s = document.getElementById('tok-secret').textContent; \
+             return s.startsWith('bct_') ? s : null",
+            "the new token's secret",
+        )
+        .await;
+    let secret = secret.as_str().expect("secret text").to_owned();
+    assert_eq!(open(b).await, 401, "a live token turns sign-in on");
+    b.wait_js(
+        "return !document.getElementById('login').hidden",
+        "the login box after the first 401",
+    )
+    .await;
+    b.client
+        .find(Locator::Id("login-token"))
+        .await
+        .expect("token box")
+        .send_keys(&secret)
+        .await
+        .expect("type the token");
+    b.client
+        .find(Locator::Id("login-submit"))
+        .await
+        .expect("sign-in button")
+        .click()
+        .await
+        .expect("sign in");
+    b.wait_js(
+        "return document.getElementById('who-name').textContent === 'browser-admin · admin' \
+         && !document.getElementById('who').hidden",
+        "the signed-in caller in the top bar",
+    )
+    .await;
+    b.wait_js(
+        "return document.querySelector('[aria-label=\"revoke browser-admin\"]') !== null",
+        "the token's row with its Revoke button",
+    )
+    .await;
+    // The audit log shows the creation (tokenless, so by `anonymous`) and the sign-in.
+    b.js("window.boothcap.accessPage.loadAudit(false)").await;
+    b.wait_js(
+        "const t = document.getElementById('audit-rows').textContent; \
+         return t.includes('POST /api/tokens') && t.includes('anonymous') \
+         && t.includes('POST /api/login') && t.includes('browser-admin')",
+        "the creation and the sign-in in the audit log",
+    )
+    .await;
+    b.screenshot("access-768x1024").await;
+    b.client
+        .find(Locator::Css("[aria-label=\"revoke browser-admin\"]"))
+        .await
+        .expect("revoke button")
+        .click()
+        .await
+        .expect("click revoke");
+    b.wait_js(
+        "return document.getElementById('tok-rows').textContent.includes('revoked')",
+        "the token shown revoked",
+    )
+    .await;
+    assert_eq!(open(b).await, 200, "no live token: the demo is open again");
+    let hooked = b.js("return window.__bcErrors").await;
+    assert_eq!(hooked, json!([]), "the access page reported errors");
 }
 
 /// The session page's robot panel: the check on the demo's cell colours the path by verdict
@@ -1056,10 +1339,18 @@ struct Render {
 
 impl Browser {
     async fn js(&self, script: &str) -> Value {
-        self.client
-            .execute(script, vec![])
-            .await
-            .unwrap_or_else(|e| panic!("script failed: {e}\n{script}"))
+        match self.client.execute(script, vec![]).await {
+            Ok(v) => v,
+            Err(e) => {
+                // What the page looked like, and whether it answers anything at all.
+                self.screenshot("script-failed").await;
+                let alive = self
+                    .client
+                    .execute("return document.readyState", vec![])
+                    .await;
+                panic!("script failed: {e}\n{script}\n(a trivial script then: {alive:?})")
+            }
+        }
     }
 
     /// Polls a script until it returns something other than null/false, or panics after PATIENCE.

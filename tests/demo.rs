@@ -1,6 +1,6 @@
 //! Black-box test of the binary: `boothcap demo` answers within 20 s, lists three connected
 //! nodes, records a session with at least 100 CSV rows in 5 s, serves the dashboard, and stops
-//! cleanly on SIGTERM.
+//! cleanly on Ctrl-C (SIGINT) with no warning or colour code in its log.
 
 mod common;
 
@@ -18,9 +18,17 @@ async fn demo_runs_end_to_end() {
     let mut child = common::ChildGuard(
         common::demo_command(&format!("127.0.0.1:{port}"), dir.path())
             .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
             .spawn()
             .expect("spawn boothcap demo"),
     );
+    // The log, drained as it comes so the pipe never fills.
+    let mut stderr = child.stderr.take().expect("stderr");
+    let log = std::thread::spawn(move || {
+        let mut text = String::new();
+        std::io::Read::read_to_string(&mut stderr, &mut text).expect("read the log");
+        text
+    });
 
     let c = reqwest::Client::new();
     let body: serde_json::Value = wait_until(
@@ -91,9 +99,9 @@ async fn demo_runs_end_to_end() {
     assert_eq!(page.status().as_u16(), 200);
     assert!(page.text().await.expect("html").contains("boothcap"));
 
-    // SIGTERM: a clean exit within 5 s.
+    // Ctrl-C: a clean exit within 5 s.
     let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+        .args(["-INT", &child.id().to_string()])
         .status()
         .expect("kill");
     assert!(status.success());
@@ -105,7 +113,7 @@ async fn demo_runs_end_to_end() {
         }
         assert!(
             Instant::now() < deadline,
-            "demo did not stop within 5 s of SIGTERM"
+            "demo did not stop within 5 s of SIGINT"
         );
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -115,5 +123,17 @@ async fn demo_runs_end_to_end() {
     assert!(
         out.contains(&format!("http://127.0.0.1:{port}/")),
         "prints the dashboard URL: {out}"
+    );
+    let log = log.join().expect("the log reader");
+    assert!(log.contains("shutting down"), "{log}");
+    for line in log.lines() {
+        assert!(
+            !line.contains(" WARN ") && !line.contains(" ERROR "),
+            "a clean Ctrl-C logs no warning: {line}"
+        );
+    }
+    assert!(
+        !log.contains('\u{1b}'),
+        "no colour codes in a piped log: {log}"
     );
 }

@@ -14,10 +14,9 @@ use std::time::Duration;
 use boothcap_formats::pointcloud_read::read_point_cloud;
 use boothcap_formats::{cloud, kinectlog, rapid, trc, tum};
 use common::{
-    Aggregator, PATH_HEADER, json, parse_csv, start_node, wait_live_samples, wait_nodes,
-    wait_session_samples,
+    Aggregator, EXPORT_CSV_HEADER, PATH_HEADER, TwoSimNodes, json, parse_csv, python,
+    reader_missing, start_recording, stop_recording, wait_session_samples, which,
 };
-use tokio_util::sync::CancellationToken;
 
 async fn get(url: &str) -> (u16, String) {
     let r = reqwest::get(url).await.expect("GET");
@@ -30,54 +29,35 @@ async fn a_recorded_session_exports_in_every_format() {
     let dir = tempfile::tempdir().expect("tempdir");
     let data_dir = dir.path().join("data");
     let agg = Aggregator::start(&data_dir, None).await;
-    let nodes_stop = CancellationToken::new();
-    let n1 = start_node("cam1", &agg.ws(), 0, 2, &nodes_stop);
-    let n2 = start_node("cam2", &agg.ws(), 1, 2, &nodes_stop);
-    wait_nodes(&agg, 2).await;
-    wait_live_samples(&agg, "blue", 15, Duration::from_secs(30)).await;
-
-    let client = reqwest::Client::new();
-    let session: serde_json::Value = client
-        .post(agg.url("/api/sessions"))
-        .json(&serde_json::json!({"name": "exports"}))
-        .send()
-        .await
-        .expect("POST")
-        .json()
-        .await
-        .expect("session");
-    let id = session["id"].as_i64().expect("id");
+    let nodes = TwoSimNodes::start(&agg).await;
+    let id = start_recording(&agg, "exports").await;
     // About two seconds of path at 30 Hz.
     wait_session_samples(&agg, id, 60, Duration::from_secs(60)).await;
-    let stopped: serde_json::Value = client
-        .post(agg.url(&format!("/api/sessions/{id}/stop")))
-        .header("x-boothcap", "1")
-        .send()
-        .await
-        .expect("stop")
-        .json()
-        .await
-        .expect("session");
-    nodes_stop.cancel();
-    let _ = n1.await;
-    let _ = n2.await;
+    let stopped = stop_recording(&agg, id).await;
+    nodes.stop().await;
     let duration_s = stopped["duration_s"].as_f64().expect("duration");
     let start_ns = stopped["started_at_ns"].as_i64().expect("start");
     let export = |q: &str| agg.url(&format!("/api/sessions/{id}/export?{q}"));
 
-    // CSV: the documented header, the same rows as path.csv.
+    // CSV: the documented header, path.csv's rows and t_unix_s; path.csv keeps DESIGN's
+    // thirteen columns.
     let (status, csv) = get(&export("format=csv")).await;
     assert_eq!(status, 200, "{csv}");
     let (header, rows) = parse_csv(&csv);
-    assert_eq!(header.join(","), PATH_HEADER);
+    assert_eq!(header.join(","), EXPORT_CSV_HEADER);
     assert!(
         rows.len() as f64 > duration_s * 30.0 - 4.0,
         "{} rows",
         rows.len()
     );
-    assert!(rows.iter().all(|r| r.len() == 13));
+    assert!(rows.iter().all(|r| r.len() == 14));
     let (_, path_csv) = get(&agg.url(&format!("/api/sessions/{id}/path.csv"))).await;
-    assert_eq!(csv, path_csv);
+    let (path_header, path_rows) = parse_csv(&path_csv);
+    assert_eq!(path_header.join(","), PATH_HEADER);
+    assert_eq!(path_rows.len(), rows.len());
+    for (p, r) in path_rows.iter().zip(&rows) {
+        assert_eq!(p[..], r[..13]);
+    }
 
     // JSON: metadata and every sample at full precision.
     let (status, body) = get(&export("format=json")).await;
@@ -86,6 +66,17 @@ async fn a_recorded_session_exports_in_every_format() {
     assert_eq!(doc["session"]["id"].as_i64(), Some(id));
     let samples = doc["samples"].as_array().expect("samples");
     assert_eq!(samples.len(), rows.len());
+    // t_unix_s, the CSV's last column: the sample's epoch time to the ns, t_s after the start.
+    for (r, j) in rows.iter().zip(samples) {
+        let t_ns = j["t_ns"].as_i64().expect("t_ns");
+        let want = format!("{}.{:09}", t_ns / 1_000_000_000, t_ns % 1_000_000_000);
+        assert_eq!(r[13], want, "{r:?}");
+        let t_s: f64 = r[0].parse().expect("t_s");
+        assert!(
+            ((t_ns - start_ns) as f64 * 1e-9 - t_s).abs() < 1e-6,
+            "{r:?}"
+        );
+    }
 
     // kinectlog: the seed's layout, read back by the importer, same samples to its resolution.
     let (status, log) = get(&export("format=kinectlog")).await;
@@ -109,9 +100,9 @@ async fn a_recorded_session_exports_in_every_format() {
     assert!((back.start_ns.expect("header date") - start_ns).abs() < 1_000_000_000);
 
     // TUM: parses, one pose per sample, absolute stamps.
-    let (status, text) = get(&export("format=tum")).await;
+    let (status, tum_text) = get(&export("format=tum")).await;
     assert_eq!(status, 200);
-    let poses = tum::read_tum(&text).expect("TUM parses");
+    let poses = tum::read_tum(&tum_text).expect("TUM parses");
     assert_eq!(poses.len(), samples.len());
     assert_eq!(poses[0].t_ns, samples[0]["t_ns"].as_i64().expect("t_ns"));
 
@@ -129,6 +120,52 @@ async fn a_recorded_session_exports_in_every_format() {
     assert_eq!(
         parsed.samples(Some("blue")).expect("blue").len(),
         samples.len()
+    );
+
+    // `boothcap compare` of two exports of this session, with no flags: epoch seconds (TUM,
+    // the CSV's t_unix_s), the kinectlog's dated time of day and the TRC's seconds from the start
+    // are aligned, every pose pairs with itself. The error left is the files' rounding: nine
+    // decimals of a metre in TUM and kinectlog, of a millimetre in TRC (under 1e-9 m per axis).
+    let files = [
+        ("tum", tum_text.as_str()),
+        ("kinectlog", log.as_str()),
+        ("csv", csv.as_str()),
+        ("trc", text.as_str()),
+    ];
+    let mut paths = Vec::new();
+    for (name, body) in files {
+        let p = dir.path().join(format!("session.{name}"));
+        std::fs::write(&p, body).expect("write export");
+        paths.push(p);
+    }
+    for (k, want_base) in [(1, "epoch"), (2, "epoch"), (3, "from_start")] {
+        let cmp = compare_json(&paths[0], &paths[k], &[]);
+        assert_eq!(cmp["n"].as_u64(), Some(samples.len() as u64), "{cmp}");
+        assert!(cmp["rmse_m"].as_f64().expect("rmse") < 1e-6, "{cmp}");
+        assert_eq!(cmp["time_bases"]["reference"], "epoch", "{cmp}");
+        assert_eq!(cmp["time_bases"]["estimate"], want_base, "{cmp}");
+    }
+    // Shifted past every pose: the error names the time bases and the ways out.
+    let out = Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .arg("compare")
+        .args([&paths[0], &paths[1]])
+        .args(["--t-offset", "-100"])
+        .output()
+        .expect("run boothcap compare");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    for want in [
+        "no poses associated",
+        "seconds since the epoch",
+        "--t-offset",
+        "--assoc nearest",
+    ] {
+        assert!(err.contains(want), "{want}: {err}");
+    }
+    let shifted = compare_json(&paths[0], &paths[1], &["--t-offset", "0.0333333"]);
+    assert!(
+        shifted["t_shift_s"].as_f64().expect("shift") > 0.03,
+        "{shifted}"
     );
 
     // RAPID: passes the structural check, paint on and off in pairs, few targets.
@@ -507,11 +544,22 @@ fn compare_recovers_a_perturbation_of_real_motion_capture() {
     );
     let keys: Vec<&String> = aligned.as_object().expect("object").keys().collect();
     for key in [
-        "n", "rmse_m", "mean_m", "median_m", "std_m", "min_m", "max_m", "sse_m2", "align", "assoc",
+        "n",
+        "rmse_m",
+        "mean_m",
+        "median_m",
+        "std_m",
+        "min_m",
+        "max_m",
+        "sse_m2",
+        "align",
+        "assoc",
+        "time_bases",
+        "t_shift_s",
     ] {
         assert!(keys.iter().any(|k| *k == key), "{key} missing: {aligned}");
     }
-    assert_eq!(keys.len(), 10, "{aligned}");
+    assert_eq!(keys.len(), 12, "{aligned}");
     let unaligned = compare_json(ref_path, &est_path, &[]);
     assert!(unaligned["rmse_m"].as_f64().expect("rmse") > 0.1);
     let nearest = compare_json(
@@ -573,29 +621,6 @@ fn compare_recovers_a_perturbation_of_real_motion_capture() {
     }
 }
 
-/// Runs a python3 snippet when python3 has `modules`; `None` (with a message) when it has not.
-fn python(modules: &str, script: &str, args: &[&Path]) -> Option<String> {
-    let probe = Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        reader_missing(&format!("python3 with {modules} is not available"));
-        return None;
-    }
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .expect("run python3");
-    assert!(
-        out.status.success(),
-        "{modules}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    Some(String::from_utf8_lossy(&out.stdout).trim().to_owned())
-}
-
 /// The exports in the readers people use: pandas (CSV), Open3D (PLY and PCD), plyfile (PLY).
 fn python_readers(csv: &Path, rows: usize, ply: &Path, pcd: &Path, points: usize) {
     if let Some(out) = python(
@@ -607,7 +632,7 @@ fn python_readers(csv: &Path, rows: usize, ply: &Path, pcd: &Path, points: usize
     ) {
         assert_eq!(
             out,
-            format!("{rows} {PATH_HEADER} float64 blue 1"),
+            format!("{rows} {EXPORT_CSV_HEADER} float64 blue 1"),
             "pandas reads the CSV"
         );
     }
@@ -639,23 +664,4 @@ fn python_readers(csv: &Path, rows: usize, ply: &Path, pcd: &Path, points: usize
     ) {
         assert_eq!(out, format!("{points} x y z red green blue"), "plyfile");
     }
-}
-
-/// A missing external reader fails the test (`bash tests/run` installs them all), unless
-/// `BOOTHCAP_SKIP_READERS=1` says to skip those checks on a machine without them.
-fn reader_missing(what: &str) {
-    assert!(
-        std::env::var("BOOTHCAP_SKIP_READERS").is_ok_and(|v| v == "1"),
-        "{what}: `bash tests/run` installs the readers; set BOOTHCAP_SKIP_READERS=1 to skip \
-         the cross-checks against them"
-    );
-    println!("BOOTHCAP_SKIP_READERS=1: skipping a check: {what}");
-}
-
-fn which(program: &str) -> Option<std::path::PathBuf> {
-    std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join(program))
-            .find(|p| p.is_file())
-    })
 }

@@ -3,33 +3,13 @@
 //! a real Kinect cloud, and bad files.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use boothcap_formats::pointcloud_read::read_point_cloud;
 use boothcap_geometry::math::{Isometry3, Point3, Vector3, from_row_major};
 
-fn boothcap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_boothcap"))
-        .args(args)
-        .output()
-        .expect("run boothcap")
-}
-
-fn stdout_json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "boothcap failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
-}
-
-fn data(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(path)
-}
+mod common;
+use common::{boothcap, data, stdout_json};
 
 fn transform_of(v: &serde_json::Value) -> Isometry3<f64> {
     let rows: [[f64; 4]; 4] = serde_json::from_value(v["transform"].clone()).expect("4×4 rows");
@@ -189,6 +169,93 @@ fn real_kinect_cloud_moved_by_a_known_transform_is_found_again() {
 }
 
 #[test]
+fn a_far_start_registers_from_a_guess_and_voxels_shrink_the_work() {
+    // The Kinect cloud turned by 40° and moved 71 cm: from the identity ICP does not find it
+    // (an error, or a wrong pose); from a guess 2° and 2 cm off it does, also on 1 cm voxels,
+    // and says so on stderr as it goes.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = data("pcl-kinect-v1/frame_20121214T142255.814212_cloud.pcd");
+    let cloud = read_point_cloud(&std::fs::read(&file).expect("read")).expect("kinect");
+    let target_from_source = Isometry3::new(
+        Vector3::new(0.5, -0.3, 0.4),
+        Vector3::new(0.0, 40f64.to_radians(), 0.0),
+    );
+    // Every 8th point of the source and the other every 8th moved: the test stays quick.
+    let kept: Vec<Point3<f64>> = cloud.points_m.iter().step_by(8).copied().collect();
+    let moved: Vec<Point3<f64>> = cloud
+        .points_m
+        .iter()
+        .skip(4)
+        .step_by(8)
+        .map(|p| target_from_source * p)
+        .collect();
+    let (source, target) = (dir.path().join("kept.ply"), dir.path().join("moved.ply"));
+    write_ply_binary(&source, &kept);
+    write_ply_binary(&target, &moved);
+    let guess = Isometry3::new(
+        Vector3::new(0.012, 0.01, -0.008),
+        Vector3::new(0.02, 0.025, -0.01),
+    ) * target_from_source;
+    let rows = boothcap_geometry::math::to_row_major(&guess);
+    let inline: Vec<String> = rows.iter().flatten().map(|v| format!("{v:.12}")).collect();
+    let guess_file = dir.path().join("guess.json");
+    std::fs::write(&guess_file, serde_json::to_string(&rows).expect("json")).expect("write");
+    let (src, tgt) = (
+        source.to_str().expect("path"),
+        target.to_str().expect("path"),
+    );
+    let base = [
+        "register",
+        src,
+        tgt,
+        "--point-to-plane",
+        "--max-dist",
+        "0.05",
+        "--json",
+    ];
+    let error = |v: &serde_json::Value| {
+        let e = transform_of(v) * target_from_source.inverse();
+        (e.rotation.angle().to_degrees(), e.translation.vector.norm())
+    };
+    let out = boothcap(&base);
+    if out.status.success() {
+        let from_identity = stdout_json(&out);
+        let (deg, m) = error(&from_identity);
+        assert!(deg > 1.0 || m > 0.01, "{deg}° {m} m: {from_identity}");
+    }
+    let inline = inline.join(",");
+    let guess_path = guess_file.to_str().expect("path");
+    for init in [inline.as_str(), guess_path] {
+        let out = boothcap(&[&base[..], &["--init", init]].concat());
+        let v = stdout_json(&out);
+        let (deg, m) = error(&v);
+        assert!(deg < 0.05 && m < 0.001, "--init {init}: {deg}° {m} m: {v}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("register: iteration 1/50: rmse"),
+            "{stderr}"
+        );
+    }
+    let out = boothcap(&[&base[..], &["--init", guess_path, "--voxel-m", "0.01"]].concat());
+    let v = stdout_json(&out);
+    let (deg, m) = error(&v);
+    assert!(deg < 0.1 && m < 0.002, "on voxels: {deg}° {m} m: {v}");
+    assert_eq!(v["source_points_read"], kept.len());
+    assert_eq!(v["voxel_m"], 0.01);
+    let left = v["source_points"].as_u64().expect("source_points") as usize;
+    assert!(
+        left * 2 < kept.len(),
+        "{left} of {} points left: {v}",
+        kept.len()
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("after 0.01 m voxels"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
 fn bad_files_get_clear_errors() {
     let dir = tempfile::tempdir().expect("tempdir");
     let junk = dir.path().join("junk.ply");
@@ -217,6 +284,34 @@ fn bad_files_get_clear_errors() {
     check(
         &["register", bun, bun, "--max-dist", "0"],
         "--max-dist must be a positive",
+    );
+    check(
+        &["register", bun, bun, "--voxel-m", "0"],
+        "--voxel-m must be a positive",
+    );
+    check(
+        &["register", bun, bun, "--init", "1,0,0,0"],
+        "expected sixteen numbers",
+    );
+    check(
+        &[
+            "register",
+            bun,
+            bun,
+            "--init",
+            "1,0,0,0, 0,1,0,0, 0,0,1,x, 0,0,0,1",
+        ],
+        "\"x\" is not a number",
+    );
+    check(
+        &[
+            "register",
+            bun,
+            bun,
+            "--init",
+            "2,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1",
+        ],
+        "not a rigid transform",
     );
     // Clouds that do not overlap at the start.
     let far = dir.path().join("far.ply");

@@ -20,8 +20,9 @@ fn robots_dir() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robots")
 }
 
-/// Every target that has joints reproduces its flange pose by FK within 0.1 mm and 0.01°, and
-/// keeps its stroke's configuration.
+/// Every target that has joints reproduces its flange pose by FK within 0.1 mm and 0.01°, keeps
+/// its stroke's configuration and carries its three singularity margins; a singular one names
+/// its singularity.
 fn check_targets(report: &serde_json::Value) {
     let strokes = report["summary"]["strokes"].as_array().expect("strokes");
     for t in report["targets"].as_array().expect("targets") {
@@ -36,6 +37,21 @@ fn check_targets(report: &serde_json::Value) {
             for flag in ["front", "elbow_up", "wrist_flip"] {
                 assert_eq!(t["config"][flag], stroke["branch"][flag], "{t}");
             }
+            for margin in ["wrist_margin_deg", "elbow_margin_deg", "shoulder_margin_mm"] {
+                assert!(
+                    t[margin].as_f64().is_some_and(|m| m >= 0.0),
+                    "{margin}: {t}"
+                );
+            }
+        }
+        if t["verdict"] == "singular" {
+            let note = t["note"].as_str().unwrap_or_default();
+            assert!(
+                ["wrist", "elbow", "shoulder"]
+                    .iter()
+                    .any(|k| note.contains(&format!("{k} singularity"))),
+                "a singular target names its singularity: {t}"
+            );
         }
     }
 }
@@ -261,9 +277,14 @@ async fn demo_sessions_check_ok_over_rest_and_the_cli() {
         .expect("export");
     assert_eq!(r.status().as_u16(), 200);
     let module = r.text().await.expect("text");
+    // The export checks exactly the targets GET /robot-check checked: the same counts.
+    let checked_line = format!(
+        "robot check on irb52_7_145: {} of {targets} targets ok",
+        counts["ok"]
+    );
     assert!(
-        module.contains("robot check on irb52_7_145"),
-        "{}",
+        module.contains(&checked_line),
+        "{checked_line:?} in {}",
         &module[..module.len().min(1500)]
     );
     assert!(
@@ -322,7 +343,13 @@ async fn demo_sessions_check_ok_over_rest_and_the_cli() {
         .await
         .expect("export");
     if report["summary"]["ok"] == true {
-        assert_eq!(r.status().as_u16(), 200);
+        if r.status().as_u16() != 200 {
+            let status = r.status();
+            panic!(
+                "the check passed, the KRL export refused ({status}): {}",
+                r.text().await.unwrap_or_default()
+            );
+        }
     } else {
         assert_eq!(r.status().as_u16(), 400);
         let v: serde_json::Value = r.json().await.expect("json");
@@ -403,10 +430,16 @@ async fn demo_sessions_check_ok_over_rest_and_the_cli() {
     for name in MODELS {
         assert!(text.contains(name), "{text}");
     }
-    for query in [
-        "robot=ur10e&speed=3",
-        "robot=ur10e&base=1,2,3",
-        "robot=ur10e&format=rapid",
+    for (query, says) in [
+        ("robot=ur10e&speed=3", "unknown option `speed`"),
+        ("robot=ur10e&base=1,2,3", "base"),
+        ("robot=ur10e&format=rapid", "format"),
+        (
+            "robot=ur10e&elbow_margin_deg=95",
+            "`elbow_margin_deg`: \"95\" is not a number in [0, 90]",
+        ),
+        ("robot=ur10e&shoulder_margin_mm=-1", "`shoulder_margin_mm`"),
+        ("robot=ur10e&wrist_margin_deg=five", "`wrist_margin_deg`"),
     ] {
         let r = c
             .get(format!("{base}/api/sessions/{id}/robot-check?{query}"))
@@ -414,6 +447,9 @@ async fn demo_sessions_check_ok_over_rest_and_the_cli() {
             .await
             .expect("check");
         assert_eq!(r.status().as_u16(), 400, "{query}");
+        let body: serde_json::Value = r.json().await.expect("json");
+        let text = body["error"].as_str().unwrap_or_default();
+        assert!(text.contains(says), "{query}: {text}");
     }
     let r = c
         .get(format!("{base}/api/sessions/99999/robot-check?robot=ur10e"))

@@ -1,6 +1,6 @@
 //! Security: attacks from issue 16 replayed against a real aggregator on 127.0.0.1:0 (real
 //! WebSocket, real SQLite), each asserting it now fails: forged sequence numbers, capture and
-//! pong times off the clock, hostile marker names, memory held per peer.
+//! pong times off the clock, hostile marker names, memory held per peer, huge exports.
 
 mod common;
 
@@ -108,6 +108,7 @@ impl Fake {
                 area_px: 50,
                 position_m: [0.1, 0.2, 1.5],
                 sigma_m: [0.002, 0.002, 0.004],
+                t_offset_ns: 0,
             }],
         })
         .encode();
@@ -401,16 +402,21 @@ impl Child {
         me
     }
 
-    /// Resident memory, MB (`VmRSS`).
-    fn rss_mb(&self) -> f64 {
+    /// A `/proc/PID/status` memory figure (`VmRSS`, `VmHWM`), MB.
+    fn status_mb(&self, key: &str) -> f64 {
         let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
             .expect("/proc status");
         let kb: f64 = status
             .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .find_map(|l| l.strip_prefix(key)?.strip_prefix(':'))
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-            .expect("VmRSS");
+            .unwrap_or_else(|| panic!("{key} in /proc status"));
         kb / 1024.0
+    }
+
+    /// Resident memory, MB (`VmRSS`).
+    fn rss_mb(&self) -> f64 {
+        self.status_mb("VmRSS")
     }
 }
 
@@ -1030,4 +1036,145 @@ async fn robot_points_have_explicit_units_and_millimetres_as_metres_are_refused(
         assert!(error.contains(says), "{body}: {error}");
     }
     agg.stop().await;
+}
+
+// ---- Exports: streamed, with a maximum row count for resampling -------------------------------
+
+/// Stores a stopped 62 s session of two targets fused at 30 Hz in `data_dir`, as the issue's
+/// session was, through the aggregator's own storage (the rows a stopped recording leaves).
+/// Recording 62 s of real traffic would make this test a minute longer for the same rows.
+async fn store_62_s_session(data_dir: &std::path::Path) -> i64 {
+    use boothcap_geometry::fusion::FusedSample;
+    use boothcap_geometry::math::{Point3, Vector3};
+    let t0 = now_ns() - 120_000_000_000;
+    let storage = boothcap_aggregator::Storage::open(data_dir)
+        .await
+        .expect("storage");
+    let session = storage
+        .create_session(
+            &boothcap_aggregator::storage::NewSession {
+                name: "62 s".into(),
+                ..Default::default()
+            },
+            t0,
+        )
+        .await
+        .expect("session");
+    let period_ns = 33_333_333;
+    let samples: Vec<FusedSample> = (0..62 * 30)
+        .flat_map(|k| {
+            let a = k as f64 / 30.0;
+            ["blue", "gun"].map(|target| FusedSample {
+                t_ns: t0 + k * period_ns,
+                target: target.to_owned(),
+                position_m: Point3::new(0.4 * a.cos(), 0.4 * a.sin(), 1.2),
+                velocity_mps: Vector3::new(-0.4 * a.sin(), 0.4 * a.cos(), 0.0),
+                orientation: None,
+                views: vec!["cam0".into(), "cam1".into()],
+                residual_m: 0.001,
+                predicted: false,
+            })
+        })
+        .collect();
+    storage
+        .replace_samples(session.id, &samples)
+        .await
+        .expect("samples");
+    storage
+        .stop_session(session.id, t0 + 62 * 30 * period_ns)
+        .await
+        .expect("stop");
+    session.id
+}
+
+impl Child {
+    /// Peak resident memory since start, MB (`VmHWM`).
+    fn peak_mb(&self) -> f64 {
+        self.status_mb("VmHWM")
+    }
+}
+
+/// Stated bound: a legal export of 992,000 resampled rows (a 222 MB JSON document) may raise
+/// the aggregator's peak resident memory by at most this over its idle size: the processed
+/// samples, about 200 bytes a row, and not the text (measured +197 MB with the binary's jemalloc;
+/// built whole, +521 MB under glibc).
+const EXPORT_MEMORY_BOUND_MB: f64 = 350.0;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn huge_resampled_exports_are_refused_and_large_ones_stream_in_bounded_memory() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let id = store_62_s_session(dir.path()).await;
+    let c = reqwest::Client::new();
+
+    // A legal export of 992,000 rows, downloaded while the aggregator's memory is watched.
+    let agg = Child::start(dir.path(), &[]).await;
+    let export = |query: &str| format!("{}/api/sessions/{id}/export?{query}", agg.base);
+    // Half a second for the start-up to settle before the idle figure (time passing on purpose).
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let idle_mb = agg.rss_mb();
+    let mut r = c
+        .get(export("format=json&resample_hz=8000"))
+        .send()
+        .await
+        .expect("GET");
+    assert_eq!(r.status().as_u16(), 200);
+    let (mut bytes, mut head, mut tail) = (0usize, Vec::new(), Vec::new());
+    let mut max_rss_mb: f64 = idle_mb;
+    while let Some(chunk) = r.chunk().await.expect("chunk") {
+        bytes += chunk.len();
+        if head.len() < 64 {
+            head.extend_from_slice(&chunk[..chunk.len().min(64)]);
+        }
+        tail = chunk[chunk.len().saturating_sub(64)..].to_vec();
+        max_rss_mb = max_rss_mb.max(agg.rss_mb());
+    }
+    let peak_mb = agg.peak_mb();
+    eprintln!(
+        "export of {bytes} bytes: RSS MB idle {idle_mb:.0}, highest seen {max_rss_mb:.0}, \
+         VmHWM {peak_mb:.0}"
+    );
+    assert!(bytes > 200_000_000, "{bytes} bytes");
+    assert!(
+        head.starts_with(br#"{"format":"boothcap-session","version":1,"#),
+        "{}",
+        String::from_utf8_lossy(&head)
+    );
+    assert!(tail.ends_with(b"]}"), "{}", String::from_utf8_lossy(&tail));
+    assert!(
+        peak_mb - idle_mb < EXPORT_MEMORY_BOUND_MB,
+        "peak {peak_mb:.0} MB against {idle_mb:.0} MB idle"
+    );
+
+    // The issue's request: 2 targets × 62 s × 10 kHz, over the default 1,000,000 rows.
+    let r = c
+        .get(export("format=json&resample_hz=10000&max_gap_s=1000"))
+        .send()
+        .await
+        .expect("GET");
+    assert_eq!(r.status().as_u16(), 400);
+    let error = r.json::<Value>().await.expect("JSON")["error"].to_string();
+    assert!(
+        error.contains("1000000") && error.contains("1239") && error.contains("resample_hz"),
+        "{error}"
+    );
+    let health = json(&format!("{}/healthz", agg.base)).await;
+    assert_eq!(health["status"], "ok", "{health}");
+    drop(agg);
+
+    // The limit is the aggregator's to set.
+    let agg = Child::start(dir.path(), &["--max-resampled-rows", "100000"]).await;
+    let r = c
+        .get(format!(
+            "{}/api/sessions/{id}/export?format=csv&resample_hz=1000",
+            agg.base
+        ))
+        .send()
+        .await
+        .expect("GET");
+    assert_eq!(r.status().as_u16(), 400);
+    let error = r.json::<Value>().await.expect("JSON")["error"].to_string();
+    assert!(
+        error.contains("100000") && error.contains("1239"),
+        "{error}"
+    );
 }

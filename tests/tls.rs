@@ -369,7 +369,7 @@ async fn cors_is_closed_by_default_and_open_only_to_listed_origins() {
     // Open to one origin, with a token: preflights carry no token and are answered anyway.
     let mut config = boothcap_aggregator::Config::new(dir.path().join("open"));
     config.cors_origins = vec!["http://cell-pc.example:3000".into()];
-    config.token = Some("s3cret-token".into());
+    config.token = Some("s3cret-token-for-cors".into());
     let open = Server::start(config).await;
     open.wait_healthy(&plain, &open.http("/healthz")).await;
     let base = open.http("");
@@ -406,7 +406,7 @@ async fn cors_is_closed_by_default_and_open_only_to_listed_origins() {
     let r = plain
         .get(open.http("/api/sessions"))
         .header("origin", "http://cell-pc.example:3000")
-        .bearer_auth("s3cret-token")
+        .bearer_auth("s3cret-token-for-cors")
         .send()
         .await
         .expect("GET");

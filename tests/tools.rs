@@ -11,15 +11,37 @@ use std::time::Duration;
 use common::{Aggregator, json, parse_csv, wait_nodes};
 use tokio_util::sync::CancellationToken;
 
-fn pivot_node(
+/// A simulated node of `scenarios/{scenario}.toml`'s camera `index`.
+fn scenario_node(
+    scenario: &str,
     name: &str,
     url: &str,
     index: usize,
     stop: &CancellationToken,
 ) -> tokio::task::JoinHandle<Result<(), boothcap_node::NodeError>> {
-    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/pivot.toml");
+    let file = format!("{}/scenarios/{scenario}.toml", env!("CARGO_MANIFEST_DIR"));
     let options = boothcap_node::NodeOptions::new(name, url, &format!("sim-file:{file}:{index}"));
     tokio::spawn(boothcap_node::run(options, stop.clone()))
+}
+
+/// Defines tool `gun` from its three balls' fused positions, once all three are fused.
+async fn define_gun(client: &reqwest::Client, define_url: &str) -> serde_json::Value {
+    common::wait_until(
+        "the gun's three balls to be fused",
+        Duration::from_secs(30),
+        || async {
+            let (status, answer) = send(
+                client,
+                reqwest::Method::POST,
+                define_url,
+                Some(serde_json::json!({"markers": ["blue", "magenta", "yellow"]})),
+            )
+            .await;
+            assert!(status == 200 || status == 422, "{status}: {answer}");
+            (status == 200).then_some(answer)
+        },
+    )
+    .await
 }
 
 async fn send(
@@ -185,28 +207,13 @@ async fn tools_are_defined_posed_and_pivot_calibrated_over_rest() {
 
     // Two cameras see the gun turning about its tip.
     let nodes_stop = CancellationToken::new();
-    let n0 = pivot_node("cam0", &agg.ws(), 0, &nodes_stop);
-    let n1 = pivot_node("cam1", &agg.ws(), 1, &nodes_stop);
+    let n0 = scenario_node("pivot", "cam0", &agg.ws(), 0, &nodes_stop);
+    let n1 = scenario_node("pivot", "cam1", &agg.ws(), 1, &nodes_stop);
     wait_nodes(&agg, 2).await;
 
     // Define it from where its balls are now (once all three are fused): the tool frame's
     // origin is their centroid.
-    let defined = common::wait_until(
-        "the gun's three balls to be fused",
-        Duration::from_secs(30),
-        || async {
-            let (status, answer) = send(
-                &client,
-                Method::POST,
-                &gun("/define"),
-                Some(serde_json::json!({"markers": ["blue", "magenta", "yellow"]})),
-            )
-            .await;
-            assert!(status == 200 || status == 422, "{status}: {answer}");
-            (status == 200).then_some(answer)
-        },
-    )
-    .await;
+    let defined = define_gun(&client, &gun("/define")).await;
     println!("defined {defined}");
     assert_eq!(defined["name"], "gun", "{defined}");
     let markers = defined["markers"].as_array().expect("markers");
@@ -366,9 +373,10 @@ fn json_close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
     }
 }
 
-/// The tool's full TCP frame: a spray axis entered over REST turns the TCP frame (z onto the
-/// axis), is answered as `tcp_quat_wxyz` and `spray_axis_tool`, survives a restart (stored in
-/// its own column), and bad axes are refused naming the field.
+/// The tool's full TCP frame: a spray axis entered over REST (as a direction, or by two of the
+/// gun's markers) turns the TCP frame (z onto the axis), is answered as `tcp_quat_wxyz` and
+/// `spray_axis_tool`, survives a restart (stored in its own column), and bad axes are refused
+/// naming the field.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tool_keeps_its_spray_axis() {
     use reqwest::Method;
@@ -435,16 +443,165 @@ async fn a_tool_keeps_its_spray_axis() {
         ),
         (
             serde_json::json!({"markers": markers, "tcp_quat_wxyz": [1.0, 0.0, 0.0, 0.0], "spray_axis_tool": [1.0, 0.0, 0.0]}),
-            "not both",
+            "give one of",
+        ),
+        (
+            serde_json::json!({"markers": markers, "spray_axis_tool": [1.0, 0.0, 0.0], "spray_axis_markers": ["magenta", "blue"]}),
+            "give one of",
+        ),
+        (
+            serde_json::json!({"markers": markers, "spray_axis_markers": ["red", "blue"]}),
+            "no marker \"red\"; its markers are blue, magenta, yellow",
+        ),
+        (
+            serde_json::json!({"markers": markers, "spray_axis_markers": ["blue", "blue"]}),
+            "the same marker",
+        ),
+        (
+            serde_json::json!({"markers": markers, "spray_axis_markers": ["blue"]}),
+            "spray_axis_markers",
         ),
     ] {
         let (status, e) = send(&client, Method::PUT, &agg.url("/api/tools/gun"), Some(body)).await;
         assert_eq!(status, 400, "{e}");
         assert!(e["error"].as_str().unwrap_or("").contains(want), "{e}");
     }
+    // The spray axis by the gun's marker geometry: from magenta towards blue (two markers on the
+    // nozzle's axis), on a second tool.
+    let (status, by_markers) = send(
+        &client,
+        Method::PUT,
+        &agg.url("/api/tools/nozzle"),
+        Some(serde_json::json!({"markers": markers, "spray_axis_markers": ["magenta", "blue"]})),
+    )
+    .await;
+    assert_eq!(status, 200, "{by_markers}");
+    let n = (0.11f64 * 0.11 + 0.065 * 0.065).sqrt();
+    let axis: Vec<f64> = by_markers["spray_axis_tool"]
+        .as_array()
+        .expect("axis")
+        .iter()
+        .map(|v| v.as_f64().expect("number"))
+        .collect();
+    for (got, want) in axis.iter().zip([0.11 / n, -0.065 / n, 0.0]) {
+        assert!((got - want).abs() < 1e-12, "{by_markers}");
+    }
     agg.stop().await;
     let agg = Aggregator::start(&data, None).await;
     let listed = json(&agg.url("/api/tools")).await;
-    assert!(json_close(&listed[0], &put), "{listed} vs {put}");
+    let named = |name: &str| {
+        listed
+            .as_array()
+            .and_then(|l| l.iter().find(|t| t["name"] == name))
+            .cloned()
+            .unwrap_or_else(|| panic!("{name} not in {listed}"))
+    };
+    assert!(json_close(&named("gun"), &put), "{listed} vs {put}");
+    assert!(
+        json_close(&named("nozzle"), &by_markers),
+        "{listed} vs {by_markers}"
+    );
+    agg.stop().await;
+}
+
+/// The aim step: two cameras see the gun of `scenarios/aim.toml` kept aimed at (0, 0, 1.2) m
+/// with its nozzle 14° below the markers' x axis; with the TCP entered (as from the gun's
+/// drawing: the scenario's, carried into the frame `…/define` makes from the live balls), the
+/// aim run finds the spray axis and the aimed-at point.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_aim_run_finds_the_spray_axis() {
+    use boothcap_geometry::math::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+    use reqwest::Method;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let agg = Aggregator::start(&dir.path().join("data"), None).await;
+    let client = reqwest::Client::new();
+    let gun = |rest: &str| agg.url(&format!("/api/tools/gun{rest}"));
+    let stop = CancellationToken::new();
+    let nodes: Vec<_> = (0..2)
+        .map(|i| scenario_node("aim", &format!("cam{i}"), &agg.ws(), i, &stop))
+        .collect();
+    wait_nodes(&agg, 2).await;
+    let defined = define_gun(&client, &gun("/define")).await;
+    // The scenario's tool frame onto the defined one, by the three balls.
+    let scenario_m = [
+        Point3::new(0.0, 0.0, 0.0),
+        Point3::new(-0.11, 0.065, -0.01),
+        Point3::new(-0.11, -0.065, 0.01),
+    ];
+    let markers = defined["markers"].as_array().expect("markers");
+    let defined_m: Vec<Point3<f64>> = markers
+        .iter()
+        .map(|m| {
+            let v: [f64; 3] = serde_json::from_value(m["tool_m"].clone()).expect("tool_m");
+            Point3::from(v)
+        })
+        .collect();
+    let t = boothcap_geometry::rigid::umeyama(&scenario_m, &defined_m, false).expect("fit");
+    let defined_from_scenario = Isometry3::from_parts(
+        Translation3::from(t.translation),
+        UnitQuaternion::from_rotation_matrix(&t.rotation),
+    );
+    let tcp = defined_from_scenario * Point3::new(0.08, 0.0, -0.05);
+    let true_axis = defined_from_scenario.rotation * Vector3::new(0.97, 0.0, -0.24).normalize();
+    let (status, tool) = send(
+        &client,
+        Method::PUT,
+        &gun(""),
+        Some(serde_json::json!({
+            "markers": defined["markers"],
+            "tcp_tool_m": [tcp.x, tcp.y, tcp.z],
+        })),
+    )
+    .await;
+    assert_eq!(status, 200, "{tool}");
+    // Refusals: no run to stop; one run at a time, named.
+    let (status, answer) = send(&client, Method::POST, &gun("/aim/stop"), None).await;
+    assert_eq!(status, 409, "{answer}");
+    let (status, answer) = send(&client, Method::POST, &gun("/aim/start"), None).await;
+    assert_eq!(
+        (status, &answer["kind"]),
+        (201, &serde_json::json!("aim")),
+        "{answer}"
+    );
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/start"), None).await;
+    assert_eq!(status, 409, "{answer}");
+    assert!(
+        answer["error"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("an aim calibration"),
+        "{answer}"
+    );
+    let (status, answer) = send(&client, Method::POST, &gun("/pivot/stop"), None).await;
+    assert_eq!(status, 409, "the aim run is no pivot run: {answer}");
+    // The aim run collects for 6 s of the gun moving (time passing on purpose).
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    let (status, result) = send(&client, Method::POST, &gun("/aim/stop"), None).await;
+    println!("aim {result}");
+    assert_eq!(status, 200, "{result}");
+    stop.cancel();
+    for n in nodes {
+        let _ = n.await;
+    }
+    let axis: [f64; 3] = serde_json::from_value(result["spray_axis_tool"].clone()).expect("axis");
+    let axis = Vector3::from(axis);
+    let error_deg = axis.angle(&true_axis).to_degrees();
+    let target = distance(
+        &result["target_booth_m"],
+        &serde_json::json!([0.0, 0.0, 1.2]),
+    );
+    println!(
+        "spray axis {error_deg:.2}° off the truth; aimed-at point {:.1} mm off",
+        target * 1e3
+    );
+    // Measured: 0.23° and 1.8 mm (179 poses, 3.9 mm RMS from the lines).
+    assert!(error_deg < 1.0, "{error_deg}°: {result}");
+    assert!(target < 0.01, "{target} m: {result}");
+    let stand_off: [f64; 2] = serde_json::from_value(result["stand_off_m"].clone()).expect("range");
+    assert!(stand_off[0] > 0.22 && stand_off[1] < 0.38, "{result}");
+    // The tool now carries it: its TCP frame's z is the axis found.
+    let stored: [f64; 3] =
+        serde_json::from_value(result["tool"]["spray_axis_tool"].clone()).expect("stored");
+    assert!((Vector3::from(stored) - axis).norm() < 1e-9, "{result}");
     agg.stop().await;
 }

@@ -2,23 +2,9 @@
 //! marker specs, and on a real TUM RGB-D frame.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn boothcap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_boothcap"))
-        .args(args)
-        .output()
-        .expect("run boothcap")
-}
-
-fn stdout_json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "boothcap failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
-}
+mod common;
+use common::{boothcap, stdout_json};
 
 /// A grey, textured 320×240 image with an anti-aliased blue disc (4×4 supersampled).
 fn write_disc_png(path: &Path, cx: f64, cy: f64, radius: f64) {

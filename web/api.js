@@ -2,12 +2,13 @@
 
 import { $ } from './util.js';
 
-/** An error answered by the server (status >= 400) or a network failure (status 0). */
+/** An error answered by the server (status >= 400) or a network failure (status 0); `body` is the parsed answer (its extra fields, e.g. a refused fit's residuals). */
 export class ApiError extends Error {
-  constructor(status, message) {
+  constructor(status, message, body = null) {
     super(message);
     this.name = 'ApiError';
     this.status = status;
+    this.body = body;
   }
 }
 
@@ -65,7 +66,7 @@ async function parse(res, method, path) {
     const message = data && typeof data === 'object' && typeof data.error === 'string'
       ? data.error
       : `${method} ${path} failed: ${res.status} ${res.statusText}`;
-    throw new ApiError(res.status, message);
+    throw new ApiError(res.status, message, data && typeof data === 'object' ? data : null);
   }
   return data;
 }

@@ -1,5 +1,6 @@
 // Dashboard entry point: wires the live socket and REST API to the camera cards, 3D view, plots, recorder and sessions.
 
+import { AccessPage, showWho } from './access.js';
 import { api, onLogin } from './api.js';
 import { CalibrationPage } from './calibration.js';
 import { CameraCards } from './cameras.js';
@@ -68,6 +69,7 @@ const recorder = new Recorder({
   onConflict: () => sessions.refreshSoon(300),
 });
 const markersPage = new MarkersPage({ onSpecs: (specs) => cards.setSpecs(specs) });
+const accessPage = new AccessPage();
 const calibrationPage = new CalibrationPage({ getNodes: () => state.nodes, getMarkers: () => markersPage.saved });
 const sessions = new SessionsList({
   onList: (list, requestedAt) => {
@@ -254,12 +256,12 @@ function updatePlotsStatus() {
   node.textContent = `${s.target ?? ''}${s.predicted ? ' · predicted' : ''}${views ? ` · ${views}` : ''}${residual}`;
 }
 
-// Pages by the location hash: #/live, #/sessions, #/sessions/ID, #/markers, #/calibration.
+// Pages by the location hash: #/live, #/sessions, #/sessions/ID, #/markers, #/calibration, #/access.
 function route() {
   const parts = (window.location.hash || '#/live').replace(/^#\/?/, '').split('/');
   let page = parts[0] || 'live';
   if (page === 'sessions' && parts[1]) page = 'session';
-  if (!['live', 'sessions', 'session', 'markers', 'calibration'].includes(page)) page = 'live';
+  if (!['live', 'sessions', 'session', 'markers', 'calibration', 'access'].includes(page)) page = 'live';
   const previous = state.page;
   state.page = page;
   for (const node of document.querySelectorAll('[data-page]')) node.hidden = node.dataset.page !== page;
@@ -278,6 +280,7 @@ function route() {
   }
   if (page === 'markers') markersPage.show();
   if (page === 'calibration') calibrationPage.show();
+  if (page === 'access') accessPage.show();
   if (page === 'live') view.requestRender();
 }
 window.addEventListener('hashchange', route);
@@ -374,11 +377,12 @@ setInterval(() => {
 setInterval(updatePlotsStatus, 250);
 
 // For tests and debugging in the console: the page's parts and the 3D view's render times.
-window.boothcap = { state, view, plots, cards, recorder, sessions, live, stats: view.stats, sessionPage, markersPage, calibrationPage, hsv };
+window.boothcap = { state, view, plots, cards, recorder, sessions, live, stats: view.stats, sessionPage, markersPage, calibrationPage, accessPage, hsv };
 
 live.start();
 refreshNodes();
 loadRobot();
 sessions.refresh();
 markersPage.load();
+showWho();
 route();

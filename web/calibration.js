@@ -1,4 +1,4 @@
-// The calibration page: the guided wand run with live progress, robot-frame points, the floor fit, tools with pivot calibration, and the history with apply and ICP refinement.
+// The calibration page: the guided wand run with live progress, robot-frame points, the floor fit, tools with pivot (TCP) and aim (spray axis) calibration, and the history with apply and ICP refinement.
 
 import { api } from './api.js';
 import { toast } from './toast.js';
@@ -18,6 +18,8 @@ export class CalibrationPage {
     this.run = null;
     this.result = null; // the record the last stop returned (stored, not yet active)
     this.available = null; // whether this aggregator has the calibration API
+    this.points = []; // the robot points as the server last listed them
+    this.residuals = null; // each point's residual from the last solve (refused or applied), m
     $('cal-form').addEventListener('submit', (ev) => {
       ev.preventDefault();
       this.start();
@@ -30,7 +32,8 @@ export class CalibrationPage {
       ev.preventDefault();
       this.addPoint();
     });
-    $('rob-solve').addEventListener('click', () => this.solveRobot());
+    $('rob-solve').addEventListener('click', () => this.solveRobot(false));
+    $('rob-force').addEventListener('click', () => this.solveRobot(true));
     $('floor-fit').addEventListener('click', () => this.fitFloor());
     $('rob-clear').addEventListener('click', () => this.clearPoints());
     $('tool-form').addEventListener('submit', (ev) => {
@@ -249,11 +252,20 @@ export class CalibrationPage {
   }
 
   renderPoints(points) {
+    if (points.length !== this.points.length) this.residuals = null;
+    this.points = points;
+    const residuals = this.residuals?.length === points.length ? this.residuals : null;
+    const worst = residuals ? Math.max(...residuals) : null;
     $('rob-points').replaceChildren(...points.map((p, i) => el('tr', {},
       el('td', { textContent: String(i + 1) }),
       el('td', { className: 'mono', textContent: (p.booth_m ?? []).map((v) => fmt(v, 3)).join(', ') }),
-      el('td', { className: 'mono', textContent: (p.robot_m ?? []).map((v) => fmt(v, 3)).join(', ') }))));
+      el('td', { className: 'mono', textContent: (p.robot_m ?? []).map((v) => fmt(v, 3)).join(', ') }),
+      el('td', {
+        className: residuals && residuals[i] === worst ? 'mono residual worst' : 'mono residual',
+        textContent: residuals ? mm(residuals[i]) : '—',
+      }))));
     $('rob-solve').disabled = points.length < 3;
+    if (!residuals) $('rob-force').hidden = true;
   }
 
   async addPoint() {
@@ -283,13 +295,24 @@ export class CalibrationPage {
     this.loadPoints();
   }
 
-  async solveRobot() {
+  /** Solves the robot frame; a fit the server refuses (422, RMS over its limit) shows each point's residual and offers to apply it anyway. */
+  async solveRobot(force) {
     this.showError('rob-error', null);
+    $('rob-force').hidden = true;
     try {
-      const record = await api('POST', 'api/calibrations/robot/solve');
-      $('rob-result').textContent = `Robot frame solved and applied (calibration #${record.id}): RMS ${mm(record.robot_rms_m)} mm.`;
+      const record = await api('POST', 'api/calibrations/robot/solve', force ? { force: true } : undefined);
+      this.residuals = Array.isArray(record.residuals_m) ? record.residuals_m : null;
+      this.renderPoints(this.points);
+      $('rob-result').textContent = `Robot frame solved and applied${force ? ' (forced)' : ''} (calibration #${record.id}): RMS ${mm(record.robot_rms_m)} mm.`;
       this.loadHistory();
     } catch (err) {
+      const residuals = err.body?.residuals_m;
+      if (err.status === 422 && Array.isArray(residuals)) {
+        this.residuals = residuals;
+        this.renderPoints(this.points);
+        $('rob-result').textContent = '';
+        $('rob-force').hidden = false;
+      }
       this.showError('rob-error', err.message);
     }
   }
@@ -304,8 +327,11 @@ export class CalibrationPage {
     }
     if (!Array.isArray(tools)) return;
     $('tool-list').replaceChildren(...tools.map((t) => {
-      const pivot = el('button', { type: 'button', className: 'btn btn-small', textContent: this.pivoting === t.name ? 'Stop pivot' : 'Pivot…' });
-      pivot.addEventListener('click', () => this.pivot(t.name));
+      const running = (kind) => this.running?.name === t.name && this.running?.kind === kind;
+      const pivot = el('button', { type: 'button', className: 'btn btn-small', textContent: running('pivot') ? 'Stop pivot' : 'Pivot…' });
+      pivot.addEventListener('click', () => this.toolRun(t.name, 'pivot'));
+      const aim = el('button', { type: 'button', className: 'btn btn-small', dataset: { aim: t.name }, textContent: running('aim') ? 'Stop aim' : 'Aim…' });
+      aim.addEventListener('click', () => this.toolRun(t.name, 'aim'));
       const del = el('button', { type: 'button', className: 'btn btn-small btn-danger', textContent: 'Delete' });
       del.addEventListener('click', () => this.deleteTool(t.name));
       const axis = el('button', { type: 'button', className: 'btn btn-small', textContent: 'Spray axis…' });
@@ -317,7 +343,7 @@ export class CalibrationPage {
         el('td', { className: 'mono', textContent: xyzMm(t.tcp_tool_m) }),
         el('td', { className: 'mono', dataset: { spray: spray }, textContent: spray }),
         el('td', { textContent: mm(t.pivot_rms_m) }),
-        el('td', {}, el('div', { className: 'actions' }, pivot, axis, del)));
+        el('td', {}, el('div', { className: 'actions' }, pivot, aim, axis, del)));
     }));
   }
 
@@ -338,41 +364,55 @@ export class CalibrationPage {
     this.loadTools();
   }
 
-  async pivot(name) {
+  // A pivot run (the TCP: keep the tip still and turn the gun) or an aim run (the spray axis:
+  // keep the gun aimed at one point and move it), started and stopped by the same button.
+  async toolRun(name, kind) {
     this.showError('tool-error', null);
-    const path = `api/tools/${encodeURIComponent(name)}/pivot`;
+    const path = `api/tools/${encodeURIComponent(name)}/${kind}`;
     try {
-      if (this.pivoting === name) {
+      if (this.running?.name === name && this.running?.kind === kind) {
         const answer = await api('POST', `${path}/stop`);
-        this.pivoting = null;
-        $('tool-status').textContent = `Pivot of “${name}”: TCP ${xyzMm(answer.tool?.tcp_tool_m)} mm in the tool frame, RMS ${mm(answer.rms_m)} mm over ${answer.poses} poses.`;
+        this.running = null;
+        $('tool-status').textContent = kind === 'pivot'
+          ? `Pivot of “${name}”: TCP ${xyzMm(answer.tool?.tcp_tool_m)} mm in the tool frame, RMS ${mm(answer.rms_m)} mm over ${answer.poses} poses.`
+          : `Aim of “${name}”: spray axis ${(answer.spray_axis_tool ?? []).map((v) => v.toFixed(3)).join(', ')} in the tool frame, aimed at ${xyzMm(answer.target_booth_m)} mm from ${mm(answer.stand_off_m?.[0])}–${mm(answer.stand_off_m?.[1])} mm, RMS ${mm(answer.rms_m)} mm over ${answer.poses} poses.`;
       } else {
         await api('POST', `${path}/start`);
-        this.pivoting = name;
-        $('tool-status').textContent = `Pivoting “${name}”: keep its tip still and turn it, then press Stop pivot.`;
+        this.running = { name, kind };
+        $('tool-status').textContent = kind === 'pivot'
+          ? `Pivoting “${name}”: keep its tip still and turn it, then press Stop pivot.`
+          : `Aiming “${name}”: keep its spray axis on one point (a dot on the panel) from different sides and distances, then press Stop aim.`;
       }
     } catch (err) {
-      this.pivoting = null;
+      this.running = null;
       this.showError('tool-error', err.message);
     }
     this.loadTools();
   }
 
-  // The TCP frame's z (the spray axis) in the tool frame: entered as x, y, z, or "tcp" for the
-  // direction from the markers' centroid (the tool frame's origin) to the TCP.
+  // The TCP frame's z (the spray axis) in the tool frame: entered as x, y, z, "tcp" for the
+  // direction from the markers' centroid (the tool frame's origin) to the TCP, or "A>B" for the
+  // direction from marker A to marker B (the gun's marker geometry).
   async editSprayAxis(t) {
     this.showError('tool-error', null);
     const now = (t.spray_axis_tool ?? [0, 0, 1]).map((v) => v.toFixed(3)).join(', ');
-    const text = window.prompt(`Spray axis of “${t.name}” in its tool frame (x, y, z), or "tcp" for the direction from the markers to the TCP:`, now);
+    const text = window.prompt(`Spray axis of “${t.name}” in its tool frame (x, y, z), "tcp" for the direction from the markers to the TCP, or "A>B" from marker A to marker B:`, now);
     if (text === null) return;
-    const spray = text.trim() === 'tcp' ? t.tcp_tool_m : text.split(/[\s,]+/).filter(Boolean).map(Number);
-    if (!Array.isArray(spray) || spray.length !== 3 || spray.some((v) => !Number.isFinite(v))) {
-      this.showError('tool-error', 'The spray axis is three numbers x, y, z (or "tcp").');
-      return;
+    const pair = text.match(/^\s*([\w.-]+)\s*>\s*([\w.-]+)\s*$/);
+    const axis = {};
+    if (pair) {
+      axis.spray_axis_markers = [pair[1], pair[2]];
+    } else {
+      const spray = text.trim() === 'tcp' ? t.tcp_tool_m : text.split(/[\s,]+/).filter(Boolean).map(Number);
+      if (!Array.isArray(spray) || spray.length !== 3 || spray.some((v) => !Number.isFinite(v))) {
+        this.showError('tool-error', 'The spray axis is three numbers x, y, z, "tcp", or two marker names "A>B".');
+        return;
+      }
+      axis.spray_axis_tool = spray;
     }
     try {
       await api('PUT', `api/tools/${encodeURIComponent(t.name)}`, {
-        markers: t.markers, tcp_tool_m: t.tcp_tool_m, spray_axis_tool: spray,
+        markers: t.markers, tcp_tool_m: t.tcp_tool_m, ...axis,
       });
       toast(`Spray axis of “${t.name}” set.`, 'ok');
     } catch (err) {

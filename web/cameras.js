@@ -16,7 +16,15 @@ const STATS = [
   { key: 'drops', label: 'drops', title: 'messages lost or dropped', format: (n) => (typeof n.drops === 'number' ? String(n.drops) : '—'), bad: (n) => n.drops > 0 },
   { key: 'refused', label: 'refused', title: 'data refused from this name: forged sequence numbers, capture or pong times off the clock (last reason in /api/nodes)', format: (n) => String(refusedCount(n)), bad: (n) => refusedCount(n) > 0 },
   { key: 'calibration_residual_m', label: 'calib mm', title: 'calibration RMS residual', optional: true, format: (n) => fmt(n.calibration_residual_m * 1000, 1) },
+  { key: 'calibration_latency_ms', label: 'cam latency ms', title: 'the camera latency the active calibration takes out of its stamps (wand time offset against the reference camera), ± its standard deviation', optional: true, format: formatLatency },
 ];
+
+/** A calibrated latency with its σ when the calibration estimated one: "41.3 ±0.4". */
+function formatLatency(n) {
+  const sigma = n.calibration_latency_sigma_ms;
+  const text = fmt(n.calibration_latency_ms, 1);
+  return typeof sigma === 'number' && sigma > 0 ? `${text} ±${fmt(sigma, 1)}` : text;
+}
 
 /** How many messages the aggregator refused from a node (0 from an older aggregator). */
 function refusedCount(n) {

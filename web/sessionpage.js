@@ -302,7 +302,9 @@ export class SessionPage {
     const url = this.exportUrl();
     const link = $('dl-link');
     link.href = url || '#';
-    const ext = { kinectlog: 'log', rapid: 'mod', tum: 'txt' }[$('dl-format').value] ?? $('dl-format').value;
+    // The server's file name extensions (boothcap_formats::Format::extension).
+    const ext = { kinectlog: 'log', rapid: 'mod', tum: 'txt', krl: 'zip', fanuc: 'zip', urscript: 'script' }[$('dl-format').value]
+      ?? $('dl-format').value;
     link.download = this.session ? `session-${this.session.id}.${ext}` : '';
     $('dl-url').textContent = url;
   }

@@ -65,6 +65,11 @@ pub struct Args {
     /// Most /ws/live clients at once; more get 503.
     #[arg(long, env = "BOOTHCAP_MAX_LIVE_CLIENTS", default_value_t = 32)]
     pub max_live_clients: usize,
+    /// Most rows an export's resampling may make (targets × span × resample_hz); a request for
+    /// more is refused with 400 before any row is made.
+    #[arg(long, env = "BOOTHCAP_MAX_RESAMPLED_ROWS",
+          default_value_t = boothcap_aggregator::export::DEFAULT_MAX_RESAMPLED_ROWS)]
+    pub max_resampled_rows: u64,
     /// A host name (or address) the aggregator is reached by, repeatable; requests naming any
     /// other Host than these, loopback and the listen address are refused (DNS rebinding).
     #[arg(long = "public-name", alias = "public-names", env = "BOOTHCAP_PUBLIC_NAMES",
@@ -105,6 +110,7 @@ impl Args {
         config.max_nodes = self.max_nodes;
         config.forget_nodes_after_s = self.forget_nodes_after_s;
         config.max_live_clients = self.max_live_clients;
+        config.max_resampled_rows = self.max_resampled_rows;
         config.public_names = self.public_names.clone();
         config.header_timeout_s = self.header_timeout_s;
         config.idle_timeout_s = self.idle_timeout_s;

@@ -24,6 +24,9 @@ pub enum What {
     Ingest(IngestArgs),
     /// A one-hour session (108,000 fused samples at 30 Hz) exported as CSV.
     Export(ExportArgs),
+    /// The hand-held scan's TSDF integration and marching cubes, timed and scored, with the
+    /// inputs written for `bench/tsdf_vs_open3d.py` (Open3D on the same frames and poses).
+    Tsdf(crate::cmd_bench_tsdf::TsdfArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -79,6 +82,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         What::Tracker(a) => tracker(a),
         What::Ingest(a) => ingest(a).await,
         What::Export(a) => export(a).await,
+        What::Tsdf(a) => crate::cmd_bench_tsdf::run(a),
     }
 }
 
@@ -195,7 +199,7 @@ fn tracker(args: TrackerArgs) -> anyhow::Result<()> {
 }
 
 /// A NumPy `.npy` file (format 1.0) holding one C-ordered array.
-fn npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+pub(crate) fn npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
     let mut header = format!(
         "{{'descr': '{descr}', 'fortran_order': False, 'shape': ({},), }}",

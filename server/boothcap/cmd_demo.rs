@@ -14,8 +14,8 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use boothcap_aggregator::calibration::NewRecord;
-use boothcap_geometry::wand::{WandOptions, calibrate_wand};
+use boothcap_aggregator::calibration::{CameraStat, NewRecord};
+use boothcap_geometry::camera_correction::CameraCorrection;
 
 use anyhow::Context;
 use tokio_util::sync::CancellationToken;
@@ -195,8 +195,10 @@ fn wand_motion(cameras: usize) -> anyhow::Result<boothcap_sim::Motion> {
 
 /// The start-up wand phase: the demo booth's cameras render and track the wand for
 /// [`STARTUP_WAND_NS`] of simulated time (as fast as the machine goes, every camera on its own
-/// thread), the wand solver calibrates them against the first, and the booth frame is put
-/// where the first camera's true pose says (what a floor-and-origin step does in a real booth).
+/// thread), the wand solver calibrates their poses, latencies and lens corrections against the
+/// first, and a simulated robot phase before it (the ball on a robot's flange, its controller's
+/// TCP log) puts them in the booth (robot) frame, on its scale and clock: `eval`'s
+/// `evaluate_wand`, whose scoring against the simulator's truth is only logged.
 fn startup_wand(
     cameras: usize,
     model: Option<boothcap_sim::CameraModel>,
@@ -205,11 +207,7 @@ fn startup_wand(
     if let Some(model) = model {
         model.apply_all(std::slice::from_mut(&mut scenario));
     }
-    // The same cameras as the demo's live nodes.
-    scenario
-        .cameras
-        .iter_mut()
-        .for_each(boothcap_node::source::as_live_camera);
+    // The same cameras as the demo's live nodes, with every realism factor on.
     scenario.motion = wand_motion(cameras)?;
     // Simulator camera `cam{i}` is demo node `cam{i+1}`.
     let node_name = |sim: &str| -> String {
@@ -218,20 +216,45 @@ fn startup_wand(
             .map(|k| format!("cam{}", k + 1))
             .unwrap_or_else(|| sim.to_owned())
     };
-    let mut observations =
-        boothcap_eval::wand::wand_observations(&scenario, scenario.start_ns, STARTUP_WAND_NS)?;
-    for o in &mut observations {
-        o.camera = node_name(&o.camera);
+    let report =
+        boothcap_eval::wand::evaluate_wand(&scenario, scenario.start_ns, STARTUP_WAND_NS, true)?;
+    tracing::info!(
+        "start-up wand phase against the simulator's truth: worst {:.3}°, {:.2} mm in the work \
+         volume, latency {:.2} ms off",
+        report.rotation_error_deg,
+        report.work_volume_error_m * 1e3,
+        report.latency_error_ms
+    );
+    let mut record = NewRecord {
+        kind: "wand",
+        reference: Some(node_name(&report.reference)),
+        cameras: Vec::new(),
+        poses: BTreeMap::new(),
+        robot_from_booth: None,
+        robot_rms_m: None,
+        corrections: BTreeMap::new(),
+    };
+    for row in &report.cameras {
+        let name = node_name(&row.name);
+        let pose = boothcap_geometry::math::from_row_major(&row.booth_from_camera)
+            .with_context(|| format!("start-up wand phase: {name}'s pose is not rigid"))?;
+        record.cameras.push(CameraStat {
+            name: name.clone(),
+            rms_residual_m: Some(row.rms_residual_m),
+            observations: row.observations,
+            coverage: row.coverage,
+        });
+        record.poses.insert(name.clone(), pose);
+        record.corrections.insert(
+            name,
+            CameraCorrection {
+                latency_ns: (row.latency_ms * 1e6).round() as i64,
+                latency_sigma_ns: row.latency_sigma_ms * 1e6,
+                lens: row.lens,
+            },
+        );
     }
-    let reference = "cam1";
-    let cal = calibrate_wand(&observations, &WandOptions::new(reference))?;
-    let booth_from_reference = scenario.cameras[0].booth_from_camera;
-    Ok(NewRecord::from_wand(
-        &cal,
-        reference,
-        &booth_from_reference,
-        BTreeMap::new(),
-    ))
+    Ok(record)
 }
 
 /// The demo booth's robot: an ABB IRB 52 (the paint robot, 1.45 m reach) standing on the floor

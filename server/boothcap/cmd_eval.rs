@@ -38,9 +38,14 @@ pub struct Args {
     #[arg(long, env = "BOOTHCAP_IDEAL")]
     pub ideal: bool,
     /// Turn one realism factor off (repeatable): latency, usb_jitter, clock_offset,
-    /// clock_drift, network, intrinsics, distortion, depth_bias.
+    /// clock_drift, network, intrinsics, distortion, depth_bias, motion_blur, specular,
+    /// colour_noise, rolling_shutter.
     #[arg(long, value_name = "FACTOR")]
     pub realism_off: Vec<String>,
+    /// Turn one realism factor on (repeatable): one that is off by default
+    /// (colour_depth_offset), or one `--ideal` turned off.
+    #[arg(long, value_name = "FACTOR")]
+    pub realism_on: Vec<String>,
     /// Do not apply the estimated latencies to the observations (ablation: "latency
     /// unestimated").
     #[arg(long)]
@@ -76,7 +81,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             boothcap_eval::builtin(&args.scenario, args.cameras)?,
         ),
     };
-    if args.ideal || !args.realism_off.is_empty() {
+    if args.ideal || !args.realism_off.is_empty() || !args.realism_on.is_empty() {
         let mut realism = if args.ideal {
             boothcap_sim::Realism::ideal()
         } else {
@@ -86,6 +91,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             anyhow::ensure!(
                 realism.set(f, false),
                 "--realism-off {f:?}: the factors are {}",
+                boothcap_sim::realism::FACTORS.join(", ")
+            );
+        }
+        for f in &args.realism_on {
+            anyhow::ensure!(
+                realism.set(f, true),
+                "--realism-on {f:?}: the factors are {}",
                 boothcap_sim::realism::FACTORS.join(", ")
             );
         }

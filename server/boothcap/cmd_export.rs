@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, anyhow, bail};
 use boothcap_aggregator::export::{ExportOptions, export_session};
+use boothcap_aggregator::meshes::{self, FilmQuery, MeshExport};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,7 +16,9 @@ pub struct Args {
     /// Session id (as listed by GET /api/sessions).
     #[arg(long, env = "BOOTHCAP_SESSION")]
     pub session: i64,
-    /// csv, json, kinectlog, trc, tum, rapid, ply, pcd, krl (.zip), fanuc (.zip), urscript.
+    /// csv, json, kinectlog, trc, tum, rapid, ply, pcd, krl (.zip), fanuc (.zip), urscript,
+    /// mcap (ROS 2 messages), c3d; and of the session's mesh: stl, gcode (sliced by PrusaSlicer,
+    /// BOOTHCAP_SLICER or prusa-slicer on PATH), film (PLY with the simulated thickness).
     #[arg(long, env = "BOOTHCAP_FORMAT")]
     pub format: String,
     /// Output file; standard output when missing.
@@ -106,6 +109,13 @@ pub struct Args {
     /// PLY and PCD: rgb (the cameras' colours) or camera (one colour per camera).
     #[arg(long, env = "BOOTHCAP_COLOUR")]
     pub colour: Option<String>,
+    /// MCAP: whether the cloud keyframes go in (true/false; true by default).
+    #[arg(long, env = "BOOTHCAP_CLOUDS")]
+    pub clouds: Option<String>,
+    /// Most rows resampling may make (targets × span × resample_hz), as the aggregator's flag.
+    #[arg(long, env = "BOOTHCAP_MAX_RESAMPLED_ROWS",
+          default_value_t = boothcap_aggregator::export::DEFAULT_MAX_RESAMPLED_ROWS)]
+    pub max_resampled_rows: u64,
 }
 
 pub async fn run(args: Args) -> anyhow::Result<()> {
@@ -141,13 +151,52 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         ("robot", args.robot.as_ref()),
         ("base", args.base.as_ref()),
         ("colour", args.colour.as_ref()),
+        ("clouds", args.clouds.as_ref()),
     ];
-    let options = ExportOptions::parse(
+    // The formats of the session's mesh (`boothcap_aggregator::meshes`): only `target` applies.
+    let mesh_format = MeshExport::named(&args.format);
+    if mesh_format.is_some() || args.format == "film" {
+        if let Some((k, _)) = named
+            .iter()
+            .find(|(k, v)| v.is_some() && *k != "format" && *k != "target")
+        {
+            bail!(
+                "--{} does not apply to --format {}",
+                k.replace('_', "-"),
+                args.format
+            );
+        }
+        let storage = boothcap_aggregator::Storage::open(&args.data_dir)
+            .await
+            .with_context(|| format!("opening {}", args.data_dir.display()))?;
+        let bytes = match mesh_format {
+            Some(kind) => meshes::export(&storage, args.session, kind).await,
+            None => {
+                let query = FilmQuery {
+                    target: args.target.clone(),
+                    ..FilmQuery::default()
+                };
+                meshes::film(&storage, args.session, &query)
+                    .await
+                    .map(|r| r.map(|r| r.ply))
+            }
+        }
+        .map_err(|e| anyhow!("{e}"))?
+        .ok_or_else(|| anyhow!("no session {}", args.session))?;
+        match &args.output {
+            Some(path) => std::fs::write(path, &bytes)
+                .with_context(|| format!("writing {}", path.display()))?,
+            None => std::io::stdout().lock().write_all(&bytes)?,
+        }
+        return Ok(());
+    }
+    let mut options = ExportOptions::parse(
         named
             .iter()
             .filter_map(|(k, v)| v.map(|v| (*k, v.as_str()))),
     )
     .map_err(|e| anyhow!("{e}"))?;
+    options.max_resampled_rows = args.max_resampled_rows;
     let storage = boothcap_aggregator::Storage::open(&args.data_dir)
         .await
         .with_context(|| format!("opening {}", args.data_dir.display()))?;
@@ -155,15 +204,26 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         dir: &args.robots_dir,
         default_cell: None,
     };
-    let body = export_session(&storage, args.session, &options, Some(robots))
+    let export = export_session(&storage, args.session, &options, Some(robots))
         .await
         .map_err(|e| anyhow!("{e}"))?
         .ok_or_else(|| anyhow!("no session {}", args.session))?;
+    // Written as it is made (the row formats), not held whole first.
     match &args.output {
         Some(path) => {
-            std::fs::write(path, &body).with_context(|| format!("writing {}", path.display()))?
+            let file = std::fs::File::create(path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            let mut out = std::io::BufWriter::new(file);
+            export
+                .write_to(&mut out)
+                .and_then(|()| out.flush())
+                .with_context(|| format!("writing {}", path.display()))?
         }
-        None => std::io::stdout().lock().write_all(&body)?,
+        None => {
+            let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+            export.write_to(&mut out)?;
+            out.flush()?
+        }
     }
     Ok(())
 }

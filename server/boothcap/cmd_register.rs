@@ -1,12 +1,14 @@
 //! `boothcap register SOURCE TARGET`: ICP of one point cloud onto another (PCD or PLY, by
-//! content), printing the transform that maps SOURCE onto TARGET with its RMSE and fitness.
+//! content), printing the transform that maps SOURCE onto TARGET with its RMSE and fitness;
+//! optionally voxel-downsampled first and started from a guess, with each iteration on stderr.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
 use boothcap_formats::pointcloud_read::{PointCloud, read_point_cloud};
-use boothcap_geometry::icp::{IcpMethod, IcpOptions, IcpTarget, icp};
-use boothcap_geometry::math::{Isometry3, to_row_major};
+use boothcap_geometry::icp::{IcpMethod, IcpOptions, IcpTarget, icp_with_progress};
+use boothcap_geometry::math::{Isometry3, Point3, RowMajor4, from_row_major, to_row_major};
+use boothcap_vision::cloud::{CloudPoint, voxel_downsample};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,9 +26,72 @@ pub struct Args {
     /// neighbours) instead of point-to-point.
     #[arg(long, env = "BOOTHCAP_POINT_TO_PLANE")]
     pub point_to_plane: bool,
+    /// Replace the points in each cube of this side (metres) by their centroid, in both clouds,
+    /// before registering (a Kinect frame's 300k points at 1 cm become about 20k; a file's
+    /// normals are then estimated again).
+    #[arg(long, env = "BOOTHCAP_VOXEL_M")]
+    pub voxel_m: Option<f64>,
+    /// The guess to start from (`target_from_source`): sixteen numbers, a row-major 4×4 rigid
+    /// transform, separated by commas or spaces, or a file holding them (as a JSON
+    /// `[[..], ..]` or as text). Default: the identity.
+    #[arg(long, env = "BOOTHCAP_INIT")]
+    pub init: Option<String>,
     /// Print one JSON object: {"transform", "rmse_m", "fitness", "iterations", ...}.
     #[arg(long, env = "BOOTHCAP_JSON")]
     pub json: bool,
+}
+
+/// Reads `--init`: sixteen numbers inline, or a file of them.
+fn initial_guess(spec: &str) -> anyhow::Result<Isometry3<f64>> {
+    let text = if Path::new(spec).is_file() {
+        std::fs::read_to_string(spec).with_context(|| format!("reading --init {spec}"))?
+    } else {
+        spec.to_owned()
+    };
+    let numbers: Vec<f64> = text
+        .split(|c: char| c.is_whitespace() || matches!(c, ',' | '[' | ']' | ';'))
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<f64>()
+                .map_err(|_| anyhow!("--init: {t:?} is not a number"))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    anyhow::ensure!(
+        numbers.len() == 16,
+        "--init: expected sixteen numbers (a row-major 4×4 transform), got {}",
+        numbers.len()
+    );
+    let mut m: RowMajor4 = [[0.0; 4]; 4];
+    for (k, v) in numbers.into_iter().enumerate() {
+        m[k / 4][k % 4] = v;
+    }
+    from_row_major(&m).ok_or_else(|| {
+        anyhow!(
+            "--init is not a rigid transform (the last row must be 0 0 0 1 and the rotation \
+             orthonormal)"
+        )
+    })
+}
+
+/// The cloud's points, one per cube of side `voxel_m` (their centroid); normals are dropped.
+fn downsampled(cloud: PointCloud, voxel_m: f64) -> PointCloud {
+    let points: Vec<CloudPoint> = cloud
+        .points_m
+        .iter()
+        .map(|p| CloudPoint {
+            position_m: p.cast::<f32>(),
+            rgb: [0; 3],
+        })
+        .collect();
+    PointCloud {
+        points_m: voxel_downsample(&points, voxel_m as f32)
+            .iter()
+            .map(|p| p.position_m.cast::<f64>())
+            .collect::<Vec<Point3<f64>>>(),
+        normals: None,
+        colors: None,
+        dropped_non_finite: cloud.dropped_non_finite,
+    }
 }
 
 fn load(path: &Path) -> anyhow::Result<PointCloud> {
@@ -47,8 +112,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.max_dist
     );
     anyhow::ensure!(args.max_iter >= 1, "--max-iter must be at least 1");
-    let source = load(&args.source)?;
-    let target = load(&args.target)?;
+    if let Some(v) = args.voxel_m {
+        anyhow::ensure!(
+            v.is_finite() && v > 0.0,
+            "--voxel-m must be a positive number of metres, got {v}"
+        );
+    }
+    let initial = match &args.init {
+        Some(spec) => initial_guess(spec)?,
+        None => Isometry3::identity(),
+    };
+    let (mut source, mut target) = (load(&args.source)?, load(&args.target)?);
+    let read = (source.points_m.len(), target.points_m.len());
+    if let Some(v) = args.voxel_m {
+        source = downsampled(source, v);
+        target = downsampled(target, v);
+        eprintln!(
+            "register: {} and {} points, {} and {} after {v} m voxels",
+            read.0,
+            read.1,
+            source.points_m.len(),
+            target.points_m.len()
+        );
+    }
     let options = IcpOptions {
         method: if args.point_to_plane {
             IcpMethod::PointToPlane
@@ -64,13 +150,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         None
     };
+    let begun = std::time::Instant::now();
+    eprintln!(
+        "register: indexing {} target points{}",
+        target.points_m.len(),
+        if args.point_to_plane && normals.is_none() {
+            " and estimating their normals"
+        } else {
+            ""
+        }
+    );
     let mut prepared = IcpTarget::new(&target.points_m, normals)?;
+    // icp_ms times ICP alone, as before (bench/icp_open3d.py compares it with Open3D's).
     let started = std::time::Instant::now();
-    let result = icp(
+    let result = icp_with_progress(
         &source.points_m,
         &mut prepared,
-        &Isometry3::identity(),
+        &initial,
         &options,
+        &mut |it| {
+            eprintln!(
+                "register: iteration {}/{}: rmse {:.6} m, {} correspondences, {:.1} s",
+                it.iteration,
+                options.max_iterations,
+                it.rmse_m,
+                it.correspondences,
+                begun.elapsed().as_secs_f64()
+            )
+        },
     )
     .with_context(|| {
         format!(
@@ -91,6 +198,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "correspondences": result.correspondences,
             "source_points": source.points_m.len(),
             "target_points": target.points_m.len(),
+            "source_points_read": read.0,
+            "target_points_read": read.1,
+            "voxel_m": args.voxel_m,
             "method": if args.point_to_plane { "point_to_plane" } else { "point_to_point" },
             "icp_ms": seconds * 1e3,
         });

@@ -31,6 +31,14 @@ pub struct Args {
     /// Joint 5 closer than this to 0° or 180° is singular, degrees.
     #[arg(long, env = "BOOTHCAP_WRIST_MARGIN_DEG")]
     pub wrist_margin_deg: Option<String>,
+    /// The lower arm and forearm closer than this to in line (stretched out or folded back) is
+    /// singular, degrees (5 by default).
+    #[arg(long, env = "BOOTHCAP_ELBOW_MARGIN_DEG")]
+    pub elbow_margin_deg: Option<String>,
+    /// The wrist point closer than this to over the base (the shoulder singularity) is singular,
+    /// millimetres (50 by default).
+    #[arg(long, env = "BOOTHCAP_SHOULDER_MARGIN_MM")]
+    pub shoulder_margin_mm: Option<String>,
     /// Ramer-Douglas-Peucker tolerance of the targets, metres (0.002 by default).
     #[arg(long, env = "BOOTHCAP_SIMPLIFY_M")]
     pub simplify_m: Option<String>,
@@ -65,6 +73,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         ("base", args.base.as_ref()),
         ("tcp", args.tcp.as_ref()),
         ("wrist_margin_deg", args.wrist_margin_deg.as_ref()),
+        ("elbow_margin_deg", args.elbow_margin_deg.as_ref()),
+        ("shoulder_margin_mm", args.shoulder_margin_mm.as_ref()),
         ("simplify_m", args.simplify_m.as_ref()),
         ("target", args.target.as_ref()),
         ("from_s", args.from_s.as_ref()),
@@ -113,11 +123,16 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     println!(
-        "  largest FK error of a solution: {:.6} mm, {:.6} deg; smallest wrist margin: {}",
+        "  largest FK error of a solution: {:.6} mm, {:.6} deg; smallest margins: wrist {}, \
+         elbow {}, shoulder {}",
         s.max_fk_error_mm,
         s.max_fk_error_deg,
         s.min_wrist_margin_deg
-            .map_or("-".to_owned(), |m| format!("{m:.1} deg"))
+            .map_or("-".to_owned(), |m| format!("{m:.1} deg")),
+        s.min_elbow_margin_deg
+            .map_or("-".to_owned(), |m| format!("{m:.1} deg")),
+        s.min_shoulder_margin_mm
+            .map_or("-".to_owned(), |m| format!("{m:.0} mm"))
     );
     for t in report.targets.iter().filter(|t| t.note.is_some()).take(20) {
         println!(

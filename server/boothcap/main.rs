@@ -2,20 +2,31 @@
 //! logging and the shutdown signal, and hands over to the library of each subcommand.
 
 mod cmd_aggregator;
+mod cmd_audit;
 mod cmd_bench;
+mod cmd_bench_tsdf;
 mod cmd_compare;
 mod cmd_demo;
 mod cmd_eval;
 mod cmd_export;
+mod cmd_gcode;
 mod cmd_loadtest;
 mod cmd_node;
 mod cmd_register;
 mod cmd_robot_check;
+mod cmd_scan;
+mod cmd_token;
 mod cmd_track;
 mod config_file;
 mod shutdown;
 
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+
+/// jemalloc returns freed memory to the system (dirty pages decay in 10 s), so a long-running
+/// aggregator's resident memory follows what it holds, not its peaks.
+#[cfg(not(target_env = "msvc"))]
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 /// Open motion capture from cheap RGB-D cameras, for teaching paint robots by demonstration.
 #[derive(Debug, Parser)]
@@ -45,10 +56,19 @@ enum Command {
     Compare(cmd_compare::Args),
     /// Register one point cloud onto another by ICP (PCD or PLY): the 4×4 transform, RMSE, fitness.
     Register(cmd_register::Args),
+    /// Scan a part into a mesh (STL, PLY, OBJ) from one moving depth camera: TSDF fusion with
+    /// frame-to-model ICP tracking.
+    Scan(cmd_scan::Args),
+    /// Slice a mesh (STL, PLY, OBJ) into G-code with PrusaSlicer and boothcap's default profile.
+    Gcode(cmd_gcode::Args),
     /// Find markers in one colour (and depth) snapshot, for tuning marker specs.
     Track(cmd_track::Args),
     /// Benchmarks: the tracker's hot paths, storage ingest, session export.
     Bench(cmd_bench::Args),
+    /// Named API tokens with roles: create (prints the secret once), list, revoke.
+    Token(cmd_token::Args),
+    /// The audit log (who changed what, when) as CSV or JSON.
+    Audit(cmd_audit::Args),
     /// Load an aggregator with simulated nodes during a recording; report loss and latency
     /// (built with the `loadtest` feature).
     Loadtest(cmd_loadtest::Args),
@@ -98,8 +118,12 @@ fn main() -> std::process::ExitCode {
             Command::Compare(args) => cmd_compare::run(args).await,
             Command::Register(args) => cmd_register::run(args),
             Command::Track(args) => cmd_track::run(args).await,
+            Command::Scan(args) => cmd_scan::run(args),
+            Command::Gcode(args) => cmd_gcode::run(args),
             Command::Bench(args) => cmd_bench::run(args).await,
             Command::Loadtest(args) => cmd_loadtest::run(args).await,
+            Command::Token(args) => cmd_token::run(args).await,
+            Command::Audit(args) => cmd_audit::run(args).await,
         }
     });
     match result {

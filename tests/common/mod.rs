@@ -266,8 +266,13 @@ pub fn parse_csv(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
     (header, rows)
 }
 
+/// `path.csv`'s header (DESIGN.md's stable thirteen columns).
 pub const PATH_HEADER: &str =
     "t_s,target,x_m,y_m,z_m,qw,qx,qy,qz,speed_mps,views,residual_m,predicted";
+
+/// The CSV export's header: `path.csv`'s and `t_unix_s`.
+pub const EXPORT_CSV_HEADER: &str =
+    "t_s,target,x_m,y_m,z_m,qw,qx,qy,qz,speed_mps,views,residual_m,predicted,t_unix_s";
 
 /// Polls `probe` every 50 ms until it gives `Some`, and returns that; panics after `timeout`
 /// naming `what` was awaited, so a hung condition fails with a message instead of a sleep that
@@ -355,6 +360,48 @@ pub fn write_calibration(
     path.to_path_buf()
 }
 
+/// The simulator's true latency and lens correction of a camera (what a perfect temporal and
+/// lens calibration finds), as a calibration file's `corrections` entry. The calibration
+/// files of tests that check what the aggregator does with a calibration, not how well one is
+/// estimated (the wand tests and `eval` do that), carry it with the true poses.
+pub fn true_correction(c: &boothcap_sim::SimCamera) -> serde_json::Value {
+    serde_json::json!({
+        "latency_ns": c.latency_ns,
+        "lens": c.optics.correction(&c.intrinsics),
+    })
+}
+
+/// The true corrections of a `cameras`-camera booth's cameras, named `cam0`.. as the tests'
+/// nodes are.
+pub fn booth_corrections(cameras: usize) -> Vec<(String, serde_json::Value)> {
+    boothcap_sim::booth(cameras)
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("cam{i}"), true_correction(c)))
+        .collect()
+}
+
+/// Writes a `--calibration` file with poses and, for the cameras named in `corrections` that
+/// have a pose, their latency and lens correction.
+pub fn write_calibration_corrected(
+    path: &Path,
+    poses: &[(String, boothcap_geometry::math::Isometry3<f64>)],
+    corrections: &[(String, serde_json::Value)],
+) -> PathBuf {
+    write_calibration(path, poses);
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).expect("read")).expect("json");
+    let corrections: serde_json::Map<String, serde_json::Value> = corrections
+        .iter()
+        .filter(|(n, _)| poses.iter().any(|(m, _)| m == n))
+        .cloned()
+        .collect();
+    v["corrections"] = serde_json::Value::Object(corrections);
+    std::fs::write(path, v.to_string()).expect("write the calibration file");
+    path.to_path_buf()
+}
+
 /// Waits until the session `id` has a stored cloud keyframe of each of `nodes` cameras (nodes
 /// send clouds at about 1 Hz and keyframes are written best effort), reading the SQLite file.
 pub async fn wait_keyframes(agg: &Aggregator, id: i64, nodes: i64, timeout: Duration) {
@@ -428,5 +475,160 @@ impl Drop for ChildGuard {
             let _ = self.0.kill();
             let _ = self.0.wait();
         }
+    }
+}
+
+/// Runs a python3 snippet when python3 has `modules`; `None` (with a message) when it has not.
+pub fn python(modules: &str, script: &str, args: &[&Path]) -> Option<String> {
+    let probe = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        reader_missing(&format!("python3 with {modules} is not available"));
+        return None;
+    }
+    Some(run_python(modules, script, args))
+}
+
+/// Runs a python3 snippet (its modules checked by the caller): its trimmed stdout; a failure
+/// fails the test with its stderr.
+fn run_python(modules: &str, script: &str, args: &[&Path]) -> String {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "{modules}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).trim().to_owned()
+}
+
+/// A missing external reader fails the test (`bash tests/run` installs them all), unless
+/// `BOOTHCAP_SKIP_READERS=1` says to skip those checks on a machine without them.
+pub fn reader_missing(what: &str) {
+    assert!(
+        std::env::var("BOOTHCAP_SKIP_READERS").is_ok_and(|v| v == "1"),
+        "{what}: `bash tests/run` installs the readers; set BOOTHCAP_SKIP_READERS=1 to skip \
+         the cross-checks against them"
+    );
+    println!("BOOTHCAP_SKIP_READERS=1: skipping a check: {what}");
+}
+
+/// Runs a python3 snippet that needs `modules`; a missing module fails the test with what to
+/// install (`bash tests/run` installs them), with no way to skip.
+pub fn python_required(modules: &str, script: &str, args: &[&Path]) -> String {
+    let probe = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .expect("python3 runs (the interop tests need it)");
+    assert!(
+        probe.status.success(),
+        "python3 cannot import {modules}: `bash tests/run` installs them (PY_PACKAGES): {}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    run_python(modules, script, args)
+}
+
+pub fn which(program: &str) -> Option<std::path::PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|p| p.join(program))
+            .find(|p| p.is_file())
+    })
+}
+
+/// Runs the built `boothcap` binary with `args`, as a user would.
+pub fn boothcap(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_boothcap"))
+        .args(args)
+        .output()
+        .expect("run boothcap")
+}
+
+/// The one JSON object a successful `boothcap … --json` printed.
+pub fn stdout_json(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "boothcap failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+/// A file of `../shared/data/`.
+pub fn data(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(path)
+}
+
+/// Two simulated cameras of a two-camera booth streaming to an aggregator, `blue` fused live.
+pub struct TwoSimNodes {
+    stop: CancellationToken,
+    nodes: [JoinHandle<Result<(), boothcap_node::NodeError>>; 2],
+}
+
+impl TwoSimNodes {
+    /// Starts `cam1` and `cam2` and waits until both are connected and `blue` is fused live.
+    pub async fn start(agg: &Aggregator) -> Self {
+        let stop = CancellationToken::new();
+        let nodes = [
+            start_node("cam1", &agg.ws(), 0, 2, &stop),
+            start_node("cam2", &agg.ws(), 1, 2, &stop),
+        ];
+        wait_nodes(agg, 2).await;
+        wait_live_samples(agg, "blue", 15, Duration::from_secs(30)).await;
+        Self { stop, nodes }
+    }
+
+    /// Stops both nodes and waits for them to end.
+    pub async fn stop(self) {
+        self.stop.cancel();
+        for node in self.nodes {
+            let _ = node.await;
+        }
+    }
+}
+
+/// Starts a recording named `name` over REST: its session id.
+pub async fn start_recording(agg: &Aggregator, name: &str) -> i64 {
+    let session: serde_json::Value = reqwest::Client::new()
+        .post(agg.url("/api/sessions"))
+        .json(&serde_json::json!({ "name": name }))
+        .send()
+        .await
+        .expect("POST /api/sessions")
+        .json()
+        .await
+        .expect("session");
+    session["id"].as_i64().expect("id")
+}
+
+/// Stops recording `id` over REST (200 asserted): the stopped session.
+pub async fn stop_recording(agg: &Aggregator, id: i64) -> serde_json::Value {
+    let r = reqwest::Client::new()
+        .post(agg.url(&format!("/api/sessions/{id}/stop")))
+        .header("x-boothcap", "1")
+        .send()
+        .await
+        .expect("stop");
+    assert_eq!(r.status().as_u16(), 200, "stopping session {id}");
+    r.json().await.expect("session")
+}
+
+/// The simulated booth's part, its true surface as a boothcap mesh (booth frame, metres).
+pub fn part_mesh() -> boothcap_scan::Mesh {
+    let surface = boothcap_sim::scan_scene().parts[0].surface_mesh_booth();
+    boothcap_scan::Mesh {
+        vertices_m: surface
+            .vertices_m
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect(),
+        triangles: surface.triangles,
     }
 }

@@ -1,18 +1,26 @@
-//! Token authentication for `/api` and `/ws`: a bearer header or the dashboard's login cookie,
-//! compared in constant time. Without a configured token everything is open (loopback only).
+//! Authentication, authorization and the audit trail of `/api` and `/ws`: a bearer token (the
+//! configured `--token`, admin, or a named one) or the dashboard's login cookie (a session id)
+//! names a principal; its role must have what the route needs (`access::ROUTES`); failed
+//! logins are counted per address and, past the limit, refused for a while; every write is
+//! written to the audit log with who asked and how it ended. With no token configured and no
+//! named token live, everyone is the anonymous admin (loopback only).
 
-use axum::extract::{Request, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::time::Instant;
+
+use axum::extract::{ConnectInfo, MatchedPath, Request, State};
+use axum::http::{HeaderMap, Method, StatusCode, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
 use serde::Deserialize;
-use subtle::ConstantTimeEq;
 
 use crate::AppState;
+use crate::access::{self, Principal};
 use crate::error::{ApiError, ApiJson};
 
-/// Name of the dashboard's login cookie.
-pub const COOKIE: &str = "boothcap_token";
+/// Name of the dashboard's login cookie (a session id, never a token).
+pub const COOKIE: &str = "boothcap_session";
 
 fn bearer(headers: &HeaderMap) -> Option<&str> {
     headers
@@ -33,27 +41,157 @@ fn cookie(headers: &HeaderMap) -> Option<&str> {
         .map(|(_, v)| v)
 }
 
-fn matches(given: &str, token: &str) -> bool {
-    given.as_bytes().ct_eq(token.as_bytes()).into()
+/// The address a request came from (unspecified for in-process requests).
+fn peer_of(req: &Request) -> IpAddr {
+    req.extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map(|c| c.0.ip())
+        .unwrap_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED))
 }
 
-/// Whether a request's headers carry the token.
-pub fn authorized(headers: &HeaderMap, token: Option<&str>) -> bool {
-    let Some(token) = token else { return true };
-    bearer(headers).is_some_and(|t| matches(t, token))
-        || cookie(headers).is_some_and(|t| matches(t, token))
+fn is_write(method: &Method) -> bool {
+    !matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS)
 }
 
-pub async fn require_token(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    if authorized(req.headers(), state.config.token.as_deref()) {
-        next.run(req).await
-    } else {
-        ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "missing or wrong token: send Authorization: Bearer <token> or log in",
-        )
-        .into_response()
+fn unauthorized() -> ApiError {
+    ApiError::new(
+        StatusCode::UNAUTHORIZED,
+        "missing or wrong token: send Authorization: Bearer <token> or log in",
+    )
+}
+
+fn too_many(peer: IpAddr, wait: std::time::Duration) -> Response {
+    let secs = wait.as_secs().max(1);
+    let mut res = ApiError::new(
+        StatusCode::TOO_MANY_REQUESTS,
+        format!(
+            "too many failed logins from {peer}: wait {secs} s (at most {} wrong tokens per {} s)",
+            access::MAX_FAILURES,
+            access::FAILURE_WINDOW.as_secs()
+        ),
+    )
+    .into_response();
+    if let Ok(v) = secs.to_string().parse() {
+        res.headers_mut().insert(header::RETRY_AFTER, v);
     }
+    res
+}
+
+/// Why a request's credentials name nobody.
+enum Refused {
+    /// None given, or a login that ended: not counted against the address.
+    Missing,
+    /// A wrong token: counted.
+    Wrong,
+}
+
+async fn who(
+    state: &AppState,
+    headers: &HeaderMap,
+) -> Result<Result<Principal, Refused>, ApiError> {
+    let configured = state.config.token.as_deref();
+    if !access::required(&state.storage, configured).await? {
+        return Ok(Ok(Principal::anonymous()));
+    }
+    if let Some(secret) = bearer(headers) {
+        return Ok(access::by_secret(&state.storage, configured, secret)
+            .await?
+            .ok_or(Refused::Wrong));
+    }
+    if let Some(id) = cookie(headers) {
+        let Some(principal) = state.access.logins.get(id) else {
+            return Ok(Err(Refused::Missing));
+        };
+        return Ok(access::still_valid(&state.storage, principal)
+            .await?
+            .ok_or(Refused::Missing));
+    }
+    Ok(Err(Refused::Missing))
+}
+
+/// Writes one audit entry; a failure to write is logged, never the request's.
+async fn audit(
+    state: &AppState,
+    actor: &Principal,
+    action: &str,
+    status: StatusCode,
+    peer: IpAddr,
+) {
+    if let Err(e) = state
+        .storage
+        .audit(
+            crate::now_ns(),
+            &actor.name,
+            actor.role.as_str(),
+            action,
+            status.as_u16(),
+            &peer.to_string(),
+        )
+        .await
+    {
+        tracing::error!("writing the audit log ({action} by {}): {e}", actor.name);
+    }
+}
+
+/// Who a refused request was, for the audit log.
+fn nobody() -> Principal {
+    Principal {
+        name: "?".into(),
+        role: access::Role::Viewer,
+        nodes: None,
+    }
+}
+
+/// The route layer: authenticates, checks the role against `access::ROUTES`, hands the
+/// principal to the handler (`Extension<Principal>`) and audits writes.
+pub async fn authorize(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
+    let peer = peer_of(&req);
+    let method = req.method().clone();
+    let template = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_owned())
+        .unwrap_or_else(|| req.uri().path().to_owned());
+    let action = format!("{method} {}", req.uri().path());
+    if let Some(wait) = state.access.failures.blocked(peer, Instant::now()) {
+        return too_many(peer, wait);
+    }
+    let principal = match who(&state, req.headers()).await {
+        Err(e) => return e.into_response(),
+        Ok(Ok(p)) => p,
+        Ok(Err(why)) => {
+            if matches!(why, Refused::Wrong) {
+                let n = state.access.failures.failed(peer, Instant::now());
+                tracing::warn!("wrong token from {peer} ({action}); {n} in the last minute");
+            }
+            if is_write(&method) {
+                audit(&state, &nobody(), &action, StatusCode::UNAUTHORIZED, peer).await;
+            }
+            return unauthorized().into_response();
+        }
+    };
+    let need = access::need(method.as_str(), &template);
+    if !principal.role.allows(need) {
+        if is_write(&method) {
+            audit(&state, &principal, &action, StatusCode::FORBIDDEN, peer).await;
+        }
+        return ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "token {:?} ({}) may not {method} {template}: that needs the {} role",
+                principal.name,
+                principal.role.as_str(),
+                need.least_role()
+            ),
+        )
+        .into_response();
+    }
+    req.extensions_mut().insert(principal.clone());
+    let res = next.run(req).await;
+    if is_write(&method) {
+        audit(&state, &principal, &action, res.status(), peer).await;
+    }
+    res
 }
 
 #[derive(Debug, Deserialize)]
@@ -62,23 +200,96 @@ pub struct LoginBody {
     pub token: String,
 }
 
-/// `POST /api/login`: sets an HttpOnly, SameSite cookie holding the token.
-pub async fn login(
-    State(state): State<AppState>,
-    ApiJson(body): ApiJson<LoginBody>,
-) -> Result<Response, ApiError> {
-    let Some(token) = state.config.token.as_deref() else {
-        return Ok(StatusCode::NO_CONTENT.into_response());
-    };
-    if !matches(&body.token, token) {
-        return Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong token"));
-    }
+fn set_cookie(state: &AppState, value: &str, max_age_s: u64) -> String {
     // Under TLS the browser must never send it over plain HTTP.
     let secure = if state.config.tls.is_some() {
         "; Secure"
     } else {
         ""
     };
-    let cookie = format!("{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/{secure}");
+    format!("{COOKIE}={value}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s}{secure}")
+}
+
+/// `POST /api/login {"token"}`: starts a dashboard login and sets its session id as an
+/// HttpOnly, SameSite cookie. Wrong tokens count against the address (then 429).
+pub async fn login(
+    State(state): State<AppState>,
+    connect: Option<Extension<ConnectInfo<SocketAddr>>>,
+    ApiJson(body): ApiJson<LoginBody>,
+) -> Result<Response, ApiError> {
+    let peer = connect
+        .map(|c| c.0.0.ip())
+        .unwrap_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED));
+    let configured = state.config.token.as_deref();
+    if !access::required(&state.storage, configured).await? {
+        return Ok(StatusCode::NO_CONTENT.into_response());
+    }
+    if let Some(wait) = state.access.failures.blocked(peer, Instant::now()) {
+        return Ok(too_many(peer, wait));
+    }
+    let Some(principal) = access::by_secret(&state.storage, configured, &body.token).await? else {
+        let n = state.access.failures.failed(peer, Instant::now());
+        tracing::warn!("failed login from {peer}; {n} in the last minute");
+        audit(
+            &state,
+            &nobody(),
+            "POST /api/login",
+            StatusCode::UNAUTHORIZED,
+            peer,
+        )
+        .await;
+        return Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong token"));
+    };
+    if principal.role == access::Role::Node {
+        audit(
+            &state,
+            &principal,
+            "POST /api/login",
+            StatusCode::FORBIDDEN,
+            peer,
+        )
+        .await;
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "token {:?} is a node token: it streams, it does not sign in",
+                principal.name
+            ),
+        ));
+    }
+    audit(
+        &state,
+        &principal,
+        "POST /api/login",
+        StatusCode::NO_CONTENT,
+        peer,
+    )
+    .await;
+    let id = state.access.logins.start(principal);
+    let cookie = set_cookie(&state, &id, access::LOGIN_TTL.as_secs());
     Ok((StatusCode::NO_CONTENT, [(header::SET_COOKIE, cookie)]).into_response())
+}
+
+/// `POST /api/logout`: ends this dashboard login and clears its cookie.
+pub async fn logout(State(state): State<AppState>, headers: HeaderMap) -> Response {
+    if let Some(id) = cookie(&headers) {
+        state.access.logins.end(id);
+    }
+    let cookie = set_cookie(&state, "", 0);
+    (StatusCode::NO_CONTENT, [(header::SET_COOKIE, cookie)]).into_response()
+}
+
+/// `GET /api/whoami`: the caller's token name, role and node names, and whether tokens are
+/// required at all.
+pub async fn whoami(
+    State(state): State<AppState>,
+    Extension(principal): Extension<Principal>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let required = access::required(&state.storage, state.config.token.as_deref()).await?;
+    let mut body =
+        serde_json::to_value(&principal).map_err(|e| ApiError::internal(format!("whoami: {e}")))?;
+    if let Some(map) = body.as_object_mut() {
+        map.insert("tokens_required".into(), required.into());
+    }
+    Ok(Json(body))
 }

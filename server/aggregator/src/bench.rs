@@ -53,6 +53,7 @@ fn marker(name: &str, k: i64) -> MarkerSample {
         area_px: 180,
         position_m: [0.3 * t.sin(), 0.2 * t.cos(), 2.1],
         sigma_m: [0.0012, 0.0012, 0.0031],
+        t_offset_ns: 0,
     }
 }
 
@@ -260,6 +261,9 @@ pub async fn export(dir: &Path, samples: usize, runs: usize) -> Result<ExportRep
         let t = Instant::now();
         let body = crate::export::export_session(&storage, session.id, &options, None)
             .await
+            .map_err(|e| BenchError::Export(e.to_string()))?
+            .map(crate::export::Prepared::into_bytes)
+            .transpose()
             .map_err(|e| BenchError::Export(e.to_string()))?
             .unwrap_or_default();
         total.push(t.elapsed().as_secs_f64() * 1e3);

@@ -130,7 +130,9 @@ impl From<ExportError> for ApiError {
             ExportError::BadOption(_) => StatusCode::BAD_REQUEST,
             ExportError::NoSession(_) => StatusCode::NOT_FOUND,
             ExportError::NoData(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ExportError::RobotsUnavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ExportError::RobotsUnavailable(_) | ExportError::Unavailable(_) => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
             ExportError::Write(_) | ExportError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
         ApiError::new(status, e.to_string())
@@ -203,6 +205,19 @@ impl From<ToolError> for ApiError {
             ToolError::Conflict(_) => StatusCode::CONFLICT,
             ToolError::Unsolvable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ToolError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+impl From<crate::access::AccessError> for ApiError {
+    fn from(e: crate::access::AccessError) -> Self {
+        use crate::access::AccessError;
+        let status = match e {
+            AccessError::Invalid(_) => StatusCode::BAD_REQUEST,
+            AccessError::Exists(_) => StatusCode::CONFLICT,
+            AccessError::NoSuchToken(_) => StatusCode::NOT_FOUND,
+            AccessError::Storage(e) => return e.into(),
         };
         ApiError::new(status, e.to_string())
     }

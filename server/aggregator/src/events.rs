@@ -8,7 +8,7 @@
 //! and whenever the session is fused again, replacing the earlier derived ones; posted events
 //! stay as they are.
 
-use boothcap_geometry::trigger::{TriggerConfig, trigger_events_from};
+use boothcap_geometry::trigger::{TriggerConfig, TriggerFrame, trigger_events_from};
 use serde::Deserialize;
 use thiserror::Error;
 
@@ -45,7 +45,21 @@ pub async fn derive_trigger_events(
     let Some(session) = storage.session(session_id).await? else {
         return Ok(0);
     };
-    let frames = storage.trigger_frames(session_id, TRIGGER_MARKER).await?;
+    // On the time fusion used: each frame's stamp less its camera's calibrated latency (the
+    // session's corrections), as the live trigger trackers saw it.
+    let cameras =
+        crate::pipeline::session_cameras(storage.session_calibration(session_id).await?.as_deref());
+    let frames: Vec<TriggerFrame> = storage
+        .trigger_frames(session_id, TRIGGER_MARKER)
+        .await?
+        .into_iter()
+        .map(|(node, f)| TriggerFrame {
+            t_ns: cameras
+                .get(&node)
+                .map_or(f.t_ns, |(_, correction)| correction.time_ns(f.t_ns)),
+            ..f
+        })
+        .collect();
     let events = trigger_events_from(&frames, session.started_at_ns, &TriggerConfig::default());
     let rows: Vec<(i64, &str)> = events
         .iter()
@@ -71,23 +85,20 @@ pub async fn list(state: &AppState, id: i64) -> Result<Vec<EventRow>, EventError
     Ok(state.storage.events(id, session.started_at_ns).await?)
 }
 
-/// Records an event of the session that is recording; returns it as stored.
-pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow, EventError> {
-    let now = now_ns();
+/// The event's kind, trimmed and checked as a name.
+pub fn check_kind(body: &EventBody) -> Result<&str, EventError> {
     let kind = body.kind.trim();
     boothcap_protocol::check_name("field `kind`", kind).map_err(|e| {
         EventError::Invalid(format!(
             "{e} (use spray_on, spray_off or another event name)"
         ))
     })?;
-    let session = sessions::get(state, id).await?;
-    if session.status != "recording" {
-        return Err(EventError::NotRecording {
-            id,
-            status: session.status,
-        });
-    }
-    let start = session.started_at_ns;
+    Ok(kind)
+}
+
+/// The event's time (ns, aggregator clock) for a session that started at `start_ns`, checked to
+/// lie between the start and `clock_ns`, the aggregator's clock now.
+pub fn event_time(body: &EventBody, start_ns: i64, clock_ns: i64) -> Result<i64, EventError> {
     let t_ns = match (body.t_ns, body.t_s) {
         (Some(_), Some(_)) => {
             return Err(EventError::Invalid(
@@ -101,22 +112,39 @@ pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow,
                     "field `t_s`: {t_s} is not a number of seconds >= 0 from the session start"
                 )));
             }
-            start.saturating_add((t_s * 1e9).round() as i64)
+            start_ns.saturating_add((t_s * 1e9).round() as i64)
         }
-        (None, None) => now,
+        (None, None) => clock_ns,
     };
-    if t_ns < start {
+    if t_ns < start_ns {
         return Err(EventError::Invalid(format!(
             "the event time is {:.3} s before the session started",
-            (start - t_ns) as f64 * 1e-9
+            // abs_diff: `start_ns - t_ns` overflows for a `t_ns` near `i64::MIN`.
+            start_ns.abs_diff(t_ns) as f64 * 1e-9
         )));
     }
-    if t_ns > now {
+    if t_ns > clock_ns {
         return Err(EventError::Invalid(format!(
             "the event time is {:.3} s in the future",
-            (t_ns - now) as f64 * 1e-9
+            t_ns.abs_diff(clock_ns) as f64 * 1e-9
         )));
     }
+    Ok(t_ns)
+}
+
+/// Records an event of the session that is recording; returns it as stored.
+pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow, EventError> {
+    let now = now_ns();
+    let kind = check_kind(&body)?;
+    let session = sessions::get(state, id).await?;
+    if session.status != "recording" {
+        return Err(EventError::NotRecording {
+            id,
+            status: session.status,
+        });
+    }
+    let start = session.started_at_ns;
+    let t_ns = event_time(&body, start, now)?;
     let event_id = state.storage.add_event(id, t_ns, kind, "api").await?;
     tracing::info!(
         "session {id}: event {kind} at {:.3} s",
@@ -129,4 +157,47 @@ pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow,
         kind: kind.to_owned(),
         source: "api".to_owned(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const START_NS: i64 = 1_700_000_000_000_000_000;
+    const CLOCK_NS: i64 = START_NS + 600_000_000_000;
+
+    fn check(t_ns: Option<i64>, t_s: Option<f64>, expected: Result<i64, &str>) {
+        let body = EventBody {
+            kind: "spray_on".to_owned(),
+            t_ns,
+            t_s,
+        };
+        let got = event_time(&body, START_NS, CLOCK_NS).map_err(|e| e.to_string());
+        match (&got, expected) {
+            (Ok(t), Ok(want)) => assert_eq!(*t, want),
+            (Err(e), Err(want)) => assert!(e.contains(want), "{e:?} lacks {want:?}"),
+            _ => panic!("t_ns {t_ns:?}, t_s {t_s:?}: got {got:?}, expected {expected:?}"),
+        }
+    }
+
+    #[test]
+    fn event_times_are_checked_against_the_session_and_the_clock() {
+        check(None, None, Ok(CLOCK_NS));
+        check(Some(START_NS + 5), None, Ok(START_NS + 5));
+        check(None, Some(1.5), Ok(START_NS + 1_500_000_000));
+        check(Some(START_NS), Some(0.0), Err("not both"));
+        check(None, Some(-1.0), Err("field `t_s`"));
+        check(None, Some(f64::NAN), Err("field `t_s`"));
+        check(None, Some(1e300), Err("in the future"));
+        check(Some(START_NS - 2_000_000_000), None, Err("2.000 s before"));
+        check(Some(i64::MAX), None, Err("in the future"));
+        // The fuzz target `rest_bodies` panics on this body (input `\x03{"kind": "spray_on",
+        // "t_ns": -9000000000000000000}`) without the fix: the distance to the start overflowed.
+        check(
+            Some(-9_000_000_000_000_000_000),
+            None,
+            Err("before the session started"),
+        );
+        check(Some(i64::MIN), None, Err("10923372036.855 s before"));
+    }
 }

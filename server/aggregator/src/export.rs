@@ -12,7 +12,10 @@
 //! RAPID also `inline=true|false`. The cloud
 //! formats (`ply`, `pcd`: the session's cloud keyframes in its robot frame when it was recorded
 //! with one, in the booth frame otherwise) take `colour=rgb|camera` and the trim options `from_s=`,
-//! `to_s=`.
+//! `to_s=`. The interchange formats: `mcap` (ROS 2 messages: poses, TF, events and, unless
+//! `clouds=false`, the cloud keyframes within `from_s`/`to_s`; `boothcap_formats::mcap`) and
+//! `c3d` (markers in mm on a uniform frame grid at `resample_hz` or the path's own rate, the
+//! trigger, the events; `boothcap_formats::c3d`).
 
 use std::collections::BTreeMap;
 
@@ -49,6 +52,8 @@ pub struct ExportOptions {
     pub rapid: RapidOptions,
     /// Cloud formats only.
     pub colour: CloudColour,
+    /// MCAP only: whether the cloud keyframes go in (`clouds=`, true by default).
+    pub mcap_clouds: bool,
     /// `module=` was given; otherwise robot programs are named after the session.
     pub module_given: bool,
     /// `wobj=` was given; otherwise RAPID uses `wobj0` in the robot frame and `wBooth` in the
@@ -58,6 +63,10 @@ pub struct ExportOptions {
     /// cell's when missing), and its base in the session's frame (`base=x,y,z,qw,qx,qy,qz`).
     pub robot: Option<String>,
     pub robot_base: Option<Isometry3<f64>>,
+    /// Most rows resampling may make (targets × span × `resample_hz`); more is refused before
+    /// any is made. Not a request's option: the aggregator's `--max-resampled-rows`
+    /// ([`DEFAULT_MAX_RESAMPLED_ROWS`] from [`ExportOptions::parse`]).
+    pub max_resampled_rows: u64,
 }
 
 /// The formats that are robot programs.
@@ -122,6 +131,9 @@ pub enum ExportError {
     /// The robot models cannot be read: the server's configuration, not the request (503).
     #[error("{0}")]
     RobotsUnavailable(String),
+    /// A tool the export needs is not on the server (the slicer, 503).
+    #[error("{0}")]
+    Unavailable(String),
     /// A task failed, or the server's own configuration does not load (500).
     #[error("{0}")]
     Internal(String),
@@ -160,6 +172,7 @@ impl ExportOptions {
         let mut rapid = RapidOptions::default();
         let mut simplify_given = false;
         let mut colour = None;
+        let mut mcap_clouds = None;
         let mut robot = None;
         let mut robot_base = None;
         let mut module_given = false;
@@ -212,6 +225,7 @@ impl ExportOptions {
                         }
                     })
                 }
+                "clouds" => mcap_clouds = Some(flag(name, value)?),
                 "tool" => {
                     rapid.tool = value.to_owned();
                     rapid.program.tool.name = value.to_owned();
@@ -343,9 +357,9 @@ impl ExportOptions {
                     return Err(ExportError::BadOption(format!(
                         "unknown option `{other}`; options are format, smooth, simplify_m, \
                          resample_hz, max_gap_s, from_s, to_s, outliers, target, tool, wobj, \
-                         signal, module, orientation, inline, colour, tool_number, base_number, \
-                         signal_number, tcp, tool_mass_kg, lead_ms, speed_override, approach_m, \
-                         home, max_targets, force, robot, base"
+                         signal, module, orientation, inline, colour, clouds, tool_number, \
+                         base_number, signal_number, tcp, tool_mass_kg, lead_ms, speed_override, \
+                         approach_m, home, max_targets, force, robot, base"
                     )));
                 }
             }
@@ -367,6 +381,11 @@ impl ExportOptions {
         if colour.is_some() && !is_cloud {
             return Err(ExportError::BadOption(
                 "option `colour` applies to ply and pcd only".into(),
+            ));
+        }
+        if mcap_clouds.is_some() && format != Format::Mcap {
+            return Err(ExportError::BadOption(
+                "option `clouds` applies to mcap only".into(),
             ));
         }
         if !is_program(format) {
@@ -395,10 +414,12 @@ impl ExportOptions {
             target,
             rapid,
             colour: colour.unwrap_or_default(),
+            mcap_clouds: mcap_clouds.unwrap_or(true),
             module_given,
             wobj_given,
             robot,
             robot_base,
+            max_resampled_rows: DEFAULT_MAX_RESAMPLED_ROWS,
         })
     }
 }
@@ -430,11 +451,14 @@ pub fn process_samples<'a>(
     for s in samples {
         by_target.entry(&s.target).or_default().push(s);
     }
-    let mut out = Vec::with_capacity(samples.len());
+    let mut out = Vec::new();
     for (target, group) in by_target {
         let points: Vec<PathPoint> = group.iter().map(|s| to_point(s)).collect();
         let processed = path::process(&points, t0_ns, options);
         let speeds = path::speeds(&processed);
+        // Exactly this target's rows more: grown by doubling, a resampled path's copies would
+        // briefly hold one and a half times its rows.
+        out.reserve_exact(processed.len());
         let original: BTreeMap<i64, &PathSample> = group.iter().map(|s| (s.t_ns, *s)).collect();
         for (p, speed) in processed.iter().zip(speeds) {
             let before = original.get(&p.t_ns);
@@ -450,7 +474,9 @@ pub fn process_samples<'a>(
             });
         }
     }
-    out.sort_by(|a, b| a.t_ns.cmp(&b.t_ns).then_with(|| a.target.cmp(&b.target)));
+    // (time, target) is unique here, so the in-place unstable sort gives the stable order
+    // without the stable sort's buffer of half the rows.
+    out.sort_unstable_by(|a, b| a.t_ns.cmp(&b.t_ns).then_with(|| a.target.cmp(&b.target)));
     std::borrow::Cow::Owned(out)
 }
 
@@ -479,6 +505,39 @@ pub(crate) fn one_target(
         )));
     }
     Ok(picked)
+}
+
+/// The targets of a robot program, stroke by stroke, from one target's samples: strokes are
+/// found on the processed but unsimplified path, then each is simplified on its own. The
+/// program writers and the robot check both take these, so the check judges exactly the
+/// targets a program moves through.
+pub(crate) fn program_strokes(
+    picked: &[PathSample],
+    t0_ns: i64,
+    events: &[SessionEvent],
+    process: &ProcessOptions,
+) -> Vec<Vec<RapidTarget>> {
+    let mut dense_options = process.clone();
+    dense_options.simplify_m = None;
+    let dense = process_samples(picked, t0_ns, &dense_options);
+    strokes(&dense, events)
+        .into_iter()
+        .map(|range| {
+            let stroke: Vec<PathPoint> = dense[range].iter().map(to_point).collect();
+            let simple = match process.simplify_m {
+                Some(tol) => path::simplify_rdp(&stroke, tol),
+                None => stroke,
+            };
+            simple
+                .iter()
+                .map(|p| RapidTarget {
+                    t_s: (p.t_ns - t0_ns) as f64 * 1e-9,
+                    position_m: p.position_m.into(),
+                    orientation: p.orientation.map(|q| [q.w, q.i, q.j, q.k]),
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Strokes for the robot program: spray events when the session has them, pauses otherwise.
@@ -518,6 +577,69 @@ pub struct SessionData {
     /// The session's robot frame, which the cloud formats put `keyframes` in (the booth frame
     /// without one).
     pub robot_from_booth: Option<Isometry3<f64>>,
+    /// The calibrated cameras' poses the session was recorded with (loaded only for MCAP's
+    /// `/tf_static`), by node name.
+    pub booth_from_cameras: Vec<(String, Isometry3<f64>)>,
+}
+
+/// Which of a session's data an export reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Needs {
+    /// The fused path and whether it is in the robot frame.
+    pub path: bool,
+    /// The cloud keyframes and the robot frame they go into.
+    pub keyframes: bool,
+    /// The cameras' poses.
+    pub cameras: bool,
+}
+
+impl Needs {
+    /// The path and the events only.
+    pub const PATH: Self = Self {
+        path: true,
+        keyframes: false,
+        cameras: false,
+    };
+
+    /// What an export with `options` reads.
+    pub fn of(options: &ExportOptions) -> Self {
+        match options.format {
+            Format::Ply | Format::Pcd => Self {
+                path: false,
+                keyframes: true,
+                cameras: false,
+            },
+            Format::Mcap => Self {
+                path: true,
+                keyframes: options.mcap_clouds,
+                cameras: true,
+            },
+            _ => Self::PATH,
+        }
+    }
+}
+
+/// The camera poses of a session's calibration (`booth_from_camera` per node), by name.
+pub async fn session_cameras(
+    storage: &Storage,
+    id: i64,
+) -> Result<Vec<(String, Isometry3<f64>)>, crate::StorageError> {
+    let Some(json) = storage.session_calibration(id).await? else {
+        return Ok(Vec::new());
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&json) else {
+        return Ok(Vec::new());
+    };
+    let Some(cameras) = v.get("cameras").and_then(|c| c.as_object()) else {
+        return Ok(Vec::new());
+    };
+    Ok(cameras
+        .iter()
+        .filter_map(|(name, m)| {
+            let m = serde_json::from_value::<[[f64; 4]; 4]>(m.clone()).ok()?;
+            Some((name.clone(), from_row_major(&m)?))
+        })
+        .collect())
 }
 
 /// The session's robot frame: the `robot_from_booth` its calibration had when it started.
@@ -588,18 +710,11 @@ pub fn cloud_points(
         };
         used += 1;
         let camera = cameras.iter().position(|c| *c == k.node).unwrap_or(0);
-        let count = k.count.min(k.points.len() / KEYFRAME_POINT_BYTES);
-        for p in k.points.chunks_exact(KEYFRAME_POINT_BYTES).take(count) {
-            let q = |i: usize| f64::from(i16::from_le_bytes([p[i], p[i + 1]])) * k.quantum_m;
-            let p_out = pose * Point3::new(q(0), q(2), q(4));
-            points.push(ColouredPoint {
-                position_m: [p_out.x as f32, p_out.y as f32, p_out.z as f32],
-                rgb: match options.colour {
-                    CloudColour::Rgb => [p[6], p[7], p[8]],
-                    CloudColour::Camera => camera_colour(camera),
-                },
-            });
-        }
+        let colour = match options.colour {
+            CloudColour::Rgb => None,
+            CloudColour::Camera => Some(camera_colour(camera)),
+        };
+        decode_keyframe(k, &pose, colour, &mut points);
     }
     if used == 0 {
         return Err(ExportError::NoData(if unposed > 0 {
@@ -644,14 +759,166 @@ pub fn cloud_points(
     Ok((points, comments))
 }
 
-/// Most rows a resampled export may have: a one-hour session of two targets at 100 Hz is
-/// 720,000. Past it a request is refused before anything is built (10 kHz over a 62 s session
-/// once built 642 MB).
-pub const MAX_RESAMPLED_ROWS: u64 = 1_000_000;
+/// Appends a keyframe's points, put in a frame by `frame_from_camera`, to `out`: in their
+/// measured colour, or all in `colour`.
+fn decode_keyframe(
+    k: &Keyframe,
+    frame_from_camera: &Isometry3<f64>,
+    colour: Option<[u8; 3]>,
+    out: &mut Vec<ColouredPoint>,
+) {
+    let count = k.count.min(k.points.len() / KEYFRAME_POINT_BYTES);
+    out.reserve(count);
+    for p in k.points.chunks_exact(KEYFRAME_POINT_BYTES).take(count) {
+        let q = |i: usize| f64::from(i16::from_le_bytes([p[i], p[i + 1]])) * k.quantum_m;
+        let p_out = frame_from_camera * Point3::new(q(0), q(2), q(4));
+        out.push(ColouredPoint {
+            position_m: [p_out.x as f32, p_out.y as f32, p_out.z as f32],
+            rgb: colour.unwrap_or([p[6], p[7], p[8]]),
+        });
+    }
+}
+
+/// The session's cloud keyframes one by one, each in the session's frame (robot when
+/// `robot_from_booth` is given), within the trim options; keyframes of cameras without a pose
+/// are left out.
+fn keyframe_clouds(
+    t0_ns: i64,
+    keyframes: &[Keyframe],
+    robot_from_booth: Option<&Isometry3<f64>>,
+    process: &ProcessOptions,
+) -> Vec<boothcap_formats::mcap::CloudFrame> {
+    keyframes
+        .iter()
+        .filter(|k| {
+            let t_s = (k.t_ns - t0_ns) as f64 * 1e-9;
+            process.from_s.is_none_or(|f| t_s >= f) && process.to_s.is_none_or(|t| t_s <= t)
+        })
+        .filter_map(|k| {
+            let booth_from_camera = k.booth_from_camera.as_ref().and_then(from_row_major)?;
+            let pose = match robot_from_booth {
+                Some(r) => r * booth_from_camera,
+                None => booth_from_camera,
+            };
+            let mut points = Vec::new();
+            decode_keyframe(k, &pose, None, &mut points);
+            Some(boothcap_formats::mcap::CloudFrame {
+                t_ns: k.t_ns,
+                points,
+            })
+        })
+        .collect()
+}
+
+/// The MCAP export of processed samples (see `boothcap_formats::mcap`).
+fn mcap_export(
+    session: &Session,
+    samples: &[PathSample],
+    events: &[SessionEvent],
+    data: &McapParts,
+    process: &ProcessOptions,
+) -> Result<Vec<u8>, ExportError> {
+    let frame_id = if data.robot_frame { "robot" } else { "booth" };
+    // The cameras in the session's frame: through the robot frame when it has one.
+    let static_frames: Vec<boothcap_formats::mcap::StaticFrame> = data
+        .booth_from_cameras
+        .iter()
+        .map(|(name, booth_from_camera)| {
+            let pose = match (&data.robot_from_booth, data.robot_frame) {
+                (Some(r), true) => r * booth_from_camera,
+                _ => *booth_from_camera,
+            };
+            let q = pose.rotation;
+            boothcap_formats::mcap::StaticFrame {
+                child_frame_id: boothcap_formats::mcap::camera_frame_id(name),
+                position_m: pose.translation.vector.into(),
+                quat_wxyz: [q.w, q.i, q.j, q.k],
+            }
+        })
+        .collect();
+    let clouds = keyframe_clouds(
+        session.started_at_ns,
+        &data.keyframes,
+        data.robot_from_booth.as_ref().filter(|_| data.robot_frame),
+        process,
+    );
+    let metadata = [
+        ("session_id", session.id.to_string()),
+        ("name", session.name.clone()),
+        ("started_at", session.started_at.clone()),
+        ("started_at_ns", session.started_at_ns.to_string()),
+        ("frame", frame_id.to_owned()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    let mcap = boothcap_formats::mcap::McapSession {
+        frame_id,
+        start_ns: session.started_at_ns,
+        samples,
+        events,
+        static_frames: &static_frames,
+        clouds: &clouds,
+        metadata,
+    };
+    let bytes = Vec::with_capacity(
+        4096 + samples.len() * 160
+            + clouds
+                .iter()
+                .map(|c| c.points.len() * 16 + 96)
+                .sum::<usize>(),
+    );
+    boothcap_formats::mcap::write_mcap(std::io::Cursor::new(bytes), &mcap)
+        .map(std::io::Cursor::into_inner)
+        .map_err(|e| ExportError::Write(e.to_string()))
+}
+
+/// What the MCAP export takes from [`SessionData`] beside the path and the events.
+struct McapParts {
+    robot_frame: bool,
+    robot_from_booth: Option<Isometry3<f64>>,
+    booth_from_cameras: Vec<(String, Isometry3<f64>)>,
+    keyframes: Vec<Keyframe>,
+}
+
+/// The frame rate of a frame-based export (TRC, C3D): `resample_hz` when given, else the
+/// processed path's typical rate to a thousandth of a hertz (30 Hz for fewer than two samples).
+fn frame_rate_hz(processed: &[PathSample], process: &ProcessOptions) -> f64 {
+    let points: Vec<PathPoint> = processed.iter().map(to_point).collect();
+    let period = path::typical_period_ns(&points);
+    let rate = if period > 0 {
+        1e9 / period as f64
+    } else {
+        30.0
+    };
+    process
+        .resample_hz
+        .unwrap_or((rate * 1000.0).round() / 1000.0)
+}
+
+/// The default of [`ExportOptions::max_resampled_rows`] (the aggregator's
+/// `--max-resampled-rows`): a one-hour session of two targets at 100 Hz is 720,000 rows. Past it
+/// a request is refused before anything is built (10 kHz over a 62 s session once built 642 MB).
+pub const DEFAULT_MAX_RESAMPLED_ROWS: u64 = 1_000_000;
+
+/// What resampling at a rate would make of a path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ResampledSize {
+    rows: u64,
+    targets: usize,
+    /// The longest target's time span, seconds.
+    longest_s: f64,
+}
 
 /// The rows resampling at `hz` would make: per target, its time span (trimmed by `from_s` and
-/// `to_s`) times `hz`, plus one.
-fn resampled_rows(samples: &[PathSample], t0_ns: i64, process: &ProcessOptions, hz: f64) -> u64 {
+/// `to_s`) times `hz`, plus one. Gap bridging (`max_gap_s`) adds none: it fills gaps at the
+/// path's own rate before resampling, and resampling makes one row per grid time either way.
+fn resampled_size(
+    samples: &[PathSample],
+    t0_ns: i64,
+    process: &ProcessOptions,
+    hz: f64,
+) -> ResampledSize {
     let mut spans: BTreeMap<&str, (f64, f64)> = BTreeMap::new();
     for s in samples {
         let t_s = (s.t_ns - t0_ns) as f64 * 1e-9;
@@ -662,29 +929,257 @@ fn resampled_rows(samples: &[PathSample], t0_ns: i64, process: &ProcessOptions, 
         e.0 = e.0.min(t_s);
         e.1 = e.1.max(t_s);
     }
-    spans
-        .values()
-        .map(|(a, b)| ((b - a) * hz).max(0.0).min(u64::MAX as f64 / 2.0) as u64 + 1)
-        .fold(0u64, u64::saturating_add)
+    ResampledSize {
+        rows: spans
+            .values()
+            .map(|(a, b)| ((b - a) * hz).max(0.0).min(u64::MAX as f64 / 2.0) as u64 + 1)
+            .fold(0u64, u64::saturating_add),
+        targets: spans.len(),
+        longest_s: spans.values().map(|(a, b)| b - a).fold(0.0, f64::max),
+    }
 }
 
-/// Renders a session's export from its data.
-/// Renders an export of `session`; robot programs are checked on `cell` first when one is
-/// given (see [`crate::program_export`]).
+#[cfg(test)]
+fn resampled_rows(samples: &[PathSample], t0_ns: i64, process: &ProcessOptions, hz: f64) -> u64 {
+    resampled_size(samples, t0_ns, process, hz).rows
+}
+
+/// Refuses a resampling that would make more than `options.max_resampled_rows` rows of
+/// `samples`, before any is made.
+fn check_resampled_rows(
+    samples: &[PathSample],
+    t0_ns: i64,
+    options: &ExportOptions,
+) -> Result<(), ExportError> {
+    let Some(hz) = options.process.resample_hz else {
+        return Ok(());
+    };
+    let size = resampled_size(samples, t0_ns, &options.process, hz);
+    let max = options.max_resampled_rows;
+    if size.rows > max {
+        return Err(ExportError::BadOption(format!(
+            "option `resample_hz`: {hz} Hz over {} target{} of up to {:.1} s makes about {} rows, \
+             more than the {max} an export may have (--max-resampled-rows); lower resample_hz or \
+             trim with from_s and to_s",
+            size.targets,
+            if size.targets == 1 { "" } else { "s" },
+            size.longest_s,
+            size.rows,
+        )));
+    }
+    Ok(())
+}
+
+/// Runs the processing options over samples the caller gives up (see [`process_samples`]):
+/// without any, the samples themselves, and no copy of them.
+fn processed(samples: Vec<PathSample>, t0_ns: i64, options: &ProcessOptions) -> Vec<PathSample> {
+    match process_samples(&samples, t0_ns, options) {
+        std::borrow::Cow::Owned(v) => v,
+        std::borrow::Cow::Borrowed(_) => samples,
+    }
+}
+
+/// A row-oriented text export, processed and ready to be written: writing it can fail only on
+/// its writer, so it can be streamed after the answer's status has gone.
+#[derive(Clone, Debug)]
+pub struct RowExport {
+    format: RowFormat,
+    t0_ns: i64,
+    samples: Vec<PathSample>,
+    /// The CSV's stand-off and angle per sample, when the session has a mesh (`crate::meshes`).
+    spray: Option<Vec<Option<(f64, f64)>>>,
+}
+
+#[derive(Clone, Debug)]
+enum RowFormat {
+    Csv(boothcap_formats::csv::PathCsvColumns),
+    Json {
+        session: Box<Session>,
+        frame: &'static str,
+        events: Vec<SessionEvent>,
+    },
+    Trc {
+        file_name: String,
+        rate_hz: f64,
+    },
+    Tum,
+    Kinectlog,
+}
+
+impl RowExport {
+    /// The path CSV of `samples` as they are, `t_s` from `t0_ns`, DESIGN's thirteen columns
+    /// (`GET /api/sessions/{id}/path.csv`).
+    pub fn path_csv(t0_ns: i64, samples: Vec<PathSample>) -> Self {
+        Self {
+            format: RowFormat::Csv(boothcap_formats::csv::PathCsvColumns::Stable),
+            t0_ns,
+            samples,
+            spray: None,
+        }
+    }
+
+    /// The samples, to compute the spray columns from.
+    pub fn samples(&self) -> &[PathSample] {
+        &self.samples
+    }
+
+    /// The same export with the CSV's stand-off and angle columns (one cell pair per sample;
+    /// the other formats leave them out).
+    pub fn with_spray(self, spray: Vec<Option<(f64, f64)>>) -> Self {
+        Self {
+            spray: Some(spray),
+            ..self
+        }
+    }
+
+    /// Writes the export to `out`: the same bytes as [`render`] returns for it.
+    pub fn write_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        let (t0, samples) = (self.t0_ns, &self.samples[..]);
+        match &self.format {
+            RowFormat::Csv(columns) => match &self.spray {
+                Some(spray) => {
+                    boothcap_formats::csv::write_path_csv_spray(out, t0, samples, *columns, spray)
+                }
+                None => boothcap_formats::csv::write_path_csv(out, t0, samples, *columns),
+            },
+            RowFormat::Json {
+                session,
+                frame,
+                events,
+            } => boothcap_formats::json::write_session_json(
+                &mut *out, &**session, frame, t0, samples, events,
+            )
+            .map_err(std::io::Error::other),
+            RowFormat::Trc { file_name, rate_hz } => {
+                boothcap_formats::trc::write_trc(out, file_name, t0, *rate_hz, samples)
+            }
+            RowFormat::Tum => boothcap_formats::tum::write_tum(out, samples),
+            RowFormat::Kinectlog => boothcap_formats::kinectlog::write_kinectlog(
+                out,
+                &boothcap_formats::kinectlog::LogHeader::boothcap(t0),
+                samples,
+            ),
+        }
+    }
+
+    /// How many rows (samples) it writes.
+    pub fn rows(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Writes the export on a blocking thread into a pipe of [`STREAM_BUFFER_BYTES`] and
+    /// returns the pipe's reading end: the writer waits while the reader does not take the
+    /// bytes, so what is held is the samples and the pipe, not the text. A reader that goes
+    /// away ends the writing; a write error is logged and ends the bytes early.
+    pub fn stream(self) -> tokio::io::DuplexStream {
+        let (reader, writer) = tokio::io::duplex(STREAM_BUFFER_BYTES);
+        let handle = tokio::runtime::Handle::current();
+        tokio::task::spawn_blocking(move || {
+            use std::io::Write as _;
+            let mut out = std::io::BufWriter::with_capacity(
+                STREAM_CHUNK_BYTES,
+                BlockingPipe { writer, handle },
+            );
+            if let Err(e) = self.write_to(&mut out).and_then(|()| out.flush())
+                && e.kind() != std::io::ErrorKind::BrokenPipe
+            {
+                tracing::warn!("streaming an export: {e}");
+            }
+        });
+        reader
+    }
+}
+
+/// Bytes a streamed export hands to its pipe at a time.
+pub const STREAM_CHUNK_BYTES: usize = 64 * 1024;
+/// Bytes a streamed export's pipe holds before its writer waits for the reader.
+pub const STREAM_BUFFER_BYTES: usize = 4 * STREAM_CHUNK_BYTES;
+
+/// A synchronous writer onto the writing end of an async pipe, for a blocking thread.
+struct BlockingPipe {
+    writer: tokio::io::DuplexStream,
+    handle: tokio::runtime::Handle,
+}
+
+impl std::io::Write for BlockingPipe {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        use tokio::io::AsyncWriteExt as _;
+        self.handle.block_on(self.writer.write(buf))
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        use tokio::io::AsyncWriteExt as _;
+        self.handle.block_on(self.writer.write_all(buf))
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// An export checked and built as far as it can be before its bytes are sent: every error the
+/// request can cause has been raised by then.
+#[derive(Clone, Debug)]
+pub enum Prepared {
+    /// Built whole: the cloud formats (`ply`, `pcd`), the binary interchange formats (`mcap`,
+    /// `c3d`) and the robot programs (`rapid`, `urscript`; `krl` and `fanuc` as a `.zip`), which
+    /// are planned over the whole path.
+    Whole(Vec<u8>),
+    /// The row formats (`csv`, `json`, `trc`, `tum`, `kinectlog`), written as they are sent.
+    Rows(RowExport),
+}
+
+impl Prepared {
+    /// The export's bytes, whole.
+    pub fn into_bytes(self) -> Result<Vec<u8>, ExportError> {
+        match self {
+            Self::Whole(bytes) => Ok(bytes),
+            Self::Rows(rows) => {
+                let mut out = Vec::with_capacity(64 + rows.rows() * 96);
+                rows.write_to(&mut out)
+                    .map_err(|e| ExportError::Write(e.to_string()))?;
+                Ok(out)
+            }
+        }
+    }
+
+    /// Writes the export to `out`, the row formats as they are made.
+    pub fn write_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        match self {
+            Self::Whole(bytes) => out.write_all(bytes),
+            Self::Rows(rows) => rows.write_to(out),
+        }
+    }
+}
+
+/// Renders an export of `session` whole; robot programs are checked on `cell` first when one is
+/// given (see [`crate::program_export`]). The same bytes as [`prepare`]'s, written out.
 pub fn render(
     session: &Session,
     data: SessionData,
     options: &ExportOptions,
     cell: Option<&boothcap_robot::check::Cell>,
 ) -> Result<Vec<u8>, ExportError> {
+    prepare(session.clone(), data, options, cell)?.into_bytes()
+}
+
+/// Checks and processes an export of `session`; robot programs are checked on `cell` first when
+/// one is given (see [`crate::program_export`]) and built whole, the row formats are left to be
+/// written (see [`Prepared`]).
+pub fn prepare(
+    session: Session,
+    data: SessionData,
+    options: &ExportOptions,
+    cell: Option<&boothcap_robot::check::Cell>,
+) -> Result<Prepared, ExportError> {
     let SessionData {
         samples,
         events,
         keyframes,
         robot_frame,
         robot_from_booth,
+        booth_from_cameras,
     } = data;
-    let events = &events[..];
     let t0 = session.started_at_ns;
     if let Some(t) = &options.target
         && !matches!(options.format, Format::Ply | Format::Pcd)
@@ -696,221 +1191,222 @@ pub fn render(
         )));
     }
     let write_err = |e: std::io::Error| ExportError::Write(e.to_string());
-    let mut out = Vec::with_capacity(64 + samples.len() * 96);
+    let rows = |format: RowFormat, samples: Vec<PathSample>| -> Result<Prepared, ExportError> {
+        Ok(Prepared::Rows(RowExport {
+            format,
+            t0_ns: t0,
+            samples,
+            spray: None,
+        }))
+    };
     match options.format {
         Format::Ply | Format::Pcd => {
             let (points, comments) =
-                cloud_points(session, &keyframes, robot_from_booth.as_ref(), options)?;
-            out = Vec::with_capacity(512 + points.len() * 16);
+                cloud_points(&session, &keyframes, robot_from_booth.as_ref(), options)?;
+            let mut out = Vec::with_capacity(512 + points.len() * 16);
             if options.format == Format::Ply {
                 boothcap_formats::cloud::write_ply(&mut out, &points, &comments)
             } else {
                 boothcap_formats::cloud::write_pcd(&mut out, &points, &comments)
             }
             .map_err(write_err)?;
+            Ok(Prepared::Whole(out))
         }
         Format::Csv | Format::Json | Format::Trc => {
             let samples = match &options.target {
                 Some(t) => one_target(samples, Some(t))?,
                 None => samples,
             };
-            if let Some(hz) = options.process.resample_hz {
-                let rows = resampled_rows(&samples, t0, &options.process, hz);
-                if rows > MAX_RESAMPLED_ROWS {
-                    return Err(ExportError::BadOption(format!(
-                        "option `resample_hz`: {hz} Hz over this session makes about {rows} \
-                         rows, more than the {MAX_RESAMPLED_ROWS} an export may have; lower \
-                         resample_hz or trim with from_s and to_s"
-                    )));
-                }
-            }
-            let processed = process_samples(&samples, t0, &options.process);
+            check_resampled_rows(&samples, t0, options)?;
+            let processed = processed(samples, t0, &options.process);
             match options.format {
-                Format::Csv => boothcap_formats::csv::write_path_csv(&mut out, t0, &processed)
-                    .map_err(write_err)?,
-                Format::Json => {
-                    out = boothcap_formats::json::session_json(
-                        session,
-                        if robot_frame { "robot" } else { "booth" },
-                        t0,
-                        &processed,
+                Format::Csv => rows(
+                    RowFormat::Csv(boothcap_formats::csv::PathCsvColumns::WithUnixTime),
+                    processed,
+                ),
+                Format::Json => rows(
+                    RowFormat::Json {
+                        frame: if robot_frame { "robot" } else { "booth" },
+                        session: Box::new(session),
                         events,
-                    )
-                    .map_err(|e| ExportError::Write(e.to_string()))?
-                }
+                    },
+                    processed,
+                ),
                 _ => {
-                    let points: Vec<PathPoint> = processed.iter().map(to_point).collect();
-                    let period = path::typical_period_ns(&points);
-                    let rate = if period > 0 {
-                        1e9 / period as f64
-                    } else {
-                        30.0
-                    };
-                    let rate = options
-                        .process
-                        .resample_hz
-                        .unwrap_or((rate * 1000.0).round() / 1000.0);
-                    boothcap_formats::trc::write_trc(
-                        &mut out,
-                        &format!("session-{}.trc", session.id),
-                        t0,
-                        rate,
-                        &processed,
+                    let rate_hz = frame_rate_hz(&processed, &options.process);
+                    rows(
+                        RowFormat::Trc {
+                            file_name: format!("session-{}.trc", session.id),
+                            rate_hz,
+                        },
+                        processed,
                     )
-                    .map_err(write_err)?
                 }
             }
         }
-        Format::Kinectlog
-        | Format::Tum
-        | Format::Rapid
-        | Format::Krl
-        | Format::Fanuc
-        | Format::Urscript => {
-            let picked = one_target(samples, options.target.as_deref())?;
-            let processed = process_samples(&picked, t0, &options.process);
-            match options.format {
-                Format::Kinectlog => boothcap_formats::kinectlog::write_kinectlog(
-                    &mut out,
-                    &boothcap_formats::kinectlog::LogHeader::boothcap(t0),
+        Format::Mcap | Format::C3d => {
+            let samples = match &options.target {
+                Some(t) => one_target(samples, Some(t))?,
+                None => samples,
+            };
+            check_resampled_rows(&samples, t0, options)?;
+            let processed = processed(samples, t0, &options.process);
+            if options.format == Format::Mcap {
+                let parts = McapParts {
+                    robot_frame,
+                    robot_from_booth,
+                    booth_from_cameras,
+                    keyframes,
+                };
+                return Ok(Prepared::Whole(mcap_export(
+                    &session,
                     &processed,
-                )
-                .map_err(write_err)?,
-                Format::Tum => {
-                    boothcap_formats::tum::write_tum(&mut out, &processed).map_err(write_err)?
-                }
-                _ => {
-                    // Strokes are found on the unsimplified path, then each is simplified.
-                    let mut dense_options = options.process.clone();
-                    dense_options.simplify_m = None;
-                    let dense = process_samples(&picked, t0, &dense_options);
-                    let mut program: Vec<Vec<RapidTarget>> = Vec::new();
-                    for range in strokes(&dense, events) {
-                        let stroke: Vec<PathPoint> = dense[range].iter().map(to_point).collect();
-                        let simple = match options.process.simplify_m {
-                            Some(tol) => path::simplify_rdp(&stroke, tol),
-                            None => stroke,
-                        };
-                        program.push(
-                            simple
-                                .iter()
-                                .map(|p| RapidTarget {
-                                    t_s: (p.t_ns - t0) as f64 * 1e-9,
-                                    position_m: p.position_m.into(),
-                                    orientation: p.orientation.map(|q| [q.w, q.i, q.j, q.k]),
-                                })
-                                .collect(),
-                        );
-                    }
-                    let mut rapid = options.rapid.clone();
-                    rapid.comments = vec![
-                        format!(
-                            "boothcap session {} {:?}, started {}",
-                            session.id, session.name, session.started_at
-                        ),
-                        format!(
-                            "target {:?}; simplified to {} mm; {} frame",
-                            dense.first().map(|s| s.target.as_str()).unwrap_or(""),
-                            options.process.simplify_m.unwrap_or(0.0) * 1e3,
-                            if robot_frame { "robot" } else { "booth" }
-                        ),
-                    ];
-                    if !robot_frame {
-                        rapid.comments.push(
-                            "Booth frame: the work object must be the booth frame in the robot \
+                    &events,
+                    &parts,
+                    &options.process,
+                )?));
+            }
+            if processed.is_empty() {
+                return Err(ExportError::NoData(format!(
+                    "session {} has no samples to write as C3D frames (in the asked time range)",
+                    session.id
+                )));
+            }
+            let c3d = boothcap_formats::c3d::C3dExport {
+                samples: &processed,
+                rate_hz: frame_rate_hz(&processed, &options.process),
+                events: &events,
+                frame_id: if robot_frame { "robot" } else { "booth" },
+                session_start_ns: t0,
+            };
+            // With samples, what the writer refuses is the frame count: an option's doing.
+            boothcap_formats::c3d::write_c3d(&c3d)
+                .map(Prepared::Whole)
+                .map_err(|e| ExportError::BadOption(e.to_string()))
+        }
+        Format::Kinectlog | Format::Tum => {
+            let picked = one_target(samples, options.target.as_deref())?;
+            check_resampled_rows(&picked, t0, options)?;
+            let processed = processed(picked, t0, &options.process);
+            if options.format == Format::Tum {
+                rows(RowFormat::Tum, processed)
+            } else {
+                rows(RowFormat::Kinectlog, processed)
+            }
+        }
+        Format::Rapid | Format::Krl | Format::Fanuc | Format::Urscript => {
+            let events = &events[..];
+            let session = &session;
+            let picked = one_target(samples, options.target.as_deref())?;
+            check_resampled_rows(&picked, t0, options)?;
+            let program = program_strokes(&picked, t0, events, &options.process);
+            let mut rapid = options.rapid.clone();
+            rapid.comments = vec![
+                format!(
+                    "boothcap session {} {:?}, started {}",
+                    session.id, session.name, session.started_at
+                ),
+                format!(
+                    "target {:?}; simplified to {} mm; {} frame",
+                    picked.first().map(|s| s.target.as_str()).unwrap_or(""),
+                    options.process.simplify_m.unwrap_or(0.0) * 1e3,
+                    if robot_frame { "robot" } else { "booth" }
+                ),
+            ];
+            if !robot_frame {
+                rapid.comments.push(
+                    "Booth frame: the work object must be the booth frame in the robot \
                              base (calibrate a robot frame to export in it)"
-                                .into(),
-                        );
-                    }
-                    if !options.module_given {
-                        rapid.module_name = program_name(session.id, &session.name);
-                        rapid.program.name = rapid.module_name.clone();
-                    }
-                    if !options.wobj_given && !robot_frame {
-                        rapid.wobj = "wBooth".into();
-                        rapid.program.work_object.name = rapid.wobj.clone();
-                    }
-                    let orientation =
-                        |t: &RapidTarget| match (rapid.use_measured_orientation, t.orientation) {
-                            (true, Some(q)) => q,
-                            _ => rapid.fixed_orientation,
-                        };
-                    let mut targets: Vec<ProgramTarget> = program
+                        .into(),
+                );
+            }
+            if !options.module_given {
+                rapid.module_name = program_name(session.id, &session.name);
+                rapid.program.name = rapid.module_name.clone();
+            }
+            if !options.wobj_given && !robot_frame {
+                rapid.wobj = "wBooth".into();
+                rapid.program.work_object.name = rapid.wobj.clone();
+            }
+            let orientation =
+                |t: &RapidTarget| match (rapid.use_measured_orientation, t.orientation) {
+                    (true, Some(q)) => q,
+                    _ => rapid.fixed_orientation,
+                };
+            let mut targets: Vec<ProgramTarget> = program
+                .iter()
+                .filter(|s| !s.is_empty())
+                .enumerate()
+                .flat_map(|(k, stroke)| {
+                    stroke
                         .iter()
-                        .filter(|s| !s.is_empty())
-                        .enumerate()
-                        .flat_map(|(k, stroke)| {
-                            stroke.iter().map(move |t| {
-                                ProgramTarget::at(t.t_s, t.position_m, orientation(t), k)
-                            })
+                        .map(move |t| ProgramTarget::at(t.t_s, t.position_m, orientation(t), k))
+                })
+                .collect();
+            if let Some(cell) = cell {
+                // As the robot check does: the demonstrated orientation averaged over
+                // a window, so marker jitter is not written as wrist motion.
+                if rapid.use_measured_orientation {
+                    let raw: Vec<(f64, UnitQuaternion<f64>)> = picked
+                        .iter()
+                        .filter_map(|s| {
+                            let [w, x, y, z] = s.orientation?;
+                            Some((
+                                (s.t_ns - t0) as f64 * 1e-9,
+                                UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+                            ))
                         })
                         .collect();
-                    if let Some(cell) = cell {
-                        // As the robot check does: the demonstrated orientation averaged over
-                        // a window, so marker jitter is not written as wrist motion.
-                        if rapid.use_measured_orientation {
-                            let raw: Vec<(f64, UnitQuaternion<f64>)> = picked
-                                .iter()
-                                .filter_map(|s| {
-                                    let [w, x, y, z] = s.orientation?;
-                                    Some((
-                                        (s.t_ns - t0) as f64 * 1e-9,
-                                        UnitQuaternion::from_quaternion(Quaternion::new(
-                                            w, x, y, z,
-                                        )),
-                                    ))
-                                })
-                                .collect();
-                            for t in &mut targets {
-                                if let Some(q) = boothcap_robot::check::mean_orientation(
-                                    &raw,
-                                    t.t_s,
-                                    crate::robot_check::DEFAULT_ORIENTATION_WINDOW_S,
-                                ) {
-                                    t.quat_wxyz = [q.w, q.i, q.j, q.k];
-                                }
-                            }
+                    for t in &mut targets {
+                        if let Some(q) = boothcap_robot::check::mean_orientation(
+                            &raw,
+                            t.t_s,
+                            crate::robot_check::DEFAULT_ORIENTATION_WINDOW_S,
+                        ) {
+                            t.quat_wxyz = [q.w, q.i, q.j, q.k];
                         }
-                        let (checked, report) =
-                            crate::program_export::checked_targets(cell, &targets)?;
-                        targets = checked;
-                        // The targets stay in the session's frame: the work object is that
-                        // frame in the robot's base, declared with its values.
-                        let base_from_frame =
-                            crate::program_export::frame_of(&cell.frame_from_base.inverse());
-                        rapid.wobj_frame = Some(base_from_frame);
-                        rapid.program.work_object.base_from_wobj = base_from_frame;
-                        rapid.program.work_object.declare = true;
-                        if rapid.tool_frame.is_none() {
-                            let tcp = crate::program_export::frame_of(&cell.flange_from_tcp);
-                            rapid.tool_frame = Some((tcp, rapid.program.tool.mass_kg));
-                            rapid.program.tool.flange_from_tcp = tcp;
-                        }
-                        rapid.comments.push(format!(
-                            "robot check on {}: {} of {} targets ok{}",
-                            report.robot,
-                            report.summary.counts.ok,
-                            report.summary.targets,
-                            if report.summary.suggestions.is_empty() {
-                                String::new()
-                            } else {
-                                format!("; {}", report.summary.suggestions.join("; "))
-                            }
-                        ));
-                    } else {
-                        rapid.comments.push(
-                            "No robot check (no robot= and no default cell): targets carry no \
-                             joints; configuration data are the documented defaults"
-                                .into(),
-                        );
                     }
-                    rapid.program.comments = rapid.comments.clone();
-                    out = write_program(options.format, &targets, &rapid)?;
                 }
+                let (checked, report) = crate::program_export::checked_targets(cell, &targets)?;
+                targets = checked;
+                // The targets stay in the session's frame: the work object is that
+                // frame in the robot's base, declared with its values.
+                let base_from_frame =
+                    crate::program_export::frame_of(&cell.frame_from_base.inverse());
+                rapid.wobj_frame = Some(base_from_frame);
+                rapid.program.work_object.base_from_wobj = base_from_frame;
+                rapid.program.work_object.declare = true;
+                if rapid.tool_frame.is_none() {
+                    let tcp = crate::program_export::frame_of(&cell.flange_from_tcp);
+                    rapid.tool_frame = Some((tcp, rapid.program.tool.mass_kg));
+                    rapid.program.tool.flange_from_tcp = tcp;
+                }
+                rapid.comments.push(format!(
+                    "robot check on {}: {} of {} targets ok{}",
+                    report.robot,
+                    report.summary.counts.ok,
+                    report.summary.targets,
+                    if report.summary.suggestions.is_empty() {
+                        String::new()
+                    } else {
+                        format!("; {}", report.summary.suggestions.join("; "))
+                    }
+                ));
+            } else {
+                rapid.comments.push(
+                    "No robot check (no robot= and no default cell): targets carry no \
+                             joints; configuration data are the documented defaults"
+                        .into(),
+                );
             }
+            rapid.program.comments = rapid.comments.clone();
+            Ok(Prepared::Whole(write_program(
+                options.format,
+                &targets,
+                &rapid,
+            )?))
         }
     }
-    Ok(out)
 }
 
 /// Writes a robot program of the targets in one of the brands' formats; KRL's pair and
@@ -966,26 +1462,32 @@ pub fn zip_files(files: &[(String, String)]) -> Result<Vec<u8>, ExportError> {
     Ok(zip.finish().map_err(write_err)?.into_inner())
 }
 
-/// A stored session's data for an export or a check: the path (booth or robot frame) and its
-/// events, or, for the cloud formats (`clouds`), the keyframes and the robot frame instead.
+/// A stored session's data for an export or a check: its events and what `needs` says: the
+/// path (booth or robot frame), the keyframes and the robot frame, the cameras' poses.
 pub async fn session_data(
     storage: &Storage,
     session: &Session,
-    clouds: bool,
+    needs: Needs,
 ) -> Result<SessionData, ExportError> {
     let id = session.id;
-    let (samples, robot_frame) = if clouds {
-        (Vec::new(), false)
-    } else {
+    let clouds = needs.keyframes;
+    let (samples, robot_frame) = if needs.path {
         session_path(storage, id).await?
+    } else {
+        (Vec::new(), false)
     };
     Ok(SessionData {
         samples,
         robot_frame,
-        robot_from_booth: if clouds {
+        robot_from_booth: if clouds || needs.cameras {
             session_robot_frame(storage, id).await?
         } else {
             None
+        },
+        booth_from_cameras: if needs.cameras {
+            session_cameras(storage, id).await?
+        } else {
+            Vec::new()
         },
         events: storage
             .events(id, session.started_at_ns)
@@ -1001,7 +1503,6 @@ pub async fn session_data(
     })
 }
 
-/// Loads a session and its data from storage and renders the export; `None` when no such session.
 /// Where a program export finds its robot: the models' folder and the default cell.
 #[derive(Clone, Copy, Debug)]
 pub struct Robots<'a> {
@@ -1009,17 +1510,18 @@ pub struct Robots<'a> {
     pub default_cell: Option<&'a crate::robot_check::CellDefaults>,
 }
 
+/// Loads a session and its data from storage and prepares the export (on a blocking thread);
+/// `None` when no such session. The caller writes it: whole, or the row formats as it sends.
 pub async fn export_session(
     storage: &Storage,
     id: i64,
     options: &ExportOptions,
     robots: Option<Robots<'_>>,
-) -> Result<Option<Vec<u8>>, ExportError> {
+) -> Result<Option<Prepared>, ExportError> {
     let Some(session) = storage.session(id).await? else {
         return Ok(None);
     };
-    let cloud = matches!(options.format, Format::Ply | Format::Pcd);
-    let data = session_data(storage, &session, cloud).await?;
+    let data = session_data(storage, &session, Needs::of(options)).await?;
     let cell = match robots {
         Some(r) if is_program(options.format) => crate::program_export::resolve_cell(
             r.dir,
@@ -1038,7 +1540,23 @@ pub async fn export_session(
         }
         _ => None,
     };
-    Ok(Some(render(&session, data, options, cell.as_ref())?))
+    // Processing, robot checks and the whole formats take CPU time: not on the runtime's threads.
+    let format = options.format;
+    let options = options.clone();
+    let prepared =
+        tokio::task::spawn_blocking(move || prepare(session, data, &options, cell.as_ref()))
+            .await
+            .map_err(|e| ExportError::Internal(format!("preparing the export: {e}")))??;
+    // The CSV of a session with a mesh: the gun's stand-off and angle to it, last.
+    Ok(Some(match prepared {
+        Prepared::Rows(rows) if format == Format::Csv => {
+            match crate::meshes::spray_columns(storage, id, rows.samples()).await? {
+                Some(spray) => Prepared::Rows(rows.with_spray(spray)),
+                None => Prepared::Rows(rows),
+            }
+        }
+        other => other,
+    }))
 }
 
 /// The answer of `GET /api/sessions/{id}/compare`.
@@ -1115,7 +1633,7 @@ mod tests {
         // Within a row per target of the exact count (float rounding of the span).
         let near = |got: u64, want: u64| got.abs_diff(want) <= 2;
         assert!(near(resampled_rows(&samples, 0, &p, 10_000.0), 2 * 620_001));
-        assert!(resampled_rows(&samples, 0, &p, 10_000.0) > MAX_RESAMPLED_ROWS);
+        assert!(resampled_rows(&samples, 0, &p, 10_000.0) > DEFAULT_MAX_RESAMPLED_ROWS);
         assert!(near(resampled_rows(&samples, 0, &p, 100.0), 2 * 6_201));
         let trimmed = ProcessOptions {
             from_s: Some(10.0),
@@ -1126,6 +1644,124 @@ mod tests {
             resampled_rows(&samples, 0, &trimmed, 10_000.0),
             2 * 100_001
         ));
+    }
+
+    fn small_session() -> (Session, SessionData) {
+        let t0 = 1_700_000_000_000_000_000;
+        let session = Session {
+            id: 7,
+            name: "door \"left\"".into(),
+            operator: None,
+            part: Some("p1".into()),
+            notes: None,
+            status: "stopped".into(),
+            started_at: "2023-11-14T22:13:20Z".into(),
+            stopped_at: None,
+            started_at_ns: t0,
+            stopped_at_ns: None,
+            samples: 0,
+            duration_s: 0.0,
+            calibration_id: None,
+            stats: Default::default(),
+            stats_cached: false,
+        };
+        // Two targets, one a tool with an orientation; long enough to span many chunks.
+        let samples: Vec<PathSample> = (0..6_000i64)
+            .flat_map(|k| {
+                let t = t0 + k * 33_333_333;
+                let a = k as f64 / 30.0;
+                let mut gun = PathSample::at(t, "gun", [0.4 * a.cos(), 0.4 * a.sin(), 1.2]);
+                gun.orientation = Some([1.0, 0.0, 0.0, 0.0]);
+                gun.views = vec!["cam0".into(), "cam1".into()];
+                let mut blue = PathSample::at(t, "blue", [a.sin(), -0.2, 0.9]);
+                blue.predicted = k % 7 == 0;
+                [blue, gun]
+            })
+            .collect();
+        let events = vec![SessionEvent {
+            t_ns: t0 + 1_000_000_000,
+            kind: "spray_on".into(),
+            source: "api".into(),
+        }];
+        let data = SessionData {
+            samples,
+            events,
+            ..SessionData::default()
+        };
+        (session, data)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn streamed_row_formats_are_the_bytes_rendered_whole() {
+        use tokio::io::AsyncReadExt as _;
+        let (session, data) = small_session();
+        for query in [
+            "format=csv",
+            "format=json",
+            "format=trc",
+            "format=tum",
+            "format=kinectlog",
+            "format=csv&resample_hz=250&smooth=ma:5",
+            "format=json&resample_hz=100&max_gap_s=1&target=gun",
+        ] {
+            let pairs: Vec<(&str, &str)> = query
+                .split('&')
+                .filter_map(|kv| kv.split_once('='))
+                .collect();
+            let options = ExportOptions::parse(pairs).expect("options");
+            let whole = render(&session, data.clone(), &options, None).expect("render");
+            let Prepared::Rows(rows) =
+                prepare(session.clone(), data.clone(), &options, None).expect("prepare")
+            else {
+                panic!("{query}: not a row format");
+            };
+            let mut streamed = Vec::new();
+            rows.stream()
+                .read_to_end(&mut streamed)
+                .await
+                .expect("read");
+            assert!(
+                whole.len() > 3 * STREAM_CHUNK_BYTES,
+                "{query}: {}",
+                whole.len()
+            );
+            assert!(streamed == whole, "{query}: streamed bytes differ");
+        }
+    }
+
+    #[test]
+    fn the_row_limit_is_the_options_and_covers_every_path_format() {
+        let (session, data) = small_session();
+        // 2 targets × 200 s × 1 kHz: about 400,000 rows, 200,000 of each target.
+        for format in [
+            "csv",
+            "json",
+            "trc",
+            "tum",
+            "kinectlog",
+            "rapid",
+            "urscript",
+        ] {
+            let mut options =
+                ExportOptions::parse([("format", format), ("resample_hz", "1000")]).expect("ok");
+            options.max_resampled_rows = 150_000;
+            let Err(e) = prepare(session.clone(), data.clone(), &options, None) else {
+                panic!("{format}: not refused");
+            };
+            let e = e.to_string();
+            assert!(
+                e.contains("150000") && e.contains("resample_hz"),
+                "{format}: {e}"
+            );
+            // The single-path formats count the one target they write.
+            options.max_resampled_rows = 200_001;
+            let single = !matches!(format, "csv" | "json" | "trc");
+            assert_eq!(
+                prepare(session.clone(), data.clone(), &options, None).is_ok(),
+                single,
+                "{format}"
+            );
+        }
     }
 
     fn parse(q: &[(&str, &str)]) -> Result<ExportOptions, String> {

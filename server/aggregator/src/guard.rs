@@ -167,6 +167,14 @@ fn is_json(headers: &HeaderMap) -> Option<bool> {
     Some(essence == "application/json")
 }
 
+fn is_octet_stream(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|v| v.trim().eq_ignore_ascii_case("application/octet-stream"))
+}
+
 fn has_body(headers: &HeaderMap) -> bool {
     headers.contains_key(header::TRANSFER_ENCODING)
         || headers
@@ -208,6 +216,9 @@ pub fn check_write(
     }
     match is_json(headers) {
         Some(true) => Ok(()),
+        // A file upload (a session's mesh): PUT is never "simple", so a browser asks first
+        // (CORS preflight) whatever the content type; handlers that read JSON refuse it.
+        Some(false) if *method == Method::PUT && is_octet_stream(headers) => Ok(()),
         Some(false) => Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             format!(
@@ -406,6 +417,10 @@ mod tests {
         check(Method::POST, &[("x-boothcap", "1")], None);
         check(Method::DELETE, &[], None);
         check(Method::PUT, &[("content-length", "3")], Some(415));
+        // A file upload by PUT (always preflighted by a browser); never by POST.
+        let octet = ("content-type", "application/octet-stream");
+        check(Method::PUT, &[octet, ("content-length", "3")], None);
+        check(Method::POST, &[octet, ("content-length", "3")], Some(415));
     }
 
     #[test]

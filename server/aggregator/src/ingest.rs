@@ -9,9 +9,12 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use axum::Extension;
 use axum::extract::State;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
+use boothcap_geometry::camera_correction::CameraCorrection;
+use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_geometry::math::from_row_major;
 use boothcap_protocol::live::{live_cloud, live_preview};
 use boothcap_protocol::{
@@ -19,6 +22,7 @@ use boothcap_protocol::{
 };
 use tokio::sync::watch;
 
+use crate::access::Principal;
 use crate::clock::ClockSync;
 use crate::pipeline::{FusionInput, to_booth};
 use crate::storage::{KEYFRAME_POINT_BYTES, Keyframe, WriteOp};
@@ -47,16 +51,20 @@ fn secs_to_ns(s: f64) -> i64 {
     (s * 1e9).clamp(0.0, i64::MAX as f64) as i64
 }
 
-pub async fn handler(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
+pub async fn handler(
+    State(state): State<AppState>,
+    Extension(principal): Extension<Principal>,
+    ws: WebSocketUpgrade,
+) -> Response {
     ws.max_message_size(MAX_MESSAGE_BYTES)
         .max_frame_size(MAX_MESSAGE_BYTES)
-        .on_upgrade(move |socket| serve(state, socket))
+        .on_upgrade(move |socket| serve(state, principal, socket))
 }
 
 /// Why a connection ended, as told to the node in the close frame.
-struct Close {
+pub(crate) struct Close {
     code: u16,
-    reason: String,
+    pub(crate) reason: String,
 }
 
 impl Close {
@@ -66,6 +74,23 @@ impl Close {
             reason: reason.into(),
         }
     }
+}
+
+/// A cloud with a camera's lens correction applied to every point, quantised again.
+fn corrected_cloud(
+    cloud: &boothcap_protocol::CloudMsg,
+    correction: &boothcap_geometry::camera_correction::CameraCorrection,
+) -> boothcap_protocol::CloudMsg {
+    boothcap_protocol::CloudMsg::quantise(
+        cloud.seq,
+        cloud.t_capture_ns,
+        cloud.quantum_m,
+        cloud.points.iter().map(|p| {
+            let [x, y, z] = cloud.position_m(p).map(f64::from);
+            let c = correction.point(&boothcap_geometry::math::Point3::new(x, y, z));
+            ([c.x as f32, c.y as f32, c.z as f32], p.rgb)
+        }),
+    )
 }
 
 async fn close(socket: &mut WebSocket, close: Close) {
@@ -82,7 +107,7 @@ async fn close(socket: &mut WebSocket, close: Close) {
         .await;
 }
 
-async fn serve(state: AppState, mut socket: WebSocket) {
+async fn serve(state: AppState, principal: Principal, mut socket: WebSocket) {
     let hello = match tokio::time::timeout(HELLO_TIMEOUT, read_hello(&mut socket)).await {
         Ok(Ok(hello)) => hello,
         Ok(Err(c)) => {
@@ -97,6 +122,16 @@ async fn serve(state: AppState, mut socket: WebSocket) {
             .await;
         }
     };
+    if !principal.may_ingest_as(&hello.node) {
+        let why = format!(
+            "token {:?} ({}) may not stream as node {:?}",
+            principal.name,
+            principal.role.as_str(),
+            hello.node
+        );
+        tracing::warn!("ingest connection refused: {why}");
+        return close(&mut socket, Close::new(CLOSE_POLICY, why)).await;
+    }
     let node: Arc<str> = hello.node.as_str().into();
     let hint = hello.booth_from_camera.as_ref().and_then(from_row_major);
     let (conn_id, cancel) = match state.registry.connect(
@@ -120,6 +155,21 @@ async fn serve(state: AppState, mut socket: WebSocket) {
             return close(&mut socket, Close::new(CLOSE_TRY_AGAIN, why)).await;
         }
     };
+    let correction_hint = hello.correction_hint.map(|h| CameraCorrection {
+        latency_ns: h.latency_ns,
+        latency_sigma_ns: 0.0,
+        lens: LensCorrection {
+            a_x: h.lens[0],
+            b_x: h.lens[1],
+            a_y: h.lens[2],
+            b_y: h.lens[3],
+            depth_scale: h.lens[4],
+            depth_offset_m: h.lens[5],
+        },
+    });
+    state
+        .registry
+        .with(&node, conn_id, |n| n.correction_hint = correction_hint);
     tracing::info!("node {node} connected ({})", hello.camera.model);
     let boot_id = hello.boot_id.as_deref().map(Arc::<str>::from);
     let mut conn = Connection::new(state.clone(), node.clone(), conn_id, boot_id).await;
@@ -140,7 +190,12 @@ async fn serve(state: AppState, mut socket: WebSocket) {
     match result {
         Ok(()) => tracing::info!("node {node} disconnected"),
         Err(c) => {
-            tracing::warn!("node {node}: closing connection: {}", c.reason);
+            // Our own shutdown is no fault of the node's: a clean stop logs no warning.
+            if c.code == CLOSE_GOING_AWAY {
+                tracing::info!("node {node}: closing connection: {}", c.reason);
+            } else {
+                tracing::warn!("node {node}: closing connection: {}", c.reason);
+            }
             close(&mut socket, c).await;
         }
     }
@@ -157,7 +212,13 @@ async fn read_hello(socket: &mut WebSocket) -> Result<Hello, Close> {
         }
         _ => return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first")),
     };
-    let hello = match Control::from_json(&text) {
+    parse_hello(&text)
+}
+
+/// Parses and checks a node's hello (version, names, camera, markers, pose). Pure, so the
+/// fuzz target `wire_control` can run it through [`crate::http::fuzzing`].
+pub(crate) fn parse_hello(text: &str) -> Result<Hello, Close> {
+    let hello = match Control::from_json(text) {
         Ok(Control::Hello(h)) => h,
         Ok(_) => return Err(Close::new(CLOSE_PROTOCOL, "expected a hello message first")),
         Err(e) => return Err(Close::new(CLOSE_INVALID, e)),
@@ -592,7 +653,12 @@ impl Connection {
                     .frame(&self.node, self.conn_id, seq, Some(t_ns), saw_marker, now);
                 state.calibrations.offer(&self.node, t_ns, &batch.markers);
                 let pose = state.booth_from_camera(&self.node);
-                let observations = to_booth(&self.node, t_ns, &batch.markers, pose.as_ref());
+                // The active calibration's latency and lens correction of this camera (none for
+                // a pose hint): the stored frame keeps the stamp and positions as sent, so a
+                // session can be fused again with another calibration's.
+                let correction = state.correction_of(&self.node);
+                let observations =
+                    to_booth(&self.node, t_ns, &batch.markers, pose.as_ref(), &correction);
                 let trigger_seen = batch
                     .markers
                     .iter()
@@ -614,7 +680,7 @@ impl Connection {
                     .fusion
                     .send(FusionInput::Frame {
                         node: self.node.clone(),
-                        t_ns,
+                        t_ns: correction.time_ns(t_ns),
                         observations,
                         trigger_seen,
                     })
@@ -623,6 +689,14 @@ impl Connection {
             }
             Data::Cloud(cloud) => {
                 let pose = state.booth_from_camera(&self.node);
+                // Lens-corrected like the markers: the keyframe, the floor fit, ICP and the
+                // live view all get the corrected camera-frame points.
+                let correction = state.correction_of(&self.node);
+                let cloud = if correction.lens.is_identity() {
+                    cloud
+                } else {
+                    corrected_cloud(&cloud, &correction)
+                };
                 let t_ns = match self.capture_time(cloud.t_capture_ns, now) {
                     Ok(t) => t,
                     Err(why) => {

@@ -3,6 +3,7 @@
 //!
 //! Built as `app(state) -> Router` for tests and `run(config, listener, shutdown)` for the binary.
 
+pub mod access;
 pub mod auth;
 pub mod bench;
 pub mod calibration;
@@ -17,6 +18,7 @@ pub mod ingest;
 pub mod live;
 pub mod maintenance;
 pub mod markers;
+pub mod meshes;
 pub mod moved;
 pub mod pipeline;
 pub mod program_export;
@@ -37,8 +39,9 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use boothcap_geometry::camera_correction::CameraCorrection;
 use boothcap_geometry::fusion::FusionConfig;
-use boothcap_geometry::math::{Isometry3, RowMajor4, from_row_major};
+use boothcap_geometry::math::Isometry3;
 use thiserror::Error;
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
@@ -61,7 +64,12 @@ pub fn now_ns() -> i64 {
 pub enum AggregatorError {
     #[error(transparent)]
     Storage(#[from] StorageError),
-    #[error("refusing to listen on {0} without a token: set --token or BOOTHCAP_TOKEN")]
+    #[error("--token: {0}")]
+    BadToken(String),
+    #[error(
+        "refusing to listen on {0} without a token: set --token or BOOTHCAP_TOKEN, or create one \
+         with `boothcap token create`"
+    )]
     TokenRequired(SocketAddr),
     #[error("start-up: {0}")]
     Startup(#[source] calibration::CalibrationError),
@@ -129,6 +137,9 @@ pub struct Config {
     pub forget_nodes_after_s: f64,
     /// Most `/ws/live` clients at once (`--max-live-clients`); more get 503.
     pub max_live_clients: usize,
+    /// Most rows an export's resampling may make (`--max-resampled-rows`): targets × span ×
+    /// `resample_hz`; more is refused with 400 before any row is made.
+    pub max_resampled_rows: u64,
     /// Host names (or addresses) this aggregator is reached by besides loopback and its listen
     /// address (`--public-name`); a request naming another `Host` is refused (DNS rebinding).
     pub public_names: Vec<String>,
@@ -172,6 +183,7 @@ impl Config {
             max_nodes: 64,
             forget_nodes_after_s: 600.0,
             max_live_clients: 32,
+            max_resampled_rows: export::DEFAULT_MAX_RESAMPLED_ROWS,
             public_names: Vec::new(),
             listen_addr: None,
             header_timeout_s: 10.0,
@@ -203,6 +215,8 @@ pub struct Inner {
     pub markers: markers::MarkerConfig,
     /// Tools (rigid bodies): definitions, pivot runs.
     pub tools: tools::ToolsState,
+    /// Dashboard logins and the failed-login limiter.
+    pub access: access::Access,
 }
 
 impl std::ops::Deref for AppState {
@@ -223,6 +237,21 @@ impl AppState {
         })
     }
 
+    /// What ingest takes out of `node`'s measurements before its pose: the active calibration's
+    /// latency and lens correction when the calibration places the node, the node's announced
+    /// correction while its pose hint is used, none otherwise.
+    pub fn correction_of(&self, node: &str) -> CameraCorrection {
+        if self.calibrations.pose(node).is_some() {
+            return self.calibrations.correction(node);
+        }
+        if !self.config.pose_hints || self.registry.hint(node).is_none() {
+            return CameraCorrection::NONE;
+        }
+        self.registry
+            .correction_hint(node)
+            .unwrap_or(CameraCorrection::NONE)
+    }
+
     /// The pose used for a registry entry (for use inside registry callbacks, which hold its lock).
     pub fn pose_of(&self, entry: &registry::NodeEntry) -> Option<Isometry3<f64>> {
         self.calibrations.pose(&entry.name).or(entry
@@ -238,25 +267,13 @@ impl AppState {
 
 fn load_calibration(
     path: &std::path::Path,
-) -> Result<BTreeMap<String, Isometry3<f64>>, AggregatorError> {
+) -> Result<calibration::CalibrationFile, AggregatorError> {
     let err = |why: String| AggregatorError::Calibration {
         path: path.display().to_string(),
         why,
     };
-    #[derive(serde::Deserialize)]
-    struct File {
-        cameras: BTreeMap<String, RowMajor4>,
-    }
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    let file: File = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
-    file.cameras
-        .into_iter()
-        .map(|(name, m)| {
-            from_row_major(&m)
-                .map(|iso| (name.clone(), iso))
-                .ok_or_else(|| err(format!("camera {name:?}: not a rigid 4×4 transform")))
-        })
-        .collect()
+    calibration::CalibrationFile::parse(&text).map_err(err)
 }
 
 /// Running background tasks of an aggregator.
@@ -317,6 +334,7 @@ pub async fn start(
         health,
         markers: markers::MarkerConfig::load(&config.data_dir),
         tools,
+        access: access::Access::default(),
     }));
     calibration::restore(
         &state,
@@ -382,8 +400,15 @@ impl Server {
     ) -> Result<Self, AggregatorError> {
         let addr = listener.local_addr()?;
         config.listen_addr = Some(addr);
+        if let Some(token) = &config.token {
+            access::check_secret(token).map_err(|e| AggregatorError::BadToken(e.to_string()))?;
+        }
         if config.token.is_none() && !addr.ip().is_loopback() {
-            return Err(AggregatorError::TokenRequired(addr));
+            // Named tokens (`boothcap token create`) will do instead of --token.
+            let storage = Storage::open(&config.data_dir).await?;
+            if !storage.has_live_tokens().await? {
+                return Err(AggregatorError::TokenRequired(addr));
+            }
         }
         // A bad certificate or key stops start-up before anything else is opened.
         let listening = match config.tls.as_ref().map(tls::server_config) {

@@ -1,9 +1,11 @@
 //! The live fusion task: booth-frame observations in, fused samples out to live clients and,
 //! during a recording, to storage.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
+use boothcap_geometry::camera_correction::CameraCorrection;
 use boothcap_geometry::fusion::{FusedSample, Fuser, Observation};
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use boothcap_protocol::MarkerSample;
@@ -30,13 +32,15 @@ pub enum FusionInput {
     },
 }
 
-/// Turns a node's marker samples into booth-frame observations; samples without depth are
-/// skipped, and so is everything from a camera with no pose yet.
+/// Turns a node's marker samples (camera frame, stamped `t_ns` in aggregator time) into
+/// booth-frame observations through the camera's calibrated `correction` (latency and lens) and
+/// pose; samples without depth are skipped, and so is everything from a camera with no pose yet.
 pub fn to_booth(
     node: &str,
     t_ns: i64,
     markers: &[MarkerSample],
     booth_from_camera: Option<&Isometry3<f64>>,
+    correction: &CameraCorrection,
 ) -> Vec<Observation> {
     let Some(pose) = booth_from_camera else {
         return Vec::new();
@@ -47,14 +51,39 @@ pub fn to_booth(
         .map(|m| {
             let [x, y, z] = m.position_m.map(f64::from);
             let [sx, sy, sz] = m.sigma_m.map(f64::from);
-            Observation::from_camera(
+            correction.observation(
                 node,
                 &m.name,
-                t_ns,
+                // When the ball was seen: its row's instant under a rolling shutter.
+                m.t_seen_ns(t_ns),
                 Point3::new(x, y, z),
                 Vector3::new(sx, sy, sz),
                 pose,
             )
+        })
+        .collect()
+}
+
+/// The poses and corrections a session was recorded with, from its stored calibration JSON
+/// (a session stored before temporal calibration has no corrections: none are applied).
+pub fn session_cameras(json: Option<&str>) -> BTreeMap<String, (Isometry3<f64>, CameraCorrection)> {
+    let Some(v) = json.and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok()) else {
+        return BTreeMap::new();
+    };
+    let corrections: BTreeMap<String, CameraCorrection> = v
+        .get("corrections")
+        .cloned()
+        .and_then(|c| serde_json::from_value(c).ok())
+        .unwrap_or_default();
+    v.get("cameras")
+        .cloned()
+        .and_then(|c| serde_json::from_value::<BTreeMap<String, [[f64; 4]; 4]>>(c).ok())
+        .unwrap_or_default()
+        .into_iter()
+        .filter_map(|(name, m)| {
+            let pose = boothcap_geometry::math::from_row_major(&m)?;
+            let correction = corrections.get(&name).copied().unwrap_or_default();
+            Some((name, (pose, correction)))
         })
         .collect()
 }
@@ -244,25 +273,19 @@ async fn route(
     }
 }
 
-/// Re-fuses a session from its raw observations with the offline smoother and the poses it was
-/// recorded with, replacing its fused samples; returns how many samples it now has.
+/// Re-fuses a session from its raw observations with the offline smoother and the poses and
+/// corrections it was recorded with, replacing its fused samples; returns how many samples it now has.
 pub async fn refuse(state: &AppState, session_id: i64) -> Result<usize, crate::StorageError> {
     let Some(session) = state.storage.session(session_id).await? else {
         return Ok(0);
     };
-    let poses: std::collections::BTreeMap<String, Isometry3<f64>> = state
-        .storage
-        .session_calibration(session_id)
-        .await?
-        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
-        .and_then(|v| v.get("cameras").cloned())
-        .and_then(|c| {
-            serde_json::from_value::<std::collections::BTreeMap<String, [[f64; 4]; 4]>>(c).ok()
-        })
-        .unwrap_or_default()
-        .into_iter()
-        .filter_map(|(name, m)| boothcap_geometry::math::from_row_major(&m).map(|p| (name, p)))
-        .collect();
+    let cameras = session_cameras(
+        state
+            .storage
+            .session_calibration(session_id)
+            .await?
+            .as_deref(),
+    );
     let raw = state.storage.raw_observations(session_id).await?;
     let config = state.config.fusion.clone();
     let start_ns = session.started_at_ns;
@@ -274,10 +297,10 @@ pub async fn refuse(state: &AppState, session_id: i64) -> Result<usize, crate::S
             .iter()
             .filter(|r| r.t_ns >= start_ns && r.t_ns <= stop_ns)
             .filter_map(|r| {
-                let pose = poses.get(&r.node)?;
+                let (pose, correction) = cameras.get(&r.node)?;
                 let [x, y, z] = r.position_m;
                 let [sx, sy, sz] = r.sigma_m;
-                Some(Observation::from_camera(
+                Some(correction.observation(
                     &r.node,
                     &r.marker,
                     r.t_ns,

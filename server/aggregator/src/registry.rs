@@ -25,6 +25,8 @@ pub struct NodeEntry {
     pub markers: Vec<String>,
     /// Pose announced by the node (simulator ground truth or its own calibration file).
     pub booth_from_camera_hint: Option<Isometry3<f64>>,
+    /// Latency and lens correction announced with the pose (simulator ground truth).
+    pub correction_hint: Option<boothcap_geometry::camera_correction::CameraCorrection>,
     pub clock_offset_ns: Option<i64>,
     pub rtt_ns: Option<i64>,
     arrivals_ns: VecDeque<i64>,
@@ -78,6 +80,12 @@ pub struct NodeView {
     /// Its median distance from the nearest other camera's view of a marker over the last
     /// second, metres (`null` when no other camera saw the same marker then).
     pub calibration_residual_m: Option<f64>,
+    /// The camera's latency the active calibration takes out of its stamps (its wand time
+    /// offset against the reference camera), ms; `null` while uncalibrated.
+    pub calibration_latency_ms: Option<f64>,
+    /// Standard deviation of `calibration_latency_ms` from the wand solve, ms (0 when not
+    /// estimated, e.g. a calibration file without it).
+    pub calibration_latency_sigma_ms: Option<f64>,
     /// What was refused from this node name (forged sequence numbers, capture times).
     pub refused: Refused,
 }
@@ -163,6 +171,7 @@ impl Registry {
                 camera,
                 markers,
                 booth_from_camera_hint: hint,
+                correction_hint: None,
                 clock_offset_ns: None,
                 rtt_ns: None,
                 arrivals_ns: VecDeque::new(),
@@ -303,6 +312,8 @@ impl Registry {
                     calibrated: false,
                     moved: false,
                     calibration_residual_m: None,
+                    calibration_latency_ms: None,
+                    calibration_latency_sigma_ms: None,
                     refused: n.refused.clone(),
                 }
             })
@@ -320,6 +331,14 @@ impl Registry {
 
     pub fn hint(&self, name: &str) -> Option<Isometry3<f64>> {
         self.lock().get(name).and_then(|n| n.booth_from_camera_hint)
+    }
+
+    /// The latency and lens correction a node announced with its pose hint, if any.
+    pub fn correction_hint(
+        &self,
+        name: &str,
+    ) -> Option<boothcap_geometry::camera_correction::CameraCorrection> {
+        self.lock().get(name).and_then(|n| n.correction_hint)
     }
 
     /// Names of the nodes connected now.

@@ -4,7 +4,8 @@
 //!
 //! Options: `robot=` (a model name of the robots directory; the cell's default when missing),
 //! `base=x,y,z,qw,qx,qy,qz` (the robot base in the session's frame), `tcp=x,y,z,qw,qx,qy,qz`
-//! (the gun's TCP in the flange frame, `flange_from_tcp`), `wrist_margin_deg=`, `links=true`
+//! (the gun's TCP in the flange frame, `flange_from_tcp`), `wrist_margin_deg=`,
+//! `elbow_margin_deg=`, `shoulder_margin_mm=` (the singularity thresholds), `links=true`
 //! (each target also gets `tcp_m` and `links_m`, the arm's chain from the URDF's forward
 //! kinematics in the session's frame, which the dashboard draws), and the processing options of
 //! exports (`smooth`, `simplify_m` (2 mm by default, as RAPID), `resample_hz`, `max_gap_s`,
@@ -14,7 +15,7 @@
 
 use std::path::{Path, PathBuf};
 
-use boothcap_formats::PathSample;
+use boothcap_formats::rapid::RapidTarget;
 use boothcap_geometry::math::{Isometry3, Translation3, UnitQuaternion};
 use boothcap_robot::check::{
     Cell, CheckOptions, CheckReport, TimedPose, add_links, check_path, mean_orientation, pose7,
@@ -22,7 +23,7 @@ use boothcap_robot::check::{
 use boothcap_robot::{Catalog, RobotError};
 use nalgebra::Quaternion;
 
-use crate::export::{ExportError, ExportOptions, SessionData, process_samples};
+use crate::export::{ExportError, ExportOptions, SessionData};
 use crate::storage::Storage;
 
 /// The robot cell a check uses when the request names none (the demo's booth has one).
@@ -88,6 +89,16 @@ pub fn parse_pose(name: &str, value: &str) -> Result<Isometry3<f64>, String> {
     ))
 }
 
+/// Option `name`'s value as a number within `[lo, hi]`, or the error that says so.
+fn bounded(name: &str, value: &str, lo: f64, hi: f64) -> Result<f64, ExportError> {
+    match value.trim().parse::<f64>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(ExportError::BadOption(format!(
+            "option `{name}`: {value:?} is not a number in [{lo}, {hi}]"
+        ))),
+    }
+}
+
 /// Everything a robot check can be asked for.
 #[derive(Clone, Debug)]
 pub struct RobotCheckOptions {
@@ -137,22 +148,16 @@ impl RobotCheckOptions {
                 "tcp" => {
                     flange_from_tcp = Some(parse_pose(name, value).map_err(ExportError::BadOption)?)
                 }
-                "wrist_margin_deg" => match value.trim().parse::<f64>() {
-                    Ok(v) if (0.0..90.0).contains(&v) => check.wrist_margin_rad = v.to_radians(),
-                    _ => {
-                        return Err(ExportError::BadOption(format!(
-                            "option `wrist_margin_deg`: {value:?} is not a number in [0, 90)"
-                        )));
-                    }
-                },
-                "orientation_window_s" => match value.trim().parse::<f64>() {
-                    Ok(v) if (0.0..=5.0).contains(&v) => orientation_window_s = v,
-                    _ => {
-                        return Err(ExportError::BadOption(format!(
-                            "option `orientation_window_s`: {value:?} is not a number in [0, 5]"
-                        )));
-                    }
-                },
+                "wrist_margin_deg" => {
+                    check.wrist_margin_rad = bounded(name, value, 0.0, 90.0)?.to_radians()
+                }
+                "elbow_margin_deg" => {
+                    check.elbow_margin_rad = bounded(name, value, 0.0, 90.0)?.to_radians()
+                }
+                "shoulder_margin_mm" => {
+                    check.shoulder_margin_m = bounded(name, value, 0.0, 1000.0)? * 1e-3
+                }
+                "orientation_window_s" => orientation_window_s = bounded(name, value, 0.0, 5.0)?,
                 "links" => match value.trim() {
                     "true" | "1" => links = true,
                     "false" | "0" => links = false,
@@ -166,7 +171,8 @@ impl RobotCheckOptions {
                 other => {
                     return Err(ExportError::BadOption(format!(
                         "unknown option `{other}`; options are robot, base, tcp, \
-                         wrist_margin_deg, orientation_window_s, links, {}",
+                         wrist_margin_deg, elbow_margin_deg, shoulder_margin_mm, \
+                         orientation_window_s, links, {}",
                         PROCESS_OPTIONS.join(", ")
                     )));
                 }
@@ -185,23 +191,25 @@ impl RobotCheckOptions {
     }
 }
 
-/// The demonstrated strokes of a session as TCP poses in its frame, after the processing
-/// options, one target (a tool when there is one), split by spray events or pauses as the
-/// RAPID export does.
+/// The demonstrated strokes of a session as TCP poses in its frame: the very targets a robot
+/// program writes ([`crate::export::program_strokes`]: one target, a tool when there is one,
+/// processed, split by spray events or pauses, each stroke simplified), so a path that passes
+/// this check passes the export's.
 pub fn session_strokes(
     started_at_ns: i64,
     data: SessionData,
     options: &ExportOptions,
     orientation_window_s: f64,
 ) -> Result<Vec<Vec<TimedPose>>, ExportError> {
-    let processed = process_samples(&data.samples, started_at_ns, &options.process).into_owned();
-    let path = crate::export::one_target(processed, options.target.as_deref())?;
+    let picked = crate::export::one_target(data.samples, options.target.as_deref())?;
+    if picked.is_empty() {
+        return Err(ExportError::NoData(
+            "the session has no samples to check".into(),
+        ));
+    }
     // The orientations at the full sample rate, averaged over the window at each target.
-    let name = path.first().map(|s| s.target.clone()).unwrap_or_default();
-    let raw: Vec<(f64, UnitQuaternion<f64>)> = data
-        .samples
+    let raw: Vec<(f64, UnitQuaternion<f64>)> = picked
         .iter()
-        .filter(|s| s.target == name)
         .filter_map(|s| {
             let [w, x, y, z] = s.orientation?;
             Some((
@@ -210,44 +218,40 @@ pub fn session_strokes(
             ))
         })
         .collect();
-    if path.is_empty() {
-        return Err(ExportError::NoData(
-            "the session has no samples to check".into(),
-        ));
-    }
     let fixed =
         (!options.rapid.use_measured_orientation).then_some(options.rapid.fixed_orientation);
-    let pose = |s: &PathSample| -> Result<TimedPose, ExportError> {
-        let [w, x, y, z] = match (fixed, s.orientation) {
+    let pose = |t: &RapidTarget| -> Result<TimedPose, ExportError> {
+        let [w, x, y, z] = match (fixed, t.orientation) {
             (Some(q), _) | (None, Some(q)) => q,
             (None, None) => {
                 return Err(ExportError::NoData(format!(
                     "target {:?} has no orientation: check a tool (rigid body), or give \
                      orientation=w,x,y,z",
-                    s.target
+                    picked[0].target
                 )));
             }
         };
-        let t_s = (s.t_ns - started_at_ns) as f64 * 1e-9;
         let measured = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
         let rotation = if fixed.is_none() && orientation_window_s > 0.0 {
-            mean_orientation(&raw, t_s, orientation_window_s).unwrap_or(measured)
+            mean_orientation(&raw, t.t_s, orientation_window_s).unwrap_or(measured)
         } else {
             measured
         };
         Ok(TimedPose {
-            t_s,
+            t_s: t.t_s,
             frame_from_tcp: Isometry3::from_parts(
-                Translation3::new(s.position_m[0], s.position_m[1], s.position_m[2]),
+                Translation3::new(t.position_m[0], t.position_m[1], t.position_m[2]),
                 rotation,
             ),
         })
     };
     let mut strokes = Vec::new();
-    for range in crate::export::strokes(&path, &data.events) {
-        let mut stroke: Vec<TimedPose> = Vec::with_capacity(range.len());
-        for s in &path[range] {
-            let p = pose(s)?;
+    for targets in
+        crate::export::program_strokes(&picked, started_at_ns, &data.events, &options.process)
+    {
+        let mut stroke: Vec<TimedPose> = Vec::with_capacity(targets.len());
+        for t in &targets {
+            let p = pose(t)?;
             // Samples of one time (from two filters) count once.
             if stroke.last().is_none_or(|l| p.t_s > l.t_s) {
                 stroke.push(p);
@@ -287,7 +291,7 @@ pub async fn check_session(
     let Some(session) = storage.session(id).await? else {
         return Ok(None);
     };
-    let data = crate::export::session_data(storage, &session, false).await?;
+    let data = crate::export::session_data(storage, &session, crate::export::Needs::PATH).await?;
     let strokes = session_strokes(
         session.started_at_ns,
         data,

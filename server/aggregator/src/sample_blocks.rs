@@ -266,7 +266,13 @@ mod tests {
         assert_eq!(from_blocks, from_rows);
         let csv = |path: &[PathSample]| {
             let mut out = Vec::new();
-            boothcap_formats::csv::write_path_csv(&mut out, 1_000, path).expect("csv");
+            boothcap_formats::csv::write_path_csv(
+                &mut out,
+                1_000,
+                path,
+                boothcap_formats::csv::PathCsvColumns::WithUnixTime,
+            )
+            .expect("csv");
             out
         };
         assert_eq!(csv(&from_blocks), csv(&from_rows));

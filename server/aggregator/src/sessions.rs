@@ -116,15 +116,27 @@ fn check_text(
     }
 }
 
-/// Starts recording a new session with the calibration in use; refused while one records.
-pub async fn start(state: &AppState, body: StartSession) -> Result<Session, SessionError> {
+/// A new session's text fields, trimmed and checked: a name is required, each field has its
+/// length limit, and an empty optional field counts as missing.
+pub fn check_start(body: StartSession) -> Result<StartSession, SessionError> {
     let name = check_text("name", &Some(body.name), 200)?
         .ok_or_else(|| SessionError::Invalid("field `name` must not be empty".to_owned()))?;
-    let new = NewSession {
+    Ok(StartSession {
         name,
         operator: check_text("operator", &body.operator, 200)?,
         part: check_text("part", &body.part, 200)?,
         notes: check_text("notes", &body.notes, 4000)?,
+    })
+}
+
+/// Starts recording a new session with the calibration in use; refused while one records.
+pub async fn start(state: &AppState, body: StartSession) -> Result<Session, SessionError> {
+    let body = check_start(body)?;
+    let new = NewSession {
+        name: body.name,
+        operator: body.operator,
+        part: body.part,
+        notes: body.notes,
         calibration_json: Some(calibration_json(state)),
         calibration_id: state.calibrations.active_id(),
     };
@@ -144,8 +156,8 @@ pub async fn start(state: &AppState, body: StartSession) -> Result<Session, Sess
     Ok(session)
 }
 
-/// The poses in use for every known node (and the robot frame, when one is calibrated), as
-/// stored with a session.
+/// The poses in use for every known node (and the robot frame, when one is calibrated), with the
+/// active calibration's corrections of the nodes it places, as stored with a session.
 fn calibration_json(state: &AppState) -> String {
     let poses: serde_json::Map<String, serde_json::Value> = state
         .registry
@@ -153,7 +165,15 @@ fn calibration_json(state: &AppState) -> String {
         .into_iter()
         .filter_map(|n| n.booth_from_camera.map(|m| (n.name, serde_json::json!(m))))
         .collect();
+    let corrections: std::collections::BTreeMap<String, _> = poses
+        .keys()
+        .map(|n| (n.clone(), state.correction_of(n)))
+        .filter(|(_, c)| !c.is_none())
+        .collect();
     let mut v = serde_json::json!({"cameras": poses});
+    if !corrections.is_empty() {
+        v["corrections"] = serde_json::json!(corrections);
+    }
     if let Some(robot) = state.calibrations.robot_from_booth() {
         v["robot_from_booth"] = serde_json::json!(boothcap_geometry::math::to_row_major(&robot));
     }

@@ -1,14 +1,17 @@
 //! Tools (rigid bodies) in the aggregator: their definitions (stored in SQLite, from `--tool`
 //! flags, or made over REST from the markers' current fused positions), the fusion post-stage
-//! that adds each tool's pose to every grid tick, and pivot calibration runs: the service behind
-//! `/api/tools` (README "Tools"; routed in `crate::http::tools`).
+//! that adds each tool's pose to every grid tick, and calibration runs (pivot: the TCP; aim: the
+//! spray axis): the service behind `/api/tools` (README "Tools"; routed in `crate::http::tools`).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::Mutex;
 
+use boothcap_geometry::aim::aim_calibration;
 use boothcap_geometry::fusion::FusedSample;
-use boothcap_geometry::math::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use boothcap_geometry::rigid_body::{RigidBodies, ToolDefinition, ToolMarker, pivot_calibration};
+use boothcap_geometry::math::{Isometry3, Point3, Translation3, Vector3};
+use boothcap_geometry::rigid_body::{
+    RigidBodies, TcpOrientation, ToolDefinition, ToolMarker, pivot_calibration,
+};
 use serde_json::json;
 use tokio::sync::watch;
 
@@ -23,9 +26,28 @@ pub const PIVOT_MAX_POSES: usize = 18_000;
 /// Seen marker positions of one grid tick.
 type Tick = (i64, HashMap<String, Point3<f64>>);
 
-/// A pivot calibration run in progress.
+/// What a calibration run of a tool solves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunKind {
+    /// The TCP: the gun turned about its fixed nozzle tip.
+    Pivot,
+    /// The spray axis: the gun kept aimed at one point (after the pivot run gave the TCP).
+    Aim,
+}
+
+impl RunKind {
+    fn noun(self) -> &'static str {
+        match self {
+            RunKind::Pivot => "pivot",
+            RunKind::Aim => "aim",
+        }
+    }
+}
+
+/// A calibration run (pivot or aim) in progress.
 #[derive(Debug)]
 struct PivotRun {
+    kind: RunKind,
     tool: String,
     started_ns: i64,
     poses: Vec<Isometry3<f64>>,
@@ -170,7 +192,8 @@ pub fn add_to_refused(tools: &ToolsState, samples: &mut Vec<FusedSample>) {
 }
 
 /// Parses a `--tool` flag: `NAME:MARKER=x,y,z;MARKER=x,y,z;MARKER=x,y,z[;tcp=x,y,z][;spray_axis=x,y,z]`
-/// (tool-frame metres), e.g. `gun:blue=0,0,0;magenta=-0.11,0.065,-0.01;yellow=-0.11,-0.065,0.01;tcp=0.08,0,-0.05`.
+/// (tool-frame metres), e.g. `gun:blue=0,0,0;magenta=-0.11,0.065,-0.01;yellow=-0.11,-0.065,0.01;tcp=0.08,0,-0.05`;
+/// `spray_axis=FROM>TO` takes the axis from marker FROM to marker TO (the gun's marker geometry).
 pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
     let (name, rest) = text
         .split_once(':')
@@ -184,6 +207,15 @@ pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
         let (key, value) = part
             .split_once('=')
             .ok_or_else(|| format!("tool {name}: {part:?} is not MARKER=x,y,z"))?;
+        if key.trim() == "spray_axis"
+            && let Some((from, to)) = value.split_once('>')
+        {
+            spray_axis = Some(TcpOrientation::MarkerAxis {
+                from: from.trim().to_owned(),
+                to: to.trim().to_owned(),
+            });
+            continue;
+        }
         let v: Vec<f64> = value
             .split(',')
             .map(|c| c.trim().parse::<f64>())
@@ -197,7 +229,7 @@ pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
         if key.trim() == "tcp" {
             tcp = Vector3::new(x, y, z);
         } else if key.trim() == "spray_axis" {
-            spray_axis = Some(Vector3::new(x, y, z));
+            spray_axis = Some(TcpOrientation::SprayAxis(Vector3::new(x, y, z)));
         } else {
             markers.push(ToolMarker {
                 marker: key.trim().to_owned(),
@@ -208,7 +240,7 @@ pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
     let tool = ToolDefinition::new(name, markers, tcp).map_err(|e| format!("tool {name}: {e}"))?;
     match spray_axis {
         Some(axis) => tool
-            .with_spray_axis(axis)
+            .with_tcp_orientation(&axis)
             .map_err(|e| format!("tool {name}: spray_axis: {e}")),
         None => Ok(tool),
     }
@@ -302,7 +334,7 @@ pub async fn define(
     name: String,
     markers: &[String],
     tcp: Vector3<f64>,
-    tool_from_tcp: UnitQuaternion<f64>,
+    orientation: &TcpOrientation,
 ) -> Result<serde_json::Value, ToolError> {
     let observed = state.tools.seen_together(markers).map_err(|missing| {
         ToolError::Unsolvable(format!(
@@ -310,12 +342,14 @@ pub async fn define(
             missing.join(", ")
         ))
     })?;
-    let (mut tool, _) = ToolDefinition::from_observed(name, &observed, tcp).map_err(|e| {
+    let (tool, _) = ToolDefinition::from_observed(name, &observed, tcp).map_err(|e| {
         ToolError::Unsolvable(format!(
             "cannot define the tool from where its markers are now: {e}"
         ))
     })?;
-    tool.tool_from_tcp = tool_from_tcp;
+    let tool = tool
+        .with_tcp_orientation(orientation)
+        .map_err(|e| ToolError::Invalid(e.to_string()))?;
     store(state, tool).await
 }
 
@@ -343,42 +377,84 @@ fn known_tool(state: &AppState, name: &str) -> Result<ToolDefinition, ToolError>
         .ok_or_else(|| ToolError::NotFound(name.to_owned()))
 }
 
-/// Starts collecting a pivot calibration of tool `name`; returns the run.
-pub fn pivot_start(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+/// Starts collecting a calibration run of `kind` for tool `name`; returns the run.
+pub fn run_start(
+    state: &AppState,
+    name: &str,
+    kind: RunKind,
+) -> Result<serde_json::Value, ToolError> {
     known_tool(state, name)?;
     let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(run) = pivot.as_ref() {
         return Err(ToolError::Conflict(format!(
-            "a pivot calibration of tool {:?} is running; stop it first",
+            "{} calibration of tool {:?} is running; stop it first",
+            match run.kind {
+                RunKind::Pivot => "a pivot",
+                RunKind::Aim => "an aim",
+            },
             run.tool
         )));
     }
     let started_ns = crate::now_ns();
     *pivot = Some(PivotRun {
+        kind,
         tool: name.to_owned(),
         started_ns,
         poses: Vec::new(),
     });
     Ok(json!({
         "tool": name,
+        "kind": kind.noun(),
         "state": "collecting",
         "started_at": crate::storage::rfc3339(started_ns),
+    }))
+}
+
+/// Takes tool `name`'s run of `kind` out of the state: its poses.
+fn take_run(state: &AppState, name: &str, kind: RunKind) -> Result<Vec<Isometry3<f64>>, ToolError> {
+    let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
+    if pivot
+        .as_ref()
+        .is_none_or(|r| r.tool != name || r.kind != kind)
+    {
+        let noun = kind.noun();
+        return Err(ToolError::Conflict(format!(
+            "no {noun} calibration of tool {name:?} is running; POST /api/tools/{name}/{noun}/start first"
+        )));
+    }
+    Ok(pivot.take().map(|r| r.poses).unwrap_or_default())
+}
+
+/// Ends tool `name`'s aim run and solves its spray axis (with the TCP it has); the tool is
+/// stored with its TCP frame turned onto that axis.
+pub async fn aim_stop(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+    let tool = known_tool(state, name)?;
+    let poses = take_run(state, name, RunKind::Aim)?;
+    let (tcp, guess) = (tool.tcp_tool_m, tool.spray_axis_tool());
+    let result = tokio::task::spawn_blocking(move || aim_calibration(&poses, &tcp, &guess))
+        .await
+        .map_err(|e| ToolError::Internal(e.to_string()))?
+        .map_err(|e| ToolError::Unsolvable(e.to_string()))?;
+    let tool = tool
+        .with_spray_axis(result.spray_axis_tool)
+        .map_err(|e| ToolError::Unsolvable(e.to_string()))?;
+    let tool_body = store(state, tool).await?;
+    let (p, a) = (result.target_booth_m, result.spray_axis_tool);
+    Ok(json!({
+        "tool": tool_body,
+        "target_booth_m": [p.x, p.y, p.z],
+        "spray_axis_tool": [a.x, a.y, a.z],
+        "rms_m": result.rms_m,
+        "poses": result.poses,
+        "spread_deg": result.spread_deg,
+        "stand_off_m": [result.stand_off_m.0, result.stand_off_m.1],
     }))
 }
 
 /// Ends tool `name`'s pivot run and solves its TCP; the tool is stored with it.
 pub async fn pivot_stop(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
     let mut tool = known_tool(state, name)?;
-    let run = {
-        let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
-        if pivot.as_ref().is_none_or(|r| r.tool != name) {
-            return Err(ToolError::Conflict(format!(
-                "no pivot calibration of tool {name:?} is running; POST /api/tools/{name}/pivot/start first"
-            )));
-        }
-        pivot.take()
-    };
-    let poses = run.map(|r| r.poses).unwrap_or_default();
+    let poses = take_run(state, name, RunKind::Pivot)?;
     let result = tokio::task::spawn_blocking(move || pivot_calibration(&poses))
         .await
         .map_err(|e| ToolError::Internal(e.to_string()))?
@@ -409,7 +485,17 @@ mod tests {
         assert_eq!(t.name, "gun");
         assert_eq!(t.markers.len(), 3);
         assert_eq!(t.tcp_tool_m, Vector3::new(0.08, 0.0, -0.05));
+        // The spray axis by two of the gun's markers.
+        let t = parse_tool_flag(
+            "gun:blue=0,0,0;magenta=-0.11,0,0;yellow=-0.11,-0.065,0.01;spray_axis=magenta>blue",
+        )
+        .expect("parses");
+        assert!((t.spray_axis_tool() - Vector3::x()).norm() < 1e-12);
         for (text, expect) in [
+            (
+                "gun:blue=0,0,0;magenta=-0.11,0,0;yellow=-0.1,-0.06,0;spray_axis=red>blue",
+                "no marker \"red\"",
+            ),
             ("gun", "NAME:MARKER"),
             ("gun:blue=0,0", "x,y,z"),
             ("gun:blue=0,0,0;red=1,0,0", "at least 3"),

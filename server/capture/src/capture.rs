@@ -65,8 +65,14 @@ pub struct Capture {
     clouds: CloudBuilder,
     /// The depth camera when depth is not registered to colour.
     depth_camera: Option<DepthCamera>,
+    /// The colour camera's lens, as its source reports it: clouds of depth registered to colour
+    /// are undistorted with it.
+    lens: boothcap_vision::Distortion,
     /// The frames' exposure grid, which takes the arrival jitter out of their stamps.
     frame_clock: boothcap_geometry::frame_clock::FrameClock,
+    /// The colour camera's rolling-shutter readout, first row to last, as its source reports
+    /// it, ns (0: a global shutter).
+    readout_ns: i64,
 }
 
 impl Capture {
@@ -88,14 +94,38 @@ impl Capture {
             last_preview_ns: None,
             clouds: CloudBuilder::new(),
             depth_camera: None,
+            lens: boothcap_vision::Distortion::default(),
             frame_clock: Default::default(),
+            readout_ns: 0,
         }
     }
 
+    /// The colour camera reads its rows out over `readout_ns` (a rolling shutter, as its
+    /// source reports it): each marker is stamped with its centroid row's instant, row `v` of
+    /// `H` being exposed `(v + 0.5 − H/2) / H · readout_ns` after the frame's instant (its
+    /// middle row's), carried as the sample's `t_offset_ns`.
+    pub fn with_readout(mut self, readout_ns: i64) -> Self {
+        self.readout_ns = readout_ns.clamp(0, 1_000_000_000);
+        self
+    }
+
+    /// When the row through `v_px` of an image `height` rows high was exposed, after the
+    /// frame's instant, ns.
+    fn row_offset_ns(&self, v_px: f64, height: u32) -> i32 {
+        if self.readout_ns == 0 || height == 0 {
+            return 0;
+        }
+        let h = f64::from(height);
+        let row = (v_px + 0.5).clamp(0.0, h);
+        ((row / h - 0.5) * self.readout_ns as f64).round() as i32
+    }
+
     /// The colour camera's lens distorts with `lens` (its source's calibration): ball centres
-    /// are put on the undistorted rays ([`Tracker::with_distortion`]).
+    /// are put on the undistorted rays ([`Tracker::with_distortion`]), and so are the points of
+    /// clouds whose depth is registered to colour (through the same lens).
     pub fn with_distortion(mut self, lens: boothcap_vision::Distortion) -> Self {
         self.tracker = self.tracker.with_distortion(lens);
+        self.lens = lens;
         self
     }
 
@@ -166,6 +196,7 @@ impl Capture {
                     area_px: o.area_px,
                     position_m,
                     sigma_m,
+                    t_offset_ns: self.row_offset_ns(o.v, frame.color.height),
                 }
             })
             .collect();
@@ -185,7 +216,7 @@ impl Capture {
                 None => (self.intrinsics, Some(frame.color.view())),
             };
             let (min, max) = self.config.crop_box_for(&depth_k);
-            let points = self.clouds.build(
+            let mut points = self.clouds.build(
                 frame.depth.view(),
                 color,
                 &depth_k,
@@ -193,6 +224,10 @@ impl Capture {
                 max,
                 self.config.voxel_m,
             );
+            // A Kinect v2's depth camera has a lens of its own, which no source reports yet.
+            if self.depth_camera.is_none() {
+                boothcap_vision::undistort_points(&mut points, &self.lens);
+            }
             self.cloud_seq += 1;
             out.push(Data::Cloud(CloudMsg::quantise(
                 self.cloud_seq,
@@ -279,8 +314,89 @@ pub fn parse_config(config: &NodeConfig) -> Result<Vec<MarkerSpec>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use boothcap_geometry::math::Vector3;
     use boothcap_sim::Renderer;
     use boothcap_vision::{crop, deproject, voxel_downsample};
+
+    #[test]
+    fn rolling_shutter_rows_are_stamped_at_their_instant() {
+        // One camera of the booth sees the ball rise and fall at 1.5 m/s through the whole
+        // image, its colour rows read out over 20.4 ms while its source reports the factory
+        // 20 ms. Each marker's lateral position (x, y in the camera frame; the depth camera
+        // exposes at the frame's instant) is compared with the truth at the frame's instant
+        // and at the instant its stamp says.
+        let mut scenario = boothcap_sim::booth(1);
+        let cam = &mut scenario.cameras[0];
+        cam.optics = Default::default();
+        cam.gloss = Default::default();
+        cam.exposure_ns = 0;
+        cam.colour_sensor = None;
+        cam.colour_delay_ns = 0;
+        (cam.readout_ns, cam.factory_readout_ns) = (20_400_000, 20_000_000);
+        let cam = cam.clone();
+        let centre = cam.booth_from_camera * Point3::new(0.0, 0.0, 2.3);
+        scenario.motion = boothcap_sim::Motion::Polyline {
+            waypoints_m: vec![
+                centre + Vector3::new(0.0, 0.0, 0.7),
+                centre - Vector3::new(0.0, 0.0, 0.4),
+            ],
+            speed_mps: 1.5,
+        };
+        scenario.noise = boothcap_sim::NoiseModel::none();
+        let mut renderer = Renderer::new(&scenario, 0).expect("renderer");
+        let specs: Vec<MarkerSpec> = scenario.markers.iter().map(|m| m.spec.clone()).collect();
+        let config = CaptureConfig {
+            cloud_hz: 0.0,
+            preview_hz: 0.0,
+            ..CaptureConfig::default()
+        };
+        let mut capture =
+            Capture::new(specs, cam.intrinsics, config, 1).with_readout(cam.factory_readout_ns);
+        let camera_from_booth = cam.booth_from_camera.inverse();
+        let lateral = |p: Point3<f64>, t_ns: i64| {
+            let truth = camera_from_booth * scenario.motion.position_at(t_ns);
+            (p - truth).xy().norm()
+        };
+        let (mut without, mut with, mut far_rows) = (Vec::new(), Vec::new(), 0);
+        for k in 0..40i64 {
+            let t = scenario.start_ns + k * 33_333_333;
+            let (color, depth) = renderer.render(t);
+            let frame = Frame {
+                t_capture_ns: t,
+                color,
+                depth,
+            };
+            let Some(Data::Markers(batch)) = capture.process(&frame).into_iter().next() else {
+                continue;
+            };
+            for m in batch.markers.iter().filter(|m| m.has_position()) {
+                let p = Point3::from(m.position_m.map(f64::from));
+                let want = (f64::from(m.v_px) + 0.5) / 480.0 - 0.5;
+                assert!(
+                    (f64::from(m.t_offset_ns) - want * 20e6).abs() < 1e3,
+                    "{m:?}"
+                );
+                if m.t_offset_ns.abs() > 4_000_000 {
+                    far_rows += 1;
+                }
+                without.push(lateral(p, t));
+                with.push(lateral(p, m.t_seen_ns(t)));
+            }
+        }
+        let rms = |e: &[f64]| (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+        println!(
+            "rolling shutter, {} markers ({far_rows} more than 4 ms off): lateral RMS {:.2} mm \
+             at the frame's instant, {:.2} mm at the row's",
+            with.len(),
+            rms(&without) * 1e3,
+            rms(&with) * 1e3
+        );
+        assert!(with.len() >= 30 && far_rows >= 8, "{} markers", with.len());
+        // Biased by up to 1.5 m/s · 10 ms without the row's time; within a millimetre with it
+        // (the 2 % readout error the source does not know leaves ±0.2 ms).
+        assert!(rms(&without) > 0.005, "{:.4} m", rms(&without));
+        assert!(rms(&with) < 0.001, "{:.4} m", rms(&with));
+    }
 
     #[test]
     fn clouds_are_the_cropped_voxel_grid_of_the_frame() {

@@ -10,6 +10,7 @@
 //! robot phase, a similarity, gives the frame its scale (the wand alone cannot). Compares
 //! everything with the simulator's truth, which the estimate never sees.
 
+use boothcap_geometry::camera_correction::CameraCorrection;
 use boothcap_geometry::fusion::Observation;
 use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_geometry::math::{Isometry3, Matrix3, Point3, Vector3};
@@ -134,7 +135,7 @@ pub fn wand_observations(
                 out.push(Observation {
                     camera: cam.name.clone(),
                     target: m.name.clone(),
-                    t_ns,
+                    t_ns: m.t_seen_ns(t_ns),
                     position_m: Point3::new(x, y, z),
                     cov_m2: Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, sz * sz)),
                 });
@@ -237,9 +238,10 @@ pub fn evaluate_wand(
         .iter()
         .filter_map(|o| {
             let c = cal.cameras.iter().find(|c| c.name == o.camera)?;
+            let correction = CameraCorrection::from_wand(c);
             Some((
-                o.t_ns - c.time_offset_ns,
-                c.reference_from_camera * c.lens.apply(&o.position_m),
+                correction.time_ns(o.t_ns),
+                c.reference_from_camera * correction.point(&o.position_m),
             ))
         })
         .collect();

@@ -2,15 +2,38 @@
 //!
 //! `t_s` is seconds from the session start; `views` lists the cameras that saw the target,
 //! separated by `;` (empty when predicted); quaternion cells are empty without orientation.
+//! `GET /api/sessions/{id}/path.csv` writes DESIGN's thirteen columns ([`PathCsvColumns::Stable`]);
+//! the CSV export appends `t_unix_s`, the same instant in seconds since the Unix epoch (UTC,
+//! exact ns; [`PathCsvColumns::WithUnixTime`]), and, when its session has a mesh, the gun's
+//! stand-off and angle to it ([`PATH_CSV_SPRAY_COLUMNS`], [`write_path_csv_spray`]), so readers
+//! of the first thirteen keep working.
 
 use std::io::{self, Write};
 
 use crate::text::seconds_to_ns;
 use crate::{FormatError, PathSample};
 
-/// The header line, without its newline.
+/// The stable header line of DESIGN.md (`path.csv`), without its newline.
 pub const PATH_CSV_HEADER: &str =
     "t_s,target,x_m,y_m,z_m,qw,qx,qy,qz,speed_mps,views,residual_m,predicted";
+
+/// The CSV export's header: the stable one and `t_unix_s`.
+pub const PATH_CSV_HEADER_UNIX: &str =
+    "t_s,target,x_m,y_m,z_m,qw,qx,qy,qz,speed_mps,views,residual_m,predicted,t_unix_s";
+
+/// The columns the CSV export adds last when its session has a mesh: the gun's stand-off along
+/// its spray axis to the surface (metres) and the axis's angle to the surface normal (degrees),
+/// empty for samples without orientation or whose axis misses the mesh.
+pub const PATH_CSV_SPRAY_COLUMNS: &str = "stand_off_m,angle_to_normal_deg";
+
+/// Which columns [`write_path_csv`] writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PathCsvColumns {
+    /// DESIGN.md's thirteen (`path.csv`).
+    Stable,
+    /// Those and `t_unix_s` (the CSV export).
+    WithUnixTime,
+}
 
 /// Writes the header and one line per sample.
 ///
@@ -21,12 +44,50 @@ pub fn write_path_csv(
     out: &mut impl Write,
     session_start_ns: i64,
     samples: &[PathSample],
+    columns: PathCsvColumns,
+) -> io::Result<()> {
+    write_rows(out, session_start_ns, samples, columns, None)
+}
+
+/// [`write_path_csv`] with the [`PATH_CSV_SPRAY_COLUMNS`] last: `spray` has one
+/// `(stand_off_m, angle_to_normal_deg)` or `None` per sample.
+pub fn write_path_csv_spray(
+    out: &mut impl Write,
+    session_start_ns: i64,
+    samples: &[PathSample],
+    columns: PathCsvColumns,
+    spray: &[Option<(f64, f64)>],
+) -> io::Result<()> {
+    if spray.len() != samples.len() {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("{} samples but {} spray cells", samples.len(), spray.len()),
+        ));
+    }
+    write_rows(out, session_start_ns, samples, columns, Some(spray))
+}
+
+fn write_rows(
+    out: &mut impl Write,
+    session_start_ns: i64,
+    samples: &[PathSample],
+    columns: PathCsvColumns,
+    spray: Option<&[Option<(f64, f64)>]>,
 ) -> io::Result<()> {
     const BLOCK_BYTES: usize = 64 * 1024;
+    let unix_time = columns == PathCsvColumns::WithUnixTime;
+    let header = match columns {
+        PathCsvColumns::Stable => PATH_CSV_HEADER,
+        PathCsvColumns::WithUnixTime => PATH_CSV_HEADER_UNIX,
+    };
     let mut buf: Vec<u8> = Vec::with_capacity(BLOCK_BYTES + 512);
-    buf.extend_from_slice(PATH_CSV_HEADER.as_bytes());
+    buf.extend_from_slice(header.as_bytes());
+    if spray.is_some() {
+        buf.push(b',');
+        buf.extend_from_slice(PATH_CSV_SPRAY_COLUMNS.as_bytes());
+    }
     buf.push(b'\n');
-    for s in samples {
+    for (k, s) in samples.iter().enumerate() {
         let t_s = (s.t_ns - session_start_ns) as f64 * 1e-9;
         push_fixed(&mut buf, t_s, 6);
         buf.push(b',');
@@ -51,7 +112,23 @@ pub fn write_path_csv(
         buf.extend_from_slice(crate::text::csv_cell(&views).as_bytes());
         buf.push(b',');
         push_fixed(&mut buf, s.residual_m, 6);
-        buf.extend_from_slice(if s.predicted { b",1\n" } else { b",0\n" });
+        buf.extend_from_slice(if s.predicted { b",1" } else { b",0" });
+        if unix_time {
+            buf.push(b',');
+            // Integer arithmetic: an f64 of epoch seconds keeps only about a microsecond.
+            push_ns_as_seconds(&mut buf, s.t_ns);
+        }
+        match spray.map(|cells| cells[k]) {
+            Some(Some((stand_off_m, angle_deg))) => {
+                buf.push(b',');
+                push_fixed(&mut buf, stand_off_m, 6);
+                buf.push(b',');
+                push_fixed(&mut buf, angle_deg, 3);
+            }
+            Some(None) => buf.extend_from_slice(b",,"),
+            None => {}
+        }
+        buf.push(b'\n');
         if buf.len() >= BLOCK_BYTES {
             out.write_all(&buf)?;
             buf.clear();
@@ -120,6 +197,23 @@ pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
     }
 }
 
+/// Appends ns as seconds with nine decimals, exactly (the bytes of `text::ns_to_seconds`).
+fn push_ns_as_seconds(out: &mut Vec<u8>, t_ns: i64) {
+    if t_ns < 0 {
+        out.push(b'-');
+    }
+    let a = t_ns.unsigned_abs();
+    push_digits(out, u128::from(a / 1_000_000_000));
+    out.push(b'.');
+    let mut digits = [b'0'; 9];
+    let mut p = a % 1_000_000_000;
+    for d in digits.iter_mut().rev() {
+        *d = b'0' + (p % 10) as u8;
+        p /= 10;
+    }
+    out.extend_from_slice(&digits);
+}
+
 /// Appends the decimal digits of `n`.
 fn push_digits(out: &mut Vec<u8>, mut n: u128) {
     let mut digits = [0u8; 40];
@@ -136,19 +230,28 @@ fn push_digits(out: &mut Vec<u8>, mut n: u128) {
 }
 
 /// Reads a path CSV written by [`write_path_csv`] (or edited in a spreadsheet that kept the
-/// columns). Times become ns from the session start, the only time base the file holds.
+/// columns). Times are ns since the Unix epoch from `t_unix_s`, or ns from the session start
+/// (`t_s`) in a file from before that column; [`csv_has_unix_time`] tells which.
 pub fn read_path_csv(text: &str) -> Result<Vec<PathSample>, FormatError> {
     let mut lines = text.lines().enumerate();
     let header = lines
         .next()
         .map(|(_, l)| l.trim_start_matches('\u{feff}').trim())
         .ok_or_else(|| FormatError::Invalid("empty CSV".into()))?;
-    if header != PATH_CSV_HEADER {
+    // The spray columns of a session with a mesh are read past (they are derived).
+    let spray_header = format!("{PATH_CSV_HEADER_UNIX},{PATH_CSV_SPRAY_COLUMNS}");
+    let columns = if header == PATH_CSV_HEADER_UNIX {
+        14
+    } else if header == PATH_CSV_HEADER {
+        13
+    } else if header == spray_header {
+        16
+    } else {
         return Err(FormatError::at(
             1,
-            format!("expected the header {PATH_CSV_HEADER}"),
+            format!("expected the header {PATH_CSV_HEADER} (or with t_unix_s)"),
         ));
-    }
+    };
     let mut out = Vec::new();
     for (i, line) in lines {
         let line = line.trim_end_matches('\r');
@@ -156,10 +259,10 @@ pub fn read_path_csv(text: &str) -> Result<Vec<PathSample>, FormatError> {
             continue;
         }
         let cells: Vec<&str> = line.split(',').collect();
-        if cells.len() != 13 {
+        if cells.len() != columns {
             return Err(FormatError::at(
                 i + 1,
-                format!("{} cells, expected 13", cells.len()),
+                format!("{} cells, expected {columns}", cells.len()),
             ));
         }
         let num = |k: usize| -> Result<f64, FormatError> {
@@ -175,8 +278,13 @@ pub fn read_path_csv(text: &str) -> Result<Vec<PathSample>, FormatError> {
                     )
                 })
         };
-        let t_ns = seconds_to_ns(cells[0])
-            .ok_or_else(|| FormatError::at(i + 1, format!("bad t_s {:?}", cells[0])))?;
+        let t_ns = if columns >= 14 {
+            seconds_to_ns(cells[13])
+                .ok_or_else(|| FormatError::at(i + 1, format!("bad t_unix_s {:?}", cells[13])))?
+        } else {
+            seconds_to_ns(cells[0])
+                .ok_or_else(|| FormatError::at(i + 1, format!("bad t_s {:?}", cells[0])))?
+        };
         let orientation = if cells[5..9].iter().all(|c| c.trim().is_empty()) {
             None
         } else {
@@ -200,6 +308,16 @@ pub fn read_path_csv(text: &str) -> Result<Vec<PathSample>, FormatError> {
     Ok(out)
 }
 
+/// Whether a path CSV has the `t_unix_s` column, so [`read_path_csv`]'s times are since the
+/// Unix epoch rather than from the session start.
+pub fn csv_has_unix_time(text: &str) -> bool {
+    text.lines().next().is_some_and(|l| {
+        l.trim_start_matches('\u{feff}')
+            .trim()
+            .starts_with(PATH_CSV_HEADER_UNIX)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,11 +328,25 @@ mod tests {
         s.views = vec!["cam1".into()];
         s.orientation = Some([1.0, 0.0, 0.0, 0.0]);
         let mut out = Vec::new();
-        write_path_csv(&mut out, 1_000_000_000, std::slice::from_ref(&s)).expect("writes");
-        let back = read_path_csv(std::str::from_utf8(&out).expect("utf8")).expect("reads");
+        let one = std::slice::from_ref(&s);
+        write_path_csv(&mut out, 1_000_000_000, one, PathCsvColumns::WithUnixTime).expect("writes");
+        let text = std::str::from_utf8(&out).expect("utf8");
+        assert!(csv_has_unix_time(text));
+        let back = read_path_csv(text).expect("reads");
+        assert_eq!(back, vec![s.clone()]);
+        // The stable columns (path.csv): times from the session start.
+        let mut stable = Vec::new();
+        write_path_csv(&mut stable, 1_000_000_000, one, PathCsvColumns::Stable).expect("writes");
+        let stable = std::str::from_utf8(&stable).expect("utf8");
+        assert!(!csv_has_unix_time(stable));
         s.t_ns = 1_000_000_000;
-        assert_eq!(back, vec![s]);
+        assert_eq!(read_path_csv(stable).expect("reads"), vec![s]);
         assert!(read_path_csv("a,b\n").is_err());
+        let short = format!("{PATH_CSV_HEADER_UNIX}\n0.1,blue,0,0,0,,,,,0,,0,0\n");
+        assert_eq!(
+            read_path_csv(&short),
+            Err(FormatError::at(2, "13 cells, expected 14"))
+        );
         let bad = format!("{PATH_CSV_HEADER}\n0.1,blue,x,0,0,,,,,0,,0,0\n");
         assert_eq!(
             read_path_csv(&bad),
@@ -246,21 +378,37 @@ mod tests {
                 predicted: true,
             },
         ];
-        let mut out = Vec::new();
-        write_path_csv(&mut out, 1_000_000_000, &samples).expect("writes");
-        let text = String::from_utf8(out).expect("utf8");
-        let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines[0], PATH_CSV_HEADER);
-        assert_eq!(
-            lines[1],
-            "0.500000,blue,0.100000,-0.200000,1.250000,,,,,0.5000,cam1;cam2,0.001200,0"
-        );
-        assert_eq!(
-            lines[2],
-            "0.533333,tool,0.000000,0.000000,1.000000,1.000000,0.000000,0.000000,0.000000,0.0000,,0.000000,1"
-        );
-        for l in &lines {
-            assert_eq!(l.split(',').count(), 13, "{l}");
+        for (columns, header, unix) in [
+            (PathCsvColumns::Stable, PATH_CSV_HEADER, ["", ""]),
+            (
+                PathCsvColumns::WithUnixTime,
+                PATH_CSV_HEADER_UNIX,
+                [",1.500000000", ",1.533333333"],
+            ),
+        ] {
+            let mut out = Vec::new();
+            write_path_csv(&mut out, 1_000_000_000, &samples, columns).expect("writes");
+            let text = String::from_utf8(out).expect("utf8");
+            let lines: Vec<&str> = text.lines().collect();
+            assert_eq!(lines[0], header);
+            assert_eq!(
+                lines[1],
+                format!(
+                    "0.500000,blue,0.100000,-0.200000,1.250000,,,,,0.5000,cam1;cam2,0.001200,0{}",
+                    unix[0]
+                )
+            );
+            assert_eq!(
+                lines[2],
+                format!(
+                    "0.533333,tool,0.000000,0.000000,1.000000,1.000000,0.000000,0.000000,\
+                     0.000000,0.0000,,0.000000,1{}",
+                    unix[1]
+                )
+            );
+            for l in &lines {
+                assert_eq!(l.split(',').count(), header.split(',').count(), "{l}");
+            }
         }
     }
 
@@ -334,7 +482,7 @@ mod tests {
     /// The writer as it was before it formatted numbers itself: the reference for its bytes.
     fn reference_csv(session_start_ns: i64, samples: &[PathSample]) -> Vec<u8> {
         let mut out = Vec::new();
-        writeln!(out, "{PATH_CSV_HEADER}").expect("write");
+        writeln!(out, "{PATH_CSV_HEADER_UNIX}").expect("write");
         for s in samples {
             let t_s = (s.t_ns - session_start_ns) as f64 * 1e-9;
             write!(
@@ -350,11 +498,12 @@ mod tests {
             .expect("write");
             writeln!(
                 out,
-                "{:.4},{},{:.6},{}",
+                "{:.4},{},{:.6},{},{}",
                 s.speed_mps,
                 s.views.join(";"),
                 s.residual_m,
-                u8::from(s.predicted)
+                u8::from(s.predicted),
+                crate::text::ns_to_seconds(s.t_ns)
             )
             .expect("write");
         }
@@ -380,9 +529,48 @@ mod tests {
             })
             .collect();
         let mut out = Vec::new();
-        write_path_csv(&mut out, 1_000_000_000, &samples).expect("writes");
+        write_path_csv(
+            &mut out,
+            1_000_000_000,
+            &samples,
+            PathCsvColumns::WithUnixTime,
+        )
+        .expect("writes");
         assert!(out.len() > 200_000, "{} bytes", out.len());
         assert!(out == reference_csv(1_000_000_000, &samples));
+    }
+
+    #[test]
+    fn the_spray_columns_follow_the_others_and_read_back() {
+        let mut a = PathSample::at(1_500_000_000, "gun", [1.0, 2.0, 3.0]);
+        a.orientation = Some([1.0, 0.0, 0.0, 0.0]);
+        let b = PathSample::at(1_600_000_000, "blue", [1.0, 2.0, 3.0]);
+        let mut out = Vec::new();
+        write_path_csv_spray(
+            &mut out,
+            1_000_000_000,
+            &[a.clone(), b.clone()],
+            PathCsvColumns::WithUnixTime,
+            &[Some((0.25, 12.5)), None],
+        )
+        .expect("csv");
+        let text = String::from_utf8(out).expect("utf8");
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            format!("{PATH_CSV_HEADER_UNIX},{PATH_CSV_SPRAY_COLUMNS}")
+        );
+        assert!(
+            lines[1].ends_with(",0,1.500000000,0.250000,12.500"),
+            "{}",
+            lines[1]
+        );
+        assert!(lines[2].ends_with(",0,1.600000000,,"), "{}", lines[2]);
+        assert!(csv_has_unix_time(&text));
+        assert_eq!(read_path_csv(&text).expect("read"), vec![a, b]);
+        let mut short = Vec::new();
+        write_path_csv_spray(&mut short, 0, &[], PathCsvColumns::Stable, &[None])
+            .expect_err("one cell per sample");
     }
 
     #[test]
@@ -392,12 +580,12 @@ mod tests {
         let b = PathSample::at(0, "blue\n9,evil,1,2,3", [0.0; 3]);
         let c = PathSample::at(0, "+1-2", [0.0; 3]);
         let mut out = Vec::new();
-        write_path_csv(&mut out, 0, &[a, b, c]).expect("write");
+        write_path_csv(&mut out, 0, &[a, b, c], PathCsvColumns::WithUnixTime).expect("write");
         let text = String::from_utf8(out).expect("utf-8");
         let rows = parse_rfc4180(&text);
         assert_eq!(rows.len(), 4, "header and three rows: {text}");
         for row in &rows {
-            assert_eq!(row.len(), 13, "{row:?}");
+            assert_eq!(row.len(), 14, "{row:?}");
             for cell in row {
                 assert!(
                     !cell.starts_with(['=', '+', '-', '@']),

@@ -33,14 +33,28 @@ struct Event<'a> {
     source: &'a str,
 }
 
+/// Serialises an iterator's items as a JSON array without collecting them first.
+struct Seq<F>(F);
+
+impl<I, F> Serialize for Seq<F>
+where
+    F: Fn() -> I,
+    I: Iterator,
+    I::Item: Serialize,
+{
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_seq((self.0)())
+    }
+}
+
 #[derive(Serialize)]
-struct Document<'a, M: Serialize> {
+struct Document<'a, M: Serialize, A: Serialize, B: Serialize> {
     format: &'static str,
     version: u32,
     session: &'a M,
     frame: &'a str,
-    samples: Vec<Sample<'a>>,
-    events: Vec<Event<'a>>,
+    samples: A,
+    events: B,
 }
 
 /// The document for a session's `metadata` (any serialisable value), samples and events; `t_s`
@@ -52,14 +66,28 @@ pub fn session_json<M: Serialize>(
     samples: &[PathSample],
     events: &[SessionEvent],
 ) -> serde_json::Result<Vec<u8>> {
+    let mut out = Vec::with_capacity(256 + samples.len() * 256);
+    write_session_json(&mut out, metadata, frame, t0_ns, samples, events)?;
+    Ok(out)
+}
+
+/// [`session_json`] written to `out` as it is serialised, sample by sample (the same bytes),
+/// so a long session's document is never held whole.
+pub fn write_session_json<M: Serialize>(
+    out: impl std::io::Write,
+    metadata: &M,
+    frame: &str,
+    t0_ns: i64,
+    samples: &[PathSample],
+    events: &[SessionEvent],
+) -> serde_json::Result<()> {
     let doc = Document {
         format: "boothcap-session",
         version: 1,
         session: metadata,
         frame,
-        samples: samples
-            .iter()
-            .map(|s| Sample {
+        samples: Seq(|| {
+            samples.iter().map(move |s| Sample {
                 t_s: (s.t_ns - t0_ns) as f64 * 1e-9,
                 t_ns: s.t_ns,
                 target: &s.target,
@@ -70,18 +98,17 @@ pub fn session_json<M: Serialize>(
                 residual_m: s.residual_m,
                 predicted: s.predicted,
             })
-            .collect(),
-        events: events
-            .iter()
-            .map(|e| Event {
+        }),
+        events: Seq(|| {
+            events.iter().map(move |e| Event {
                 t_s: (e.t_ns - t0_ns) as f64 * 1e-9,
                 t_ns: e.t_ns,
                 kind: &e.kind,
                 source: &e.source,
             })
-            .collect(),
+        }),
     };
-    serde_json::to_vec(&doc)
+    serde_json::to_writer(out, &doc)
 }
 
 #[cfg(test)]

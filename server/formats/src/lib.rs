@@ -1,10 +1,12 @@
 //! Readers and writers of the file formats boothcap speaks: path CSV, JSON, the seed's Kinect log,
 //! TRC marker trajectories, TUM trajectories, PLY and PCD point clouds, with format detection by
 //! content; and robot programs for ABB (RAPID), KUKA (KRL), FANUC (TP) and Universal Robots
-//! (URScript) from one brand-neutral, checked program description (`program`).
+//! (URScript) from one brand-neutral, checked program description (`program`); MCAP files of ROS 2
+//! messages (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`).
 //!
 //! Pure: functions take and return in-memory values or `std::io` writers.
 
+pub mod c3d;
 pub mod camera;
 pub mod cloud;
 pub mod csv;
@@ -13,14 +15,16 @@ pub mod fanuc;
 pub mod json;
 pub mod kinectlog;
 pub mod krl;
+pub mod mcap;
 pub mod pointcloud_read;
 pub mod program;
 pub mod rapid;
+pub mod ros2;
 pub mod trc;
 pub mod tum;
 pub mod urscript;
 
-mod text;
+pub mod text;
 
 use std::fmt;
 use std::str::FromStr;
@@ -106,10 +110,14 @@ pub enum Format {
     Fanuc,
     /// Universal Robots URScript.
     Urscript,
+    /// MCAP of ROS 2 messages (poses, TF, events, clouds).
+    Mcap,
+    /// C3D markers (mm), the trigger as an analog channel, the events.
+    C3d,
 }
 
 impl Format {
-    pub const ALL: [Format; 11] = [
+    pub const ALL: [Format; 13] = [
         Format::Csv,
         Format::Json,
         Format::Kinectlog,
@@ -121,6 +129,8 @@ impl Format {
         Format::Krl,
         Format::Fanuc,
         Format::Urscript,
+        Format::Mcap,
+        Format::C3d,
     ];
 
     pub fn name(self) -> &'static str {
@@ -136,6 +146,8 @@ impl Format {
             Self::Krl => "krl",
             Self::Fanuc => "fanuc",
             Self::Urscript => "urscript",
+            Self::Mcap => "mcap",
+            Self::C3d => "c3d",
         }
     }
 
@@ -155,7 +167,7 @@ impl Format {
         match self {
             Self::Csv => "text/csv; charset=utf-8",
             Self::Json => "application/json",
-            Self::Ply | Self::Pcd => "application/octet-stream",
+            Self::Ply | Self::Pcd | Self::Mcap | Self::C3d => "application/octet-stream",
             Self::Krl | Self::Fanuc => "application/zip",
             _ => "text/plain; charset=utf-8",
         }
@@ -297,7 +309,9 @@ mod tests {
         }
         let err = "xls".parse::<Format>().expect_err("unknown");
         assert!(
-            err.contains("csv, json, kinectlog, trc, tum, rapid, ply, pcd, krl, fanuc, urscript"),
+            err.contains(
+                "csv, json, kinectlog, trc, tum, rapid, ply, pcd, krl, fanuc, urscript, mcap, c3d"
+            ),
             "{err}"
         );
     }

@@ -257,6 +257,9 @@ impl Builder {
     }
 }
 
+/// Most values of one PCD field (PCL's largest descriptors have a few hundred).
+const MAX_PCD_COUNT: usize = 65_536;
+
 /// Reads a PCD file (v0.5–0.7 header; `DATA ascii` or `binary`).
 pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     const F: &str = "PCD";
@@ -297,7 +300,14 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
             "FIELDS" | "COLUMNS" => fields = rest.iter().map(|s| (*s).to_owned()).collect(),
             "SIZE" => sizes = nums("SIZE")?,
             "TYPE" => types = rest.iter().map(|s| (*s).to_owned()).collect(),
-            "COUNT" => counts = Some(nums("COUNT")?),
+            "COUNT" => {
+                let c = nums("COUNT")?;
+                // A zero count would make a point of no bytes; a huge one overflows the sums.
+                if let Some(bad) = c.iter().find(|c| !(1..=MAX_PCD_COUNT).contains(*c)) {
+                    return Err(herr(n, format!("COUNT: {bad} is not 1 to {MAX_PCD_COUNT}")));
+                }
+                counts = Some(c);
+            }
             "WIDTH" => width = Some(one("WIDTH")?),
             "HEIGHT" => height = Some(one("HEIGHT")?),
             "POINTS" => points = Some(one("POINTS")?),
@@ -1013,6 +1023,18 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
             "SIZE 2",
         );
         check(b"VERSION 0.7\nFIELDS x y z\n", "never ends");
+        // Found by the fuzz target `formats_cloud`: COUNT 0 everywhere made a point of no
+        // bytes, and `chunks_exact(0)` panicked.
+        check(
+            b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 8 4 4 4\nTYPE F F F F\nCOUNT 0  0 0 0\n\
+              POINTS 2\nDATA binary\n\xcd\xcc\xcc=\xcd\xccL>\x00\x00\x80?\n\n",
+            "PCD header, line 5: COUNT: 0 is not 1 to 65536",
+        );
+        check(
+            b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 18446744073709551615\n\
+              POINTS 1\nDATA ascii\n1 2 3\n",
+            "COUNT: 18446744073709551615 is not 1 to 65536",
+        );
         // A header that claims far more points than the file holds is refused, not allocated.
         check(
             b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 18446744073709551615\nDATA binary\n",

@@ -65,7 +65,7 @@ fn starts_formula(text: &str) -> bool {
 /// starts like a formula gets a leading `'`; one holding a comma, quote or line break is quoted
 /// (RFC 4180, quotes doubled), so no name can forge a column or a row. Names checked with
 /// `check_name` (letters, digits, `-`, `_`, `.`) come out unchanged unless they start with `-`.
-pub(crate) fn csv_cell(text: &str) -> std::borrow::Cow<'_, str> {
+pub fn csv_cell(text: &str) -> std::borrow::Cow<'_, str> {
     let formula = starts_formula(text);
     let quote = text.contains([',', '"', '\n', '\r']);
     if !formula && !quote {

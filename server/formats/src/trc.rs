@@ -29,7 +29,7 @@ pub struct TrcFrame {
     pub positions: Vec<Option<[f64; 3]>>,
 }
 
-fn unit_in_m(units: &str) -> Option<f64> {
+pub(crate) fn unit_in_m(units: &str) -> Option<f64> {
     match units.trim().to_ascii_lowercase().as_str() {
         "mm" => Some(1e-3),
         "cm" => Some(1e-2),

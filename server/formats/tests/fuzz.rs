@@ -25,7 +25,13 @@ fn valid_files() -> Vec<(Format, String)> {
     let samples = path(20);
     let t0 = samples[0].t_ns;
     let mut csv = Vec::new();
-    boothcap_formats::csv::write_path_csv(&mut csv, t0, &samples).expect("csv");
+    boothcap_formats::csv::write_path_csv(
+        &mut csv,
+        t0,
+        &samples,
+        boothcap_formats::csv::PathCsvColumns::WithUnixTime,
+    )
+    .expect("csv");
     let mut tum = Vec::new();
     boothcap_formats::tum::write_tum(&mut tum, &samples).expect("tum");
     let mut trc = Vec::new();

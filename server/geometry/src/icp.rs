@@ -312,12 +312,35 @@ fn point_to_plane_step_constrained(
     ))
 }
 
+/// Where an ICP run is after one of its iterations (see [`icp_with_progress`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IcpIteration {
+    /// Iterations done, from 1.
+    pub iteration: usize,
+    /// RMS distance of the correspondences after it, metres.
+    pub rmse_m: f64,
+    /// Correspondences after it.
+    pub correspondences: usize,
+}
+
 /// Registers `source` onto `target`, starting from `initial` (`target_from_source`).
 pub fn icp(
     source: &[Point3<f64>],
     target: &mut IcpTarget<'_>,
     initial: &Isometry3<f64>,
     options: &IcpOptions,
+) -> Result<IcpResult, IcpError> {
+    icp_with_progress(source, target, initial, options, &mut |_| {})
+}
+
+/// [`icp`], telling `progress` after each iteration (a command line shows it: a large cloud
+/// takes seconds per iteration).
+pub fn icp_with_progress(
+    source: &[Point3<f64>],
+    target: &mut IcpTarget<'_>,
+    initial: &Isometry3<f64>,
+    options: &IcpOptions,
+    progress: &mut dyn FnMut(IcpIteration),
 ) -> Result<IcpResult, IcpError> {
     check_cloud(source, "source")?;
     if !(options.max_correspondence_m.is_finite() && options.max_correspondence_m > 0.0) {
@@ -380,6 +403,11 @@ pub fn icp(
         target_from_source = step * target_from_source;
         pairs = correspond(source, target, &target_from_source, max_m);
         let rmse = rms_of(&pairs);
+        progress(IcpIteration {
+            iteration: iterations,
+            rmse_m: rmse,
+            correspondences: pairs.len(),
+        });
         let small_step = step.translation.vector.norm_squared() <= options.transformation_epsilon
             && step.rotation.angle().powi(2) <= options.transformation_epsilon;
         let flat =

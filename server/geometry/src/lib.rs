@@ -3,6 +3,8 @@
 //!
 //! Nothing here knows of networks, databases or async (ARCHITECTURE.md invariants).
 
+pub mod aim;
+pub mod camera_correction;
 pub mod clock;
 pub mod compare;
 pub mod frame_clock;

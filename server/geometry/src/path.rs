@@ -316,7 +316,10 @@ pub fn resample(points: &[PathPoint], rate_hz: f64) -> Vec<PathPoint> {
         return points.to_vec();
     }
     let period = 1e9 / rate_hz;
-    let mut out = Vec::new();
+    // The grid's size, reserved at once: grown by doubling, a long path's copies would briefly
+    // hold one and a half times the rows (allocators other than glibc's copy large blocks).
+    let grid = ((last.t_ns - first.t_ns) as f64 / period).max(0.0) as usize + 1;
+    let mut out = Vec::with_capacity(grid.min(1 << 26));
     let mut j = 0;
     let mut gap_pending = false;
     let mut k: i64 = 0;

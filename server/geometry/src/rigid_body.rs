@@ -45,6 +45,10 @@ pub enum RigidBodyError {
          line, need {need_mm:.1} mm"
     )]
     Collinear { off_line_mm: f64, need_mm: f64 },
+    #[error("spray axis: the tool has no marker {name:?}; its markers are {known}")]
+    UnknownMarker { name: String, known: String },
+    #[error("spray axis: from and to are the same marker {0:?}")]
+    SameMarker(String),
     #[error("pivot: need at least {need} poses, got {got}")]
     TooFewPoses { need: usize, got: usize },
     #[error(
@@ -75,6 +79,20 @@ pub struct ToolDefinition {
     /// conventions have it (identity: the spray axis is the tool frame's z, the markers' normal).
     /// Tool samples carry `booth_from_tool.rotation * tool_from_tcp`, the gun's TCP orientation.
     pub tool_from_tcp: UnitQuaternion<f64>,
+}
+
+/// How a tool's TCP frame is turned from its tool frame (its z is the spray axis).
+#[derive(Clone, Debug, PartialEq)]
+pub enum TcpOrientation {
+    /// Not turned: the spray axis is the tool frame's z.
+    Identity,
+    /// `tool_from_tcp` as given.
+    Rotation(UnitQuaternion<f64>),
+    /// z turned onto this direction of the tool frame by the smallest rotation.
+    SprayAxis(Vector3<f64>),
+    /// z turned onto the direction from marker `from` to marker `to` (the gun's marker
+    /// geometry), by the smallest rotation.
+    MarkerAxis { from: String, to: String },
 }
 
 /// The TCP orientation whose z is `spray_axis_tool` (any length), turned from the tool frame by
@@ -173,6 +191,52 @@ impl ToolDefinition {
         self.tool_from_tcp = tcp_rotation_from_spray_axis(spray_axis_tool)
             .ok_or_else(|| RigidBodyError::NotFinite("spray_axis_tool".to_owned()))?;
         Ok(self)
+    }
+
+    /// The same tool with its TCP frame turned as `orientation` says.
+    pub fn with_tcp_orientation(
+        mut self,
+        orientation: &TcpOrientation,
+    ) -> Result<Self, RigidBodyError> {
+        match orientation {
+            TcpOrientation::Identity => {
+                self.tool_from_tcp = UnitQuaternion::identity();
+                Ok(self)
+            }
+            TcpOrientation::Rotation(q) => {
+                self.tool_from_tcp = *q;
+                Ok(self)
+            }
+            TcpOrientation::SprayAxis(axis) => self.with_spray_axis(*axis),
+            TcpOrientation::MarkerAxis { from, to } => {
+                let axis = self.marker_axis_tool(from, to)?;
+                self.with_spray_axis(axis)
+            }
+        }
+    }
+
+    /// The direction from marker `from` to marker `to` in the tool frame, not normalised: the
+    /// spray axis by the gun's marker geometry, for a gun with two markers on its nozzle's axis.
+    pub fn marker_axis_tool(&self, from: &str, to: &str) -> Result<Vector3<f64>, RigidBodyError> {
+        if from == to {
+            return Err(RigidBodyError::SameMarker(from.to_owned()));
+        }
+        let at = |name: &str| {
+            self.markers
+                .iter()
+                .find(|m| m.marker == name)
+                .map(|m| m.tool_m)
+                .ok_or_else(|| RigidBodyError::UnknownMarker {
+                    name: name.to_owned(),
+                    known: self
+                        .markers
+                        .iter()
+                        .map(|m| m.marker.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                })
+        };
+        Ok(at(to)? - at(from)?)
     }
 
     /// The spray axis (the TCP frame's z) in the tool frame, a unit vector.
@@ -544,6 +608,47 @@ mod tests {
             Vector3::new(0.08, 0.0, -0.05),
         )
         .expect("gun")
+    }
+
+    #[test]
+    fn the_spray_axis_from_two_markers_turns_the_tcp_z_onto_them() {
+        let tool = gun()
+            .with_tcp_orientation(&TcpOrientation::MarkerAxis {
+                from: "magenta".into(),
+                to: "blue".into(),
+            })
+            .expect("axis");
+        let want = Vector3::new(0.11, -0.065, 0.01).normalize();
+        assert!((tool.spray_axis_tool() - want).norm() < 1e-12);
+        // Wherever the gun is, the TCP's z in the booth points from the one marker to the other.
+        let booth_from_tool = pose(3);
+        let at = |name: &str| {
+            booth_from_tool
+                * tool
+                    .markers
+                    .iter()
+                    .find(|m| m.marker == name)
+                    .expect("m")
+                    .tool_m
+        };
+        let booth_axis = booth_from_tool.rotation * tool.tool_from_tcp * Vector3::z();
+        assert!((booth_axis - (at("blue") - at("magenta")).normalize()).norm() < 1e-12);
+        for (from, to, says) in [
+            (
+                "red",
+                "blue",
+                "no marker \"red\"; its markers are blue, magenta, yellow",
+            ),
+            ("blue", "blue", "the same marker"),
+        ] {
+            let e = gun()
+                .with_tcp_orientation(&TcpOrientation::MarkerAxis {
+                    from: from.into(),
+                    to: to.into(),
+                })
+                .expect_err("refused");
+            assert!(e.to_string().contains(says), "{e}");
+        }
     }
 
     fn sample(t_ns: i64, target: &str, p: Point3<f64>, predicted: bool) -> FusedSample {

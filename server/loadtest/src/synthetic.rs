@@ -113,6 +113,7 @@ impl SyntheticNode {
             },
             markers: vec!["blue".into()],
             booth_from_camera: Some(booth_from_camera),
+            correction_hint: None,
             boot_id: Some(boothcap_node::backlog::new_boot_id(
                 (now_ns() / 1_000).max(1) as u64,
             )),
@@ -252,6 +253,7 @@ async fn generate(
                     area_px: 300,
                     position_m: p,
                     sigma_m: [0.001; 3],
+                    t_offset_ns: 0,
                 }],
             })
         };

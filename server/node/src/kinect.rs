@@ -470,7 +470,10 @@ impl FrameSource for KinectSource {
             distortion: Default::default(),
             depth_registered: depth_camera.is_none(),
             depth_camera,
+            // libfreenect states no readout time for the colour sensor.
+            colour_readout_ns: 0,
             booth_from_camera: None,
+            correction_hint: None,
             markers: Vec::new(),
         }
     }

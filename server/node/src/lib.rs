@@ -139,7 +139,9 @@ pub async fn run_with_source(
     if let Some(depth_camera) = info.depth_camera {
         capture = capture.with_depth_camera(depth_camera);
     }
-    capture = capture.with_distortion(info.distortion);
+    capture = capture
+        .with_distortion(info.distortion)
+        .with_readout(info.colour_readout_ns);
     let hello = Hello {
         protocol: protocol_version(),
         node: options.name.clone(),
@@ -155,6 +157,12 @@ pub async fn run_with_source(
         },
         markers: capture.marker_names(),
         booth_from_camera: info.booth_from_camera.as_ref().map(to_row_major),
+        correction_hint: info
+            .correction_hint
+            .map(|c| boothcap_protocol::CorrectionHint {
+                latency_ns: c.latency_ns,
+                lens: c.lens.to_array(),
+            }),
         boot_id: Some(boot_id),
     };
     let node_config = Arc::new(watch::channel(capture.node_config()).0);

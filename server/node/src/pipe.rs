@@ -249,7 +249,9 @@ impl FrameSource for PipeSource {
             distortion: Default::default(),
             depth_registered: true,
             depth_camera: None,
+            colour_readout_ns: 0,
             booth_from_camera: None,
+            correction_hint: None,
             markers: Vec::new(),
         }
     }

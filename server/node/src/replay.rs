@@ -168,7 +168,9 @@ impl FrameSource for ReplaySource {
             // Both formats store depth registered to colour (OpenNI registration).
             depth_registered: true,
             depth_camera: None,
+            colour_readout_ns: 0,
             booth_from_camera: None,
+            correction_hint: None,
             markers: Vec::new(),
         }
     }

@@ -49,8 +49,14 @@ pub struct SourceInfo {
     /// The depth camera when depth is not registered to colour (Kinect v2); marker positions
     /// are then in its frame.
     pub depth_camera: Option<DepthCamera>,
+    /// The colour camera's rolling-shutter readout, first row to last, as its maker states
+    /// it, ns (0: a global shutter, or unknown).
+    pub colour_readout_ns: i64,
     /// A known `booth_from_camera` (the simulator's ground truth).
     pub booth_from_camera: Option<Isometry3<f64>>,
+    /// With it, the camera's true latency and lens correction (the simulator's ground truth),
+    /// announced as the hello's `correction_hint`.
+    pub correction_hint: Option<boothcap_geometry::camera_correction::CameraCorrection>,
     /// Markers the source suggests tracking (the simulator knows its balls' colours).
     pub markers: Vec<MarkerSpec>,
 }
@@ -87,29 +93,14 @@ pub struct SimSource {
     wand_phase: Option<(Renderer, Arc<AtomicBool>)>,
 }
 
-/// Takes out of a simulated camera the errors the live aggregator does not yet correct, so a
-/// live simulated camera (a `sim` source, the demo's start-up wand phase) has only the errors
-/// the live chain estimates. The live aggregator does not yet apply a wand run's latency
-/// estimate to incoming frames (only `eval` does): with 20–90 ms of unestimated latency per
-/// camera the fused path would lag and tear by up to speed × 70 ms. Nor the wand's lens
-/// correction (focal scale, principal point, depth scale and offset): live cameras keep their
-/// factory intrinsics and read depth without bias. Nor a pinhole-free lens: the node undistorts
-/// ball centres, but its clouds are deprojected through a pinhole, and the floor found in a
-/// distorted cloud bends by 4 mm over 2 m. What stays: clock offset and drift (live clock sync
-/// estimates those).
-pub fn as_live_camera(c: &mut boothcap_sim::SimCamera) {
-    c.latency_ns = 0;
-    c.usb_jitter_ns = 0;
-    c.optics = boothcap_sim::realism::SimOptics::default();
-}
-
 impl SimSource {
     pub fn new(mut scenario: Scenario, camera_index: usize) -> Result<Self, SourceError> {
         // The simulated host clock drifts from now on (not from the scenario's 2023 epoch).
         let started_ns = system_now_ns();
+        // Every realism factor `eval` simulates stays on (device latency, USB jitter, the
+        // optics): the aggregator's calibration estimates and takes them out.
         for c in &mut scenario.cameras {
             c.drift_epoch_ns = started_ns;
-            as_live_camera(c);
         }
         let renderer = Renderer::new(&scenario, camera_index)?;
         let now = system_now_ns() + renderer.camera().clock_offset_ns;
@@ -176,6 +167,18 @@ impl FrameSource for SimSource {
             depth_registered: depth_camera.is_none(),
             depth_camera,
             booth_from_camera: self.pose_hint.then_some(cam.booth_from_camera),
+            // The truth that goes with the true pose: the device latency (exposure to the
+            // host's arrival stamp) and the correction of its optics (true intrinsics and depth
+            // bias against the factory values the source reports).
+            correction_hint: self.pose_hint.then(|| {
+                boothcap_geometry::camera_correction::CameraCorrection {
+                    latency_ns: cam.latency_ns,
+                    latency_sigma_ns: 0.0,
+                    lens: cam.optics.correction(&cam.intrinsics),
+                }
+            }),
+            // The factory readout; the device's true one differs a little.
+            colour_readout_ns: cam.factory_readout_ns,
             markers: self
                 .scenario
                 .markers

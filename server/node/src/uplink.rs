@@ -15,6 +15,7 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_util::sync::CancellationToken;
 
 use crate::backlog::Backlog;
@@ -104,6 +105,8 @@ enum Ended {
     Shutdown,
     /// The connection dropped or was closed; reconnect.
     Lost(String),
+    /// The aggregator closed it as going away (its orderly shutdown or restart); reconnect.
+    Away(String),
 }
 
 /// Runs until `shutdown` or until `rx` closes and the backlog is acknowledged (or 5 s pass).
@@ -160,6 +163,11 @@ pub async fn run(
             Ok(Ended::Shutdown) => return,
             Ok(Ended::Lost(why)) => {
                 tracing::warn!("node {}: connection lost: {why}", hello.node);
+                stats.send_modify(|s| s.last_error = Some(why));
+                backoff = Duration::from_millis(200);
+            }
+            Ok(Ended::Away(why)) => {
+                tracing::info!("node {}: {why}; reconnecting", hello.node);
                 stats.send_modify(|s| s.last_error = Some(why));
                 backoff = Duration::from_millis(200);
             }
@@ -258,16 +266,18 @@ async fn session(
     ws.send(Message::text(Control::Hello(hello.clone()).to_json()))
         .await
         .map_err(|e| e.to_string())?;
-    // The welcome says what is already durable, so only the rest is resent.
+    // The welcome says what is already durable, so only the rest is resent, and which minor
+    // version the aggregator reads (a 1.1 one gets marker batches without time offsets).
     let welcome = tokio::time::timeout(Duration::from_secs(5), ws.next())
         .await
         .map_err(|_| "no welcome within 5 s".to_owned())?;
-    match welcome {
+    let peer_minor = match welcome {
         Some(Ok(Message::Text(t))) => match Control::from_json(&t) {
             Ok(Control::Welcome(w)) => {
                 if let Some(d) = w.durable_seq {
                     backlog.prune(d);
                 }
+                boothcap_protocol::minor_version(&w.protocol)
             }
             other => return Err(format!("expected a welcome, got {other:?}")),
         },
@@ -278,7 +288,7 @@ async fn session(
             ));
         }
         other => return Err(format!("expected a welcome, got {other:?}")),
-    }
+    };
     stats.send_modify(|s| {
         s.connects += 1;
         s.last_error = None;
@@ -315,7 +325,8 @@ async fn session(
                 break;
             }
             tokens -= 1.0;
-            ws.feed(Message::binary(bytes.clone()))
+            let bytes = boothcap_protocol::binary::for_peer(bytes, peer_minor).into_owned();
+            ws.feed(Message::binary(bytes))
                 .await
                 .map_err(|e| e.to_string())?;
             sent_upto = Some(*seq);
@@ -390,10 +401,12 @@ async fn session(
                     Err(e) => tracing::warn!("node {}: {e}", hello.node),
                 },
                 Some(Ok(Message::Close(frame))) => {
-                    return Ok(Ended::Lost(format!(
+                    let away = frame.as_ref().is_some_and(|f| f.code == CloseCode::Away);
+                    let why = format!(
                         "closed by the aggregator: {}",
                         frame.map(|f| f.reason.to_string()).unwrap_or_default()
-                    )));
+                    );
+                    return Ok(if away { Ended::Away(why) } else { Ended::Lost(why) });
                 }
                 Some(Ok(_)) => {}
                 Some(Err(e)) => return Ok(Ended::Lost(e.to_string())),

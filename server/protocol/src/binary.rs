@@ -6,13 +6,18 @@
 //! |---|---|---|
 //! | 0 | 2 | magic `BC` |
 //! | 2 | 1 | protocol major version |
-//! | 3 | 1 | kind: 1 marker batch, 2 cloud, 3 preview |
+//! | 3 | 1 | kind: 1 marker batch, 2 cloud, 3 preview, 4 marker batch with time offsets |
 //! | 4 | 8 | `seq`: u64, per node and kind, increasing by one |
 //! | 12 | 8 | `t_capture_ns`: i64, capture time in the node's clock |
 //!
 //! Marker batch payload: u8 count, then per marker: u8 name length, the name (UTF-8), u8 flags,
 //! f32 u, f32 v (colour pixel), u32 area in pixels, f32 x, y, z (ball centre in the camera frame,
 //! metres; NaN without depth), f32 σx, σy, σz (metres).
+//!
+//! Marker batch with time offsets (kind 4, protocol 1.2): the same, each marker followed by an
+//! i32 `t_offset_ns`, when it was seen after `t_capture_ns` (a rolling shutter exposes the
+//! ball's row then), within ±1 s. A batch whose offsets are all zero is sent as kind 1, so
+//! nodes of global-shutter sources send what 1.0 and 1.1 peers read.
 //!
 //! Cloud payload: f32 quantum (metres per unit), u32 count, then per point i16 x, y, z (camera
 //! frame, in quanta) and u8 r, g, b: 9 bytes a point.
@@ -28,6 +33,9 @@ const HEADER_BYTES: usize = 20;
 const KIND_MARKERS: u8 = 1;
 const KIND_CLOUD: u8 = 2;
 const KIND_PREVIEW: u8 = 3;
+const KIND_MARKERS_TIMED: u8 = 4;
+/// Largest |`t_offset_ns`| a marker may carry.
+const MAX_TIME_OFFSET_NS: i32 = 1_000_000_000;
 
 /// Why bytes are not a valid data message.
 #[derive(Debug, Error, PartialEq)]
@@ -84,9 +92,17 @@ pub struct MarkerSample {
     pub position_m: [f32; 3],
     /// Per-axis standard deviation in the camera frame, metres.
     pub sigma_m: [f32; 3],
+    /// When the marker was seen, after the batch's `t_capture_ns`, ns (its row's exposure
+    /// under a rolling shutter; 0 with a global shutter). Protocol 1.2; 0 from older nodes.
+    pub t_offset_ns: i32,
 }
 
 impl MarkerSample {
+    /// The time the marker was seen, in the clock of `t_capture_ns` (the batch's time).
+    pub fn t_seen_ns(&self, t_capture_ns: i64) -> i64 {
+        t_capture_ns.saturating_add(i64::from(self.t_offset_ns))
+    }
+
     /// Whether the sample carries a 3-D position.
     pub fn has_position(&self) -> bool {
         self.position_m.iter().all(|v| v.is_finite())
@@ -176,8 +192,14 @@ impl Data {
         match self {
             Data::Markers(b) => {
                 let count = b.markers.len().min(255);
-                let mut out = Vec::with_capacity(HEADER_BYTES + 1 + count * 48);
-                header(&mut out, KIND_MARKERS, b.seq, b.t_capture_ns);
+                let timed = b.markers[..count].iter().any(|m| m.t_offset_ns != 0);
+                let kind = if timed {
+                    KIND_MARKERS_TIMED
+                } else {
+                    KIND_MARKERS
+                };
+                let mut out = Vec::with_capacity(HEADER_BYTES + 1 + count * 52);
+                header(&mut out, kind, b.seq, b.t_capture_ns);
                 out.push(count as u8);
                 for m in &b.markers[..count] {
                     let name = truncate_utf8(&m.name, MAX_NAME_BYTES);
@@ -188,6 +210,10 @@ impl Data {
                     out.extend_from_slice(&m.area_px.to_le_bytes());
                     put_f32s(&mut out, &m.position_m);
                     put_f32s(&mut out, &m.sigma_m);
+                    if timed {
+                        let dt = m.t_offset_ns.clamp(-MAX_TIME_OFFSET_NS, MAX_TIME_OFFSET_NS);
+                        out.extend_from_slice(&dt.to_le_bytes());
+                    }
                 }
                 out
             }
@@ -232,7 +258,8 @@ impl Data {
         let seq = r.u64("seq")?;
         let t_capture_ns = r.i64("t_capture_ns")?;
         let data = match kind {
-            KIND_MARKERS => {
+            KIND_MARKERS | KIND_MARKERS_TIMED => {
+                let timed = kind == KIND_MARKERS_TIMED;
                 let count = r.u8("marker count")? as usize;
                 let mut markers = Vec::with_capacity(count);
                 for _ in 0..count {
@@ -263,6 +290,13 @@ impl Data {
                     let area_px = r.u32("area")?;
                     let position_m = [r.f32("x")?, r.f32("y")?, r.f32("z")?];
                     let sigma_m = [r.f32("sigma x")?, r.f32("sigma y")?, r.f32("sigma z")?];
+                    let t_offset_ns = if timed { r.i32("time offset")? } else { 0 };
+                    if t_offset_ns.unsigned_abs() > MAX_TIME_OFFSET_NS.unsigned_abs() {
+                        return Err(DecodeError::Invalid {
+                            field: "time offset",
+                            why: "must be within ±1 s",
+                        });
+                    }
                     if !(u_px.is_finite() && v_px.is_finite()) {
                         return Err(DecodeError::Invalid {
                             field: "pixel position",
@@ -291,6 +325,14 @@ impl Data {
                         area_px,
                         position_m,
                         sigma_m,
+                        t_offset_ns,
+                    });
+                }
+                // One encoding per batch: a batch whose markers carry no offset is kind 1.
+                if timed && markers.iter().all(|m| m.t_offset_ns == 0) {
+                    return Err(DecodeError::Invalid {
+                        field: "kind",
+                        why: "a batch with time offsets (kind 4) must carry a non-zero one",
                     });
                 }
                 Data::Markers(MarkerBatch {
@@ -359,6 +401,27 @@ impl Data {
     }
 }
 
+/// The protocol minor version that reads marker batches with time offsets (kind 4).
+pub const TIME_OFFSETS_MINOR: u8 = 2;
+
+/// An encoded message as a peer of minor version `peer_minor` reads it: a marker batch with
+/// time offsets becomes a plain batch (the offsets dropped) for a peer older than
+/// [`TIME_OFFSETS_MINOR`], which would refuse kind 4; anything else is unchanged.
+pub fn for_peer(bytes: &[u8], peer_minor: u8) -> std::borrow::Cow<'_, [u8]> {
+    if peer_minor >= TIME_OFFSETS_MINOR || bytes.get(3) != Some(&KIND_MARKERS_TIMED) {
+        return std::borrow::Cow::Borrowed(bytes);
+    }
+    match Data::decode(bytes) {
+        Ok(Data::Markers(mut batch)) => {
+            for m in &mut batch.markers {
+                m.t_offset_ns = 0;
+            }
+            std::borrow::Cow::Owned(Data::Markers(batch).encode())
+        }
+        _ => std::borrow::Cow::Borrowed(bytes),
+    }
+}
+
 fn truncate_utf8(s: &str, max: usize) -> &str {
     if s.len() <= max {
         return s;
@@ -407,6 +470,9 @@ impl<'a> Reader<'a> {
     }
     fn u32(&mut self, field: &'static str) -> Result<u32, DecodeError> {
         Ok(u32::from_le_bytes(self.array(field)?))
+    }
+    fn i32(&mut self, field: &'static str) -> Result<i32, DecodeError> {
+        Ok(i32::from_le_bytes(self.array(field)?))
     }
     fn u64(&mut self, field: &'static str) -> Result<u64, DecodeError> {
         Ok(u64::from_le_bytes(self.array(field)?))

@@ -47,12 +47,28 @@ pub struct Hello {
     /// its own for this node.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub booth_from_camera: Option<[[f64; 4]; 4]>,
+    /// With `booth_from_camera`, the rest of a known calibration (a simulator's ground truth):
+    /// the camera's latency and lens correction, applied with the pose hint and only while it is
+    /// used. Absent from nodes before it, and from real cameras.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correction_hint: Option<CorrectionHint>,
     /// Names this run of the node (protocol 1.1): sequence numbers are per run, so the
     /// aggregator keeps its duplicate check per (node, boot id) and a forged far-ahead number
     /// under another boot id cannot shadow the node's own. Same syntax as a node name; a 1.0
     /// node sends none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub boot_id: Option<String>,
+}
+
+/// A camera's latency and lens correction as a node knows them (see [`Hello::correction_hint`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CorrectionHint {
+    /// Exposure to the node's stamp, ns: taken out of every stamp.
+    pub latency_ns: i64,
+    /// The correction of measured points, `[a_x, b_x, a_y, b_y, depth_scale, depth_offset_m]`
+    /// (normalised focal scale and shift per axis, depth scale and offset in metres; the order
+    /// of `boothcap_geometry::lens_correction::LensCorrection`).
+    pub lens: [f64; 6],
 }
 
 /// A camera's model and pinhole intrinsics (pixels; DESIGN.md §3 conventions).

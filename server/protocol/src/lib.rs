@@ -9,12 +9,12 @@ pub mod control;
 pub mod live;
 
 pub use binary::{CloudMsg, CloudPoint, Data, DecodeError, MarkerBatch, MarkerSample, Preview};
-pub use control::{CameraInfo, Control, Hello, NodeConfig, Welcome};
+pub use control::{CameraInfo, Control, CorrectionHint, Hello, NodeConfig, Welcome};
 
 /// Major protocol version: peers with another major version are refused.
 pub const PROTOCOL_MAJOR: u8 = 1;
 /// Minor protocol version: additions that older peers may ignore.
-pub const PROTOCOL_MINOR: u8 = 1;
+pub const PROTOCOL_MINOR: u8 = 2;
 
 /// The version as it appears in JSON, `"MAJOR.MINOR"`.
 pub fn protocol_version() -> String {
@@ -41,6 +41,14 @@ pub fn check_version(peer: &str) -> Result<(), String> {
         ));
     }
     Ok(())
+}
+
+/// The minor version of a `"MAJOR.MINOR"` string (0 when it has none or it does not parse).
+pub fn minor_version(peer: &str) -> u8 {
+    peer.split('.')
+        .nth(1)
+        .and_then(|m| m.parse::<u8>().ok())
+        .unwrap_or(0)
 }
 
 /// Checks a node or marker name: 1 to [`MAX_NAME_BYTES`] bytes of letters, digits, `-`, `_`, `.`,
@@ -73,6 +81,14 @@ mod tests {
         assert!(check_version("1.7").is_ok());
         assert!(check_version("2.0").unwrap_err().contains("not supported"));
         assert!(check_version("x").unwrap_err().contains("malformed"));
+        assert_eq!(
+            (
+                minor_version("1.2"),
+                minor_version("1"),
+                minor_version("1.x")
+            ),
+            (2, 0, 0)
+        );
     }
 
     #[test]

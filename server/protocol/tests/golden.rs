@@ -80,6 +80,7 @@ fn marker_batch_bytes() {
                 area_px: 3,
                 position_m: [0.5, -0.5, 1.0],
                 sigma_m: [0.25, 0.25, 0.125],
+                t_offset_ns: 0,
             }],
         }),
         // magic "BC", major 1, kind 1, seq, t_capture_ns
@@ -89,6 +90,90 @@ fn marker_batch_bytes() {
          0000003f 000000bf 0000803f
          0000803e 0000803e 0000003e",
     );
+}
+
+#[test]
+fn marker_batch_with_time_offsets_bytes() {
+    // Protocol 1.2: a marker seen 1 ms after the batch's time (a rolling shutter's row) makes
+    // the batch kind 4, each marker followed by its i32 offset; all zero, it stays kind 1.
+    let marker = |name: &str, t_offset_ns| MarkerSample {
+        name: name.into(),
+        flags: 1,
+        u_px: 1.0,
+        v_px: 2.0,
+        area_px: 3,
+        position_m: [0.5, -0.5, 1.0],
+        sigma_m: [0.25, 0.25, 0.125],
+        t_offset_ns,
+    };
+    check(
+        Data::Markers(MarkerBatch {
+            seq: 1,
+            t_capture_ns: 2,
+            markers: vec![marker("b", 1_000_000), marker("c", 0)],
+        }),
+        "4243 01 04 0100000000000000 0200000000000000
+         02
+         01 62 01 0000803f 00000040 03000000
+         0000003f 000000bf 0000803f
+         0000803e 0000803e 0000003e
+         40420f00
+         01 63 01 0000803f 00000040 03000000
+         0000003f 000000bf 0000803f
+         0000803e 0000803e 0000003e
+         00000000",
+    );
+    // A 1.1 peer gets the plain batch: the same bytes as kind 1 of offset-free markers.
+    let timed = Data::Markers(MarkerBatch {
+        seq: 1,
+        t_capture_ns: 2,
+        markers: vec![marker("b", 1_000_000)],
+    })
+    .encode();
+    let plain = Data::Markers(MarkerBatch {
+        seq: 1,
+        t_capture_ns: 2,
+        markers: vec![marker("b", 0)],
+    })
+    .encode();
+    assert_eq!(
+        boothcap_protocol::binary::for_peer(&timed, 1).as_ref(),
+        &plain[..]
+    );
+    assert_eq!(
+        boothcap_protocol::binary::for_peer(&timed, 2).as_ref(),
+        &timed[..]
+    );
+    // An offset beyond ±1 s is refused.
+    let mut bytes = Data::Markers(MarkerBatch {
+        seq: 1,
+        t_capture_ns: 2,
+        markers: vec![marker("b", 1)],
+    })
+    .encode();
+    let at = bytes.len() - 4;
+    bytes[at..].copy_from_slice(&1_000_000_001i32.to_le_bytes());
+    assert!(matches!(
+        Data::decode(&bytes),
+        Err(boothcap_protocol::DecodeError::Invalid {
+            field: "time offset",
+            ..
+        })
+    ));
+    // One encoding per batch (the fuzz target's round trip found this): kind 4 with every
+    // offset zero, or with no markers, is refused rather than read as the kind 1 it encodes to.
+    bytes[at..].copy_from_slice(&0i32.to_le_bytes());
+    let empty = unhex("4243 01 04 0100000000000000 0200000000000000 00");
+    for b in [&bytes, &empty] {
+        assert!(
+            matches!(
+                Data::decode(b),
+                Err(boothcap_protocol::DecodeError::Invalid { field: "kind", .. })
+            ),
+            "{:?}",
+            Data::decode(b)
+        );
+    }
 }
 
 #[test]
@@ -173,6 +258,7 @@ fn marker_batch_of_two_golden_bytes_and_offsets() {
                 area_px: 87,
                 position_m: [0.5, -0.25, 1.5],
                 sigma_m: [0.007_812_5, 0.007_812_5, 0.015_625],
+                t_offset_ns: 0,
             },
             MarkerSample {
                 name: "red".into(),
@@ -182,6 +268,7 @@ fn marker_batch_of_two_golden_bytes_and_offsets() {
                 area_px: 5,
                 position_m: [f32::NAN; 3],
                 sigma_m: [0.0; 3],
+                t_offset_ns: 0,
             },
         ],
     });

@@ -19,6 +19,7 @@ fn batch() -> Data {
                 area_px: 87,
                 position_m: [0.1, -0.2, 1.5],
                 sigma_m: [0.0005, 0.0005, 0.0015],
+                t_offset_ns: 0,
             },
             MarkerSample {
                 name: "red".into(),
@@ -28,6 +29,7 @@ fn batch() -> Data {
                 area_px: 5,
                 position_m: [f32::NAN; 3],
                 sigma_m: [0.0; 3],
+                t_offset_ns: 0,
             },
         ],
     })
@@ -146,8 +148,33 @@ fn hello() -> Control {
         },
         markers: vec!["blue".into()],
         booth_from_camera: None,
+        correction_hint: None,
         boot_id: None,
     })
+}
+
+#[test]
+fn correction_hint_is_additive() {
+    // A hello without it (every node before it, every real camera) parses, and one with it
+    // carries it both ways.
+    let Control::Hello(old) = hello() else {
+        unreachable!()
+    };
+    assert!(!hello().to_json().contains("correction_hint"));
+    let hint = boothcap_protocol::CorrectionHint {
+        latency_ns: 41_000_000,
+        lens: [0.99, 0.004, 0.99, -0.003, 0.996, -0.002],
+    };
+    let new = Control::Hello(Hello {
+        correction_hint: Some(hint),
+        ..old
+    });
+    let text = new.to_json();
+    assert!(
+        text.contains(r#""correction_hint":{"latency_ns":41000000"#),
+        "{text}"
+    );
+    assert_eq!(Control::from_json(&text), Ok(new));
 }
 
 #[test]

@@ -8,7 +8,7 @@ use boothcap_geometry::math::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::RobotError;
-use crate::config::{ArmConfig, Branch, arm_config, branch};
+use crate::config::{ArmConfig, Branch, Margins, arm_config, branch, margins};
 use crate::ik::{self, Solver};
 use crate::model::{DOF, Joints, RobotModel};
 
@@ -42,6 +42,12 @@ pub type Stroke = Vec<TimedPose>;
 pub struct CheckOptions {
     /// A target whose joint 5 is closer than this to 0 (or ±180°) is singular. Default 5°.
     pub wrist_margin_rad: f64,
+    /// A target whose lower arm and forearm are closer than this to in line (stretched out or
+    /// folded back, seen along axis 2) is singular. Default 5°.
+    pub elbow_margin_rad: f64,
+    /// A target whose wrist point is closer than this to the plane through axis 1 parallel to
+    /// axis 2 (over the base) is singular. Default 0.05 m.
+    pub shoulder_margin_m: f64,
     /// The joints used before the first stroke (the robot's home): the first configuration is
     /// the one nearest it. Default all zero.
     pub home_rad: Joints,
@@ -51,6 +57,8 @@ impl Default for CheckOptions {
     fn default() -> Self {
         Self {
             wrist_margin_rad: 5f64.to_radians(),
+            elbow_margin_rad: 5f64.to_radians(),
+            shoulder_margin_m: 0.05,
             home_rad: [0.0; DOF],
         }
     }
@@ -94,6 +102,10 @@ pub struct TargetReport {
     /// Joint 5's distance from the wrist singularity, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wrist_margin_deg: Option<f64>,
+    /// The elbow's angle from stretched out or folded back, degrees.
+    pub elbow_margin_deg: Option<f64>,
+    /// The wrist point's distance from the shoulder singularity, mm.
+    pub shoulder_margin_mm: Option<f64>,
     /// The largest joint speed (or √acceleration) over its limit reaching this target; > 1 is
     /// too fast.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -137,6 +149,8 @@ pub struct Summary {
     pub max_out_of_reach_mm: f64,
     pub max_past_limit_deg: f64,
     pub min_wrist_margin_deg: Option<f64>,
+    pub min_elbow_margin_deg: Option<f64>,
+    pub min_shoulder_margin_mm: Option<f64>,
     pub max_speed_ratio: f64,
     /// Slow the whole path down by this much for every target to be within the joints' speed
     /// and acceleration limits, %.
@@ -406,6 +420,8 @@ pub fn check_path(
                 past_limit_deg: None,
                 limit_joint: None,
                 wrist_margin_deg: None,
+                elbow_margin_deg: None,
+                shoulder_margin_mm: None,
                 speed_ratio: Some(ratio[i]),
                 slow_down_pct: None,
                 note: None,
@@ -449,8 +465,11 @@ pub fn check_path(
                     let (p, r) = ik::pose_error(model, &q, &flange);
                     report.fk_error_mm = Some(p * 1e3);
                     report.fk_error_deg = Some(r.to_degrees());
-                    let margin = q[4].sin().abs().asin();
-                    report.wrist_margin_deg = Some(margin.to_degrees());
+                    let margin = margins(model, &q);
+                    report.wrist_margin_deg = Some(margin.wrist_rad.to_degrees());
+                    report.elbow_margin_deg = Some(margin.elbow_rad.to_degrees());
+                    report.shoulder_margin_mm = Some(margin.shoulder_m * 1e3);
+                    let singular = singularities(&margin, options);
                     let (joint, excess) = model.worst_limit(&q);
                     if excess > 0.0 {
                         report.verdict = Verdict::JointLimit;
@@ -462,13 +481,9 @@ pub fn check_path(
                             model.joints[joint].name,
                             excess.to_degrees()
                         ));
-                    } else if margin < options.wrist_margin_rad {
+                    } else if !singular.is_empty() {
                         report.verdict = Verdict::Singular;
-                        report.note = Some(format!(
-                            "joint 5 {:.2}° from the wrist singularity (margin {:.1}°)",
-                            margin.to_degrees(),
-                            options.wrist_margin_rad.to_degrees()
-                        ));
+                        report.note = Some(singular.join("; "));
                     } else if ratio[i] > 1.0 {
                         report.verdict = Verdict::TooFast;
                         let pct = (1.0 - 1.0 / ratio[i]) * 100.0;
@@ -502,6 +517,38 @@ pub fn check_path(
     Ok(report)
 }
 
+/// What a note names each singularity by (the summary counts them by it).
+const WRIST: &str = "wrist singularity";
+const ELBOW: &str = "elbow singularity";
+const SHOULDER: &str = "shoulder singularity";
+
+/// The singularities `margin` is within the options' thresholds of, as notes.
+fn singularities(margin: &Margins, options: &CheckOptions) -> Vec<String> {
+    let mut out = Vec::new();
+    if margin.wrist_rad < options.wrist_margin_rad {
+        out.push(format!(
+            "joint 5 {:.2}° from the {WRIST} (margin {:.1}°)",
+            margin.wrist_rad.to_degrees(),
+            options.wrist_margin_rad.to_degrees()
+        ));
+    }
+    if margin.elbow_rad < options.elbow_margin_rad {
+        out.push(format!(
+            "the arm {:.2}° from stretched out or folded back, the {ELBOW} (margin {:.1}°)",
+            margin.elbow_rad.to_degrees(),
+            options.elbow_margin_rad.to_degrees()
+        ));
+    }
+    if margin.shoulder_m < options.shoulder_margin_m {
+        out.push(format!(
+            "the wrist {:.0} mm from over the base, the {SHOULDER} (margin {:.0} mm)",
+            margin.shoulder_m * 1e3,
+            options.shoulder_margin_m * 1e3
+        ));
+    }
+    out
+}
+
 fn summarise(
     robot: &str,
     targets: Vec<TargetReport>,
@@ -516,6 +563,9 @@ fn summarise(
     let mut max_fk_mm = 0.0f64;
     let mut max_fk_deg = 0.0f64;
     let mut singular_worst: Option<f64> = None;
+    let mut min_elbow: Option<f64> = None;
+    let mut min_shoulder: Option<f64> = None;
+    let (mut near_wrist, mut near_elbow, mut near_shoulder) = (0, 0, 0);
     for t in &targets {
         match t.verdict {
             Verdict::Ok => counts.ok += 1,
@@ -526,11 +576,22 @@ fn summarise(
         }
         max_reach = max_reach.max(t.out_of_reach_mm.unwrap_or(0.0));
         max_limit = max_limit.max(t.past_limit_deg.unwrap_or(0.0));
+        let singular = t.verdict == Verdict::Singular;
+        let note = t.note.as_deref().unwrap_or("");
         if let Some(m) = t.wrist_margin_deg {
             min_margin = Some(min_margin.map_or(m, |x: f64| x.min(m)));
-            if t.verdict == Verdict::Singular {
+            if singular && note.contains(WRIST) {
+                near_wrist += 1;
                 singular_worst = Some(singular_worst.map_or(m, |x: f64| x.min(m)));
             }
+        }
+        if let Some(m) = t.elbow_margin_deg {
+            min_elbow = Some(min_elbow.map_or(m, |x: f64| x.min(m)));
+            near_elbow += usize::from(singular && note.contains(ELBOW));
+        }
+        if let Some(m) = t.shoulder_margin_mm {
+            min_shoulder = Some(min_shoulder.map_or(m, |x: f64| x.min(m)));
+            near_shoulder += usize::from(singular && note.contains(SHOULDER));
         }
         max_ratio = max_ratio.max(t.speed_ratio.unwrap_or(0.0));
         max_fk_mm = max_fk_mm.max(t.fk_error_mm.unwrap_or(0.0));
@@ -568,9 +629,22 @@ fn summarise(
     }
     if let Some(m) = singular_worst {
         suggestions.push(format!(
-            "{} target(s) near the wrist singularity (joint 5 down to {m:.2}°): tilt the gun \
-             a few degrees or move the base sideways",
-            counts.singular
+            "{near_wrist} target(s) near the wrist singularity (joint 5 down to {m:.2}°): tilt \
+             the gun a few degrees or move the base sideways"
+        ));
+    }
+    if near_elbow > 0 {
+        suggestions.push(format!(
+            "{near_elbow} target(s) near the elbow singularity (the arm stretched out or folded \
+             back, down to {:.2}°): move the base towards or away from the part",
+            min_elbow.unwrap_or(0.0)
+        ));
+    }
+    if near_shoulder > 0 {
+        suggestions.push(format!(
+            "{near_shoulder} target(s) near the shoulder singularity (the wrist over the base, \
+             down to {:.0} mm): move the base sideways so the path does not pass over it",
+            min_shoulder.unwrap_or(0.0)
         ));
     }
     if counts.too_fast > 0 {
@@ -592,6 +666,8 @@ fn summarise(
             max_out_of_reach_mm: max_reach,
             max_past_limit_deg: max_limit,
             min_wrist_margin_deg: min_margin,
+            min_elbow_margin_deg: min_elbow,
+            min_shoulder_margin_mm: min_shoulder,
             max_speed_ratio: max_ratio,
             slow_down_pct,
             move_base_m: move_base.map(|(_, v)| [v.x, v.y, v.z]),

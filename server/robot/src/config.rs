@@ -10,11 +10,11 @@ use crate::model::{DOF, Joints, RobotModel};
 /// The IK branch: three flags, the same along a stroke.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 pub struct Branch {
-    /// The wrist point (joint 5's origin) is in front of axis 1: on the side joint 1's x axis
-    /// points to (false: reaching backwards over the base).
+    /// The wrist point is on the side of axis 1 it is on at zero joints, in front (false:
+    /// reaching backwards over the base); the flag flips at the shoulder singularity.
     pub front: bool,
     /// The wrist point is on the same side of the lower arm (joint 2 → joint 3) as at zero
-    /// joints ("elbow up" for the ABB arms).
+    /// joints ("elbow up" for the ABB arms); the flag flips at the elbow singularity.
     pub elbow_up: bool,
     /// Joint 5 is negative (sin q5 < 0): the wrist is flipped.
     pub wrist_flip: bool,
@@ -58,33 +58,30 @@ fn sign_on(base_axis: &Vector3<f64>, v: &Vector3<f64>) -> f64 {
     base_axis.dot(v)
 }
 
-/// The elbow quantity whose sign tells the elbow branch: (lower arm × forearm) · axis 2.
-fn elbow_measure(model: &RobotModel, q: &Joints) -> f64 {
-    let f = model.joint_frames(q);
-    let p2 = f[1].translation.vector;
-    let p3 = f[2].translation.vector;
-    let pw = f[4].translation.vector;
-    let axis2 = f[1].rotation * model.joints[1].axis.into_inner();
-    sign_on(&axis2, &(p3 - p2).cross(&(pw - p3)))
+/// The quantities whose signs tell the shoulder and elbow branches, each zero exactly at its
+/// singularity (see [`Margins`]): the shoulder's wrist point's side of the plane through axis 1
+/// parallel to axis 2, and (lower arm × forearm) · axis 2.
+fn branch_measures(model: &RobotModel, q: &Joints) -> (f64, f64) {
+    let a = arm_points(model, q);
+    let shoulder = sign_on(&a.axis1.cross(&a.axis2), &(a.shoulder - a.p1));
+    let elbow = sign_on(&a.axis2, &(a.p3 - a.p2).cross(&(a.elbow - a.p3)));
+    (shoulder, elbow)
 }
 
 /// The branch of solution `q`.
 pub fn branch(model: &RobotModel, q: &Joints) -> Branch {
-    let f = model.joint_frames(q);
-    let p1 = f[0].translation.vector;
-    let pw = f[4].translation.vector;
-    let x1 = f[0].rotation * Vector3::x();
-    let front = sign_on(&x1, &(pw - p1)) >= 0.0;
-    let at_zero = elbow_measure(model, &[0.0; DOF]);
-    let here = elbow_measure(model, q);
-    let elbow_up = if at_zero >= 0.0 {
-        here >= 0.0
-    } else {
-        here < 0.0
+    let (shoulder_at_zero, elbow_at_zero) = branch_measures(model, &[0.0; DOF]);
+    let (shoulder, elbow) = branch_measures(model, q);
+    let same_side = |here: f64, at_zero: f64| {
+        if at_zero >= 0.0 {
+            here >= 0.0
+        } else {
+            here < 0.0
+        }
     };
     Branch {
-        front,
-        elbow_up,
+        front: same_side(shoulder, shoulder_at_zero),
+        elbow_up: same_side(elbow, elbow_at_zero),
         wrist_flip: q[4].sin() < 0.0,
     }
 }
@@ -109,5 +106,94 @@ pub fn arm_config(model: &RobotModel, q: &Joints) -> ArmConfig {
         quadrant,
         turn,
         kuka_turn,
+    }
+}
+
+/// How far a solution is from the three singularities that bound its branch, each where the
+/// flag of [`Branch`] it bounds would flip (so a stroke cannot cross from one branch to another
+/// without passing one).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Margins {
+    /// Joint 5's angle from 0 or ±180° (axes 4 and 6 in line), rad: bounds `wrist_flip`.
+    pub wrist_rad: f64,
+    /// The angle between the lower arm (joint 2 → joint 3) and the forearm (joint 3 → the wrist
+    /// point), seen along axis 2, from 0 or 180° (the arm stretched out or folded back), rad:
+    /// bounds `elbow_up`.
+    pub elbow_rad: f64,
+    /// The wrist point's distance from the plane through axis 1 parallel to axis 2 (for arms
+    /// without a shoulder offset, its distance from axis 1), m: bounds `front`.
+    pub shoulder_m: f64,
+}
+
+/// What the branch flags and margins measure, in the base frame at `q`: joints 1–3's origins,
+/// axes 1 and 2, and the two wrist points: the elbow's (on axis 4, nearest axis 5: the lower arm
+/// and forearm are in line when it is in line with axes 2 and 3) and the shoulder's (on axis 5,
+/// nearest axis 6: over the base when it is in the plane through axis 1 parallel to axis 2).
+/// Both are the wrist centre on an arm with a spherical wrist; they differ on an offset wrist
+/// such as a UR's.
+struct ArmPoints {
+    p1: Vector3<f64>,
+    p2: Vector3<f64>,
+    p3: Vector3<f64>,
+    axis1: Vector3<f64>,
+    axis2: Vector3<f64>,
+    elbow: Vector3<f64>,
+    shoulder: Vector3<f64>,
+}
+
+/// The point on line (`p`, `u`) nearest line (`r`, `v`) (`p` itself when they are parallel).
+fn nearest_on(
+    p: &Vector3<f64>,
+    u: &Vector3<f64>,
+    r: &Vector3<f64>,
+    v: &Vector3<f64>,
+) -> Vector3<f64> {
+    let w = p - r;
+    let (a, b, c) = (u.dot(u), u.dot(v), v.dot(v));
+    let (d, e) = (u.dot(&w), v.dot(&w));
+    let den = a * c - b * b;
+    if den.abs() < 1e-12 * a * c {
+        return *p;
+    }
+    p + u * ((b * e - c * d) / den)
+}
+
+fn arm_points(model: &RobotModel, q: &Joints) -> ArmPoints {
+    let f = model.joint_frames(q);
+    let axis = |i: usize| (f[i].rotation * model.joints[i].axis).into_inner();
+    let origin = |i: usize| f[i].translation.vector;
+    ArmPoints {
+        p1: origin(0),
+        p2: origin(1),
+        p3: origin(2),
+        axis1: axis(0),
+        axis2: axis(1),
+        elbow: nearest_on(&origin(3), &axis(3), &origin(4), &axis(4)),
+        shoulder: nearest_on(&origin(4), &axis(4), &origin(5), &axis(5)),
+    }
+}
+
+/// The margins of solution `q` (see [`Margins`]).
+pub fn margins(model: &RobotModel, q: &Joints) -> Margins {
+    let a = arm_points(model, q);
+    let across = |v: Vector3<f64>| v - a.axis2 * a.axis2.dot(&v);
+    let (lower, fore) = (across(a.p3 - a.p2), across(a.elbow - a.p3));
+    let elbow_rad = if lower.norm() > 1e-9 && fore.norm() > 1e-9 {
+        let a = lower.angle(&fore);
+        a.min(std::f64::consts::PI - a)
+    } else {
+        0.0
+    };
+    let normal = a.axis1.cross(&a.axis2);
+    let shoulder_m = if normal.norm() > 1e-9 {
+        (a.shoulder - a.p1).dot(&normal.normalize()).abs()
+    } else {
+        // Axes 1 and 2 parallel (no such arm in the catalogue): the distance from axis 1.
+        (a.shoulder - a.p1).cross(&a.axis1).norm()
+    };
+    Margins {
+        wrist_rad: q[4].sin().abs().asin(),
+        elbow_rad,
+        shoulder_m,
     }
 }

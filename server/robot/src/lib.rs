@@ -1,7 +1,7 @@
 //! Robot cells for boothcap: robot models from URDF, forward and inverse kinematics with the
 //! arm configuration of each solution, and the check of a demonstrated path against a robot
-//! (reach, joint limits, one configuration per stroke, wrist singularity, joint speeds and
-//! accelerations). Pure: no IO, no async, no clocks.
+//! (reach, joint limits, one configuration per stroke, wrist, elbow and shoulder singularities,
+//! joint speeds and accelerations). Pure: no IO, no async, no clocks.
 
 pub mod catalog;
 pub mod check;
@@ -13,7 +13,7 @@ pub use catalog::Catalog;
 pub use check::{
     Cell, CheckOptions, CheckReport, Stroke, TimedPose, Verdict, add_links, check_path,
 };
-pub use config::{ArmConfig, Branch};
+pub use config::{ArmConfig, Branch, Margins};
 pub use ik::Solver;
 pub use model::{DOF, Joints, RobotModel};
 

@@ -433,3 +433,189 @@ fn unknown_robot_names_list_the_known_ones() {
         assert!(text.contains(name), "{text}");
     }
 }
+
+/// The smallest singular value of the Jacobian at `q` over that of the arm at `reference`:
+/// near zero where the arm loses a direction of motion, whatever the margins say.
+fn jacobian_drop(m: &RobotModel, q: &Joints, reference: &Joints) -> f64 {
+    let smallest = |q: &Joints| {
+        m.jacobian(q)
+            .singular_values()
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+    };
+    smallest(q) / smallest(reference)
+}
+
+/// The joints among `candidates` where `margin` is smallest.
+fn argmin(candidates: impl Iterator<Item = Joints>, margin: impl Fn(&Joints) -> f64) -> Joints {
+    candidates
+        .min_by(|a, b| margin(a).total_cmp(&margin(b)))
+        .expect("candidates")
+}
+
+#[test]
+fn the_elbow_margin_vanishes_where_the_jacobian_loses_rank() {
+    use boothcap_robot::config::margins;
+    let regular = [0.1, 0.3, -0.6, 0.2, 0.8, 0.2];
+    for name in MODELS {
+        let m = model(name);
+        // Joint 3 over a full turn in 0.05° steps: the elbow stretches out and folds back once
+        // each.
+        let sweep = (0..7200).map(|k| {
+            let mut q = regular;
+            q[2] = -PI + f64::from(k) * PI / 3600.0;
+            q
+        });
+        let q = argmin(sweep, |q| margins(&m, q).elbow_rad);
+        let at = margins(&m, &q);
+        assert!(at.elbow_rad.to_degrees() < 0.05, "{name}: {at:?} at {q:?}");
+        let drop = jacobian_drop(&m, &q, &regular);
+        assert!(
+            drop < 0.01,
+            "{name}: Jacobian's smallest singular value only {drop} × regular"
+        );
+        // The elbow flag of the configuration flips there and nowhere near it.
+        let nudged = |d_deg: f64| {
+            let mut n = q;
+            n[2] += d_deg.to_radians();
+            branch(&m, &n).elbow_up
+        };
+        assert_ne!(
+            nudged(-0.2),
+            nudged(0.2),
+            "{name}: elbow flag across the singularity"
+        );
+        assert_eq!(nudged(0.2), nudged(20.0), "{name}: elbow flag on one side");
+        // 10° away from it the margin says 10° (the elbow angle moves with joint 3 one to one)
+        // and the Jacobian has its rank back.
+        let mut off = q;
+        off[2] += 10f64.to_radians();
+        let away = margins(&m, &off).elbow_rad.to_degrees();
+        assert!((away - 10.0).abs() < 0.1, "{name}: {away}° 10° away");
+        assert!(jacobian_drop(&m, &off, &regular) > 0.05, "{name}");
+    }
+}
+
+#[test]
+fn the_shoulder_margin_vanishes_where_the_jacobian_loses_rank() {
+    use boothcap_robot::config::margins;
+    let regular = [0.1, 0.3, -0.6, 0.2, 0.8, 0.2];
+    for name in MODELS {
+        let m = model(name);
+        // Joints 2 and 3 over a grid: somewhere the wrist point passes over the base.
+        let grid = (0..360).flat_map(|i| {
+            (0..360).map(move |k| {
+                let mut q = regular;
+                q[1] = -PI + f64::from(i) * PI / 180.0;
+                q[2] = -PI + f64::from(k) * PI / 180.0;
+                q
+            })
+        });
+        let coarse = argmin(grid, |q| margins(&m, q).shoulder_m);
+        // Then ±1° around it in 0.01° steps.
+        let fine = (0..200).flat_map(|i| {
+            (0..200).map(move |k| {
+                let mut q = coarse;
+                q[1] += (f64::from(i) - 100.0).to_radians() / 100.0;
+                q[2] += (f64::from(k) - 100.0).to_radians() / 100.0;
+                q
+            })
+        });
+        let q = argmin(fine, |q| margins(&m, q).shoulder_m);
+        let at = margins(&m, &q);
+        assert!(at.shoulder_m < 0.001, "{name}: {at:?} at {q:?}");
+        assert!(
+            at.elbow_rad.to_degrees() > 1.0,
+            "{name}: also at the elbow: {at:?}"
+        );
+        let drop = jacobian_drop(&m, &q, &regular);
+        assert!(
+            drop < 0.01,
+            "{name}: Jacobian's smallest singular value only {drop} × regular at {at:?}"
+        );
+        // The front flag of the configuration flips there (joint 2 swings the wrist point
+        // across).
+        let nudged = |d_deg: f64| {
+            let mut n = q;
+            n[1] += d_deg.to_radians();
+            branch(&m, &n).front
+        };
+        assert_ne!(
+            nudged(-0.2),
+            nudged(0.2),
+            "{name}: front flag across the singularity"
+        );
+        // The check calls it by its name, with a note and a suggestion.
+        let qs: Vec<(f64, Joints)> = vec![(0.0, q)];
+        let stroke = stroke_from_joints(&m, &qs);
+        let report = check_path(&cell(m), &[stroke], &CheckOptions::default()).expect("check");
+        let t = &report.targets[0];
+        if t.verdict == Verdict::Singular {
+            let note = t.note.as_deref().unwrap_or("");
+            assert!(note.contains("shoulder singularity"), "{name}: {note}");
+            assert!(
+                report
+                    .summary
+                    .suggestions
+                    .iter()
+                    .any(|s| s.contains("shoulder singularity")),
+                "{name}: {:?}",
+                report.summary.suggestions
+            );
+            assert!(report.summary.min_shoulder_margin_mm.expect("margin") < 10.0);
+        } else {
+            // Past a joint limit or unreachable in the kept branch take precedence.
+            assert!(
+                matches!(t.verdict, Verdict::JointLimit | Verdict::Unreachable),
+                "{name}: {t:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_stretched_arm_is_singular_and_named_so() {
+    use boothcap_robot::config::margins;
+    let m = model("irb4600_20_250");
+    let regular = [0.1, 0.3, -0.6, 0.2, 0.8, 0.2];
+    let sweep = (0..7200).map(|k| {
+        let mut q = regular;
+        q[2] = -PI + f64::from(k) * PI / 3600.0;
+        q
+    });
+    let stretched = argmin(sweep.filter(|q| m.within_limits(q)), |q| {
+        margins(&m, q).elbow_rad
+    });
+    // Approach the stretched arm in 1° steps from 10.5° away.
+    let qs: Vec<(f64, Joints)> = (0..=10)
+        .map(|k| {
+            let mut q = stretched;
+            // Up to half a degree short of it: at the singularity itself the branch is moot.
+            q[2] -= (f64::from(10 - k) + 0.5).to_radians();
+            (f64::from(k), q)
+        })
+        .collect();
+    let stroke = stroke_from_joints(&m, &qs);
+    let report = check_path(&cell(m), &[stroke], &CheckOptions::default()).expect("check");
+    for t in &report.targets {
+        let margin = t.elbow_margin_deg.expect("margin");
+        if margin < 4.9 {
+            assert_eq!(t.verdict, Verdict::Singular, "{t:?}");
+            let note = t.note.as_deref().unwrap_or("");
+            assert!(note.contains("elbow singularity"), "{note}");
+        } else if margin > 5.1 {
+            assert_eq!(t.verdict, Verdict::Ok, "{t:?}");
+        }
+    }
+    assert!(report.summary.counts.singular >= 4, "{:?}", report.summary);
+    assert!(
+        report
+            .summary
+            .suggestions
+            .iter()
+            .any(|s| s.contains("elbow singularity")),
+        "{:?}",
+        report.summary.suggestions
+    );
+}

@@ -484,6 +484,7 @@ pub(crate) fn booth_gun(scene: &Scene, yaw_rad: f64) -> (Vec<SimMarker>, SimTool
         },
         tcp_tool_m: Vector3::from(BOOTH_GUN_TCP_TOOL_M),
         pivot: false,
+        aim: None,
     };
     (markers, tool)
 }

@@ -12,7 +12,7 @@ use crate::scenario::{
     SimMarker, exposure_phase_ns,
 };
 use crate::scene::Scene;
-use crate::tool::{Attitude, SimTool};
+use crate::tool::{Attitude, SimAim, SimTool};
 use boothcap_geometry::math::{Point3, Vector3, look_at};
 use serde::Deserialize;
 use std::f64::consts::TAU;
@@ -169,7 +169,8 @@ pub struct TimingSpec {
     pub clock_offset_ms: Option<f64>,
     pub exposure_phase_ms: Option<f64>,
     pub jitter_ms: Option<f64>,
-    /// Colour exposure for motion blur, ms (0: none).
+    /// Colour exposure for motion blur, ms (0: none; default: drawn per camera, 10–33, with
+    /// `realism.motion_blur`).
     pub exposure_ms: Option<f64>,
     /// Device latency exposure → host arrival, ms (default: drawn per camera, 20–90).
     pub latency_ms: Option<f64>,
@@ -261,6 +262,24 @@ pub struct ToolSpec {
     pub tcp_m: [f64; 3],
     #[serde(default)]
     pub pivot: bool,
+    /// Aim mode: the motion drives the point the spray axis is aimed at, from this mean
+    /// stand-off (metres); not with `pivot`.
+    #[serde(default)]
+    pub aim_m: Option<f64>,
+    /// The spray axis in the tool frame for aim mode (any length; default x, the nozzle).
+    #[serde(default = "default_aim_axis")]
+    pub aim_axis: [f64; 3],
+    /// Half the range the stand-off varies by in aim mode, metres (default 0.05).
+    #[serde(default = "default_aim_range")]
+    pub aim_range_m: f64,
+}
+
+fn default_aim_axis() -> [f64; 3] {
+    [1.0, 0.0, 0.0]
+}
+
+fn default_aim_range() -> f64 {
+    0.05
 }
 
 fn default_tool_name() -> String {
@@ -436,6 +455,36 @@ impl ScenarioFile {
         for (i, p) in t.period_s.iter().enumerate() {
             positive(&format!("tool.period_s[{i}]"), *p)?;
         }
+        let aim = match t.aim_m {
+            None => None,
+            Some(_) if t.pivot => {
+                return Err(file_error(
+                    "tool.aim_m",
+                    "a tool either pivots (pivot = true) or aims (aim_m), not both",
+                ));
+            }
+            Some(stand_off_m) => {
+                positive("tool.aim_m", stand_off_m)?;
+                finite("tool.aim_axis", &t.aim_axis)?;
+                finite("tool.aim_range_m", &[t.aim_range_m])?;
+                let axis = Vector3::from(t.aim_axis);
+                if axis.norm() < 1e-9 {
+                    return Err(file_error("tool.aim_axis", "must not be zero"));
+                }
+                if !(0.0..stand_off_m).contains(&t.aim_range_m) {
+                    return Err(file_error(
+                        "tool.aim_range_m",
+                        "must be at least 0 and less than aim_m",
+                    ));
+                }
+                Some(SimAim {
+                    axis_tool: axis.normalize(),
+                    stand_off_m,
+                    stand_off_amplitude_m: t.aim_range_m,
+                    period_ns: 3_100_000_000,
+                })
+            }
+        };
         Ok(Some(SimTool {
             name: t.name.clone(),
             attitude: Attitude {
@@ -446,6 +495,7 @@ impl ScenarioFile {
             },
             tcp_tool_m: Vector3::from(t.tcp_m),
             pivot: t.pivot,
+            aim,
         }))
     }
 
@@ -733,7 +783,9 @@ impl ScenarioFile {
             .exposure_phase_ms
             .map_or(exposure_phase_ns(i), ms_to_ns);
         cam.frame_jitter_ns = timing.jitter_ms.map_or(FRAME_JITTER_NS, ms_to_ns);
-        cam.exposure_ns = timing.exposure_ms.map_or(0, ms_to_ns);
+        if let Some(ms) = timing.exposure_ms {
+            cam.exposure_ns = ms_to_ns(ms);
+        }
         cam.fps = timing.fps.unwrap_or(30.0);
         if !(cam.fps > 0.0 && cam.fps <= 1000.0) {
             return Err(file_error(field("fps"), "must be in (0, 1000]"));
@@ -743,6 +795,12 @@ impl ScenarioFile {
             &[timing.clock_offset_ms.unwrap_or(0.0)],
         )?;
         let period = cam.frame_period_ns();
+        if timing.exposure_ms.is_none() {
+            // A drawn exposure never outlasts the frame (a faster camera exposes shorter).
+            cam.exposure_ns = cam.exposure_ns.min(period);
+        }
+        // Colour and depth stay within half a frame of each other at any rate.
+        cam.colour_delay_ns = cam.colour_delay_ns.clamp(-period / 2, period / 2);
         if cam.frame_jitter_ns < 0 || cam.frame_jitter_ns > period / 4 {
             return Err(file_error(
                 field("jitter_ms"),
@@ -897,6 +955,38 @@ speed_mps = 1.0
             ),
             "spin",
         );
+        for (tool, expect) in [
+            ("pivot = true\naim_m = 0.3", "not both"),
+            ("aim_m = -0.3", "tool.aim_m"),
+            ("aim_m = 0.3\naim_axis = [0.0, 0.0, 0.0]", "tool.aim_axis"),
+            ("aim_m = 0.3\naim_range_m = 0.3", "tool.aim_range_m"),
+        ] {
+            check_err(
+                &MINIMAL.replace(
+                    "[[phase]]\nspeed_mps = 0.25",
+                    &format!("[tool]\n{tool}\n[[phase]]\nspeed_mps = 0.25"),
+                ),
+                expect,
+            );
+        }
+        // Aiming: the spray axis passes through the path's point.
+        let text = MINIMAL.replace(
+            "[[phase]]\nspeed_mps = 0.25",
+            "[tool]\namplitude_deg = [10.0, 5.0, 5.0]\ntcp_m = [0.1, 0.0, 0.0]\naim_m = 0.3\n\
+             aim_axis = [2.0, 0.0, 0.0]\n[[phase]]\nspeed_mps = 0.25",
+        );
+        let set = ScenarioFile::parse(&text)
+            .and_then(|f| f.build(no_files))
+            .expect("builds");
+        let s = &set[0];
+        let tool = s.tool.as_ref().expect("tool");
+        assert_eq!(tool.aim.expect("aims").axis_tool, Vector3::x());
+        let t = s.start_ns + 400_000_000;
+        let tcp = s.tcp_at(t).expect("tcp");
+        let pose = tool.booth_from_tool(&s.motion.position_at(t), t);
+        let to_target = s.motion.position_at(t) - tcp;
+        let along = pose.rotation * Vector3::x();
+        assert!(to_target.normalize().cross(&along).norm() < 1e-12 && to_target.dot(&along) > 0.0);
     }
 
     const BODY: &str = r#"

@@ -5,16 +5,19 @@
 //! [`noise`] the sensor model (DESIGN.md §4), [`scenario`] ties cameras, markers, motion and noise
 //! together (with the [`booth`] demo scene), [`file`] reads TOML scenario files, [`builtin`]
 //! holds the named scenarios (`static`,
-//! `dynamic`, `occlusion`, `booth`), [`recorded`] turns real motion files into paths, and
-//! [`render`] ray-casts frames.
+//! `dynamic`, `occlusion`, `booth`), [`recorded`] turns real motion files into paths,
+//! [`render`] ray-casts frames, [`part`] is a part with a known surface and [`scan`] the
+//! scenarios that scan it (fixed booth cameras, or one carried by hand).
 
 pub mod builtin;
 pub mod file;
 pub mod motion;
 pub mod noise;
+pub mod part;
 pub mod realism;
 pub mod recorded;
 pub mod render;
+pub mod scan;
 pub mod scenario;
 pub mod scene;
 pub mod tool;
@@ -23,9 +26,11 @@ pub use builtin::{BOOTH_DISTRACTOR, BUILTIN, builtin, wand_phase_for};
 pub use file::ScenarioFile;
 pub use motion::Motion;
 pub use noise::NoiseModel;
+pub use part::{Rectangle, ScanPart, SurfaceMesh};
 pub use realism::{Realism, SimNetwork};
 pub use recorded::{looped_samples, parse_trc_marker, parse_tum_positions};
 pub use render::{GroundTruth, Renderer};
+pub use scan::{HandheldScan, booth_scan, scan_scene};
 pub use scenario::{
     Anchor, CameraModel, DEMO_SPRAY, Phase, Scenario, SimCamera, SimCapsule, SimColourCamera,
     SimMarker, SprayCycle, booth, demo_booth,

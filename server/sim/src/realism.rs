@@ -12,7 +12,8 @@ use boothcap_geometry::lens_correction::LensCorrection;
 use boothcap_vision::camera::{Distortion, Intrinsics};
 use serde::{Deserialize, Serialize};
 
-/// Which realism factors a scenario simulates. Every field defaults to `true`.
+/// Which realism factors a scenario simulates. Every field but `colour_depth_offset` defaults
+/// to `true`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Realism {
@@ -44,6 +45,36 @@ pub struct Realism {
     /// `reading = z · (1 + scale) + offset`, as published for Kinect v2 (Lachat et al. 2015,
     /// Fankhauser et al. 2015).
     pub depth_bias: bool,
+    /// Motion blur: each camera's colour exposure lasts 10–33 ms, drawn per camera (Kinect v2
+    /// colour auto-exposes up to 33 ms at 30 fps indoors, about 10 ms under bright booth
+    /// lamps; the balls are drawn at sub-instants over the exposure and averaged).
+    pub motion_blur: bool,
+    /// A specular highlight on the glossy balls: a Blinn–Phong lobe (strength 0.8 of full
+    /// scale, exponent 20, the usual fit of glossy plastic under an extended lamp), added in
+    /// white to every channel and clipped by the sensor, so the ball's lit side has a
+    /// desaturated, saturating spot.
+    pub specular: bool,
+    /// Signal-dependent colour sensor noise (photon-transfer model of EMVA 1288): shot noise
+    /// of 2000–4000 e⁻ at full scale (a 2–3 µm-pixel CMOS sensor at the 2–4× analogue gain an
+    /// indoor 30 fps exposure needs) and read noise of 1–2.5 levels, drawn per camera,
+    /// instead of the noise model's fixed `colour_sigma_levels`: about 4 levels on a lit blue
+    /// channel, 2.5 in shadow.
+    pub colour_noise: bool,
+    /// Colour rolling shutter: the rows are read out one after another over about 20 ms
+    /// (Kinect v2 and webcam CMOS colour sensors), so row `r` of `H` is exposed
+    /// `(r + 0.5 − H/2) / H · readout` after the frame's instant (its middle row's). The
+    /// source reports the factory readout, 20 ms; each device's true readout differs by ±3 %.
+    pub rolling_shutter: bool,
+    /// Colour and depth are exposed at different instants: a Kinect v2's colour and depth
+    /// cameras free-run against each other, so a colour frame and the depth frame paired
+    /// with it are up to half a frame apart (libfreenect2 and the Azure Kinect SDK report
+    /// per-stream timestamps that differ by up to 16 ms at 30 fps). Drawn per camera within
+    /// ±half a period: the colour image is the frame's instant, the depth `colour_delay_ns`
+    /// before it. **Off by default**: the pipeline does not correct it yet (each ball's depth
+    /// is then from another instant than its colour centroid), and with it on the wand's
+    /// latency and rotation bars fail (2.6 ms, 0.18°); `boothcap eval --realism-on
+    /// colour_depth_offset` measures it.
+    pub colour_depth_offset: bool,
 }
 
 impl Default for Realism {
@@ -57,9 +88,49 @@ impl Default for Realism {
             intrinsics: true,
             distortion: true,
             depth_bias: true,
+            motion_blur: true,
+            specular: true,
+            colour_noise: true,
+            rolling_shutter: true,
+            colour_depth_offset: false,
         }
     }
 }
+
+/// How glossy the marker balls look to a camera (Blinn–Phong): a highlight of
+/// `strength · max(0, n·h)^shininess` of full scale, in white. Zero strength: matte (Lambert).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SimGloss {
+    pub strength: f64,
+    pub shininess: f64,
+}
+
+/// The balls' gloss when [`Realism::specular`] is on.
+pub const BALL_GLOSS: SimGloss = SimGloss {
+    strength: 0.8,
+    shininess: 20.0,
+};
+
+/// A colour sensor's photon-transfer noise: a pixel at level `L` (0–255) has noise
+/// `σ(L) = sqrt(read² + L · 255 / full_scale_electrons)` levels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimColourSensor {
+    /// Read noise, 8-bit levels.
+    pub read_sigma_levels: f64,
+    /// The charge that reads full scale (255), electrons.
+    pub full_scale_electrons: f64,
+}
+
+impl SimColourSensor {
+    /// The noise σ at level `level`, 8-bit levels.
+    pub fn sigma_levels(&self, level: f64) -> f64 {
+        let shot = level.max(0.0) * 255.0 / self.full_scale_electrons.max(1.0);
+        (self.read_sigma_levels * self.read_sigma_levels + shot).sqrt()
+    }
+}
+
+/// The colour rolling-shutter readout (first to last row) the simulated sources report.
+pub const FACTORY_READOUT_NS: i64 = 20_000_000;
 
 /// A camera's optics as they are, beside what its factory calibration says.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -166,6 +237,11 @@ pub const FACTORS: &[&str] = &[
     "intrinsics",
     "distortion",
     "depth_bias",
+    "motion_blur",
+    "specular",
+    "colour_noise",
+    "rolling_shutter",
+    "colour_depth_offset",
 ];
 
 impl Realism {
@@ -180,6 +256,11 @@ impl Realism {
             intrinsics: false,
             distortion: false,
             depth_bias: false,
+            motion_blur: false,
+            specular: false,
+            colour_noise: false,
+            rolling_shutter: false,
+            colour_depth_offset: false,
         }
     }
 
@@ -196,6 +277,11 @@ impl Realism {
                 self.intrinsics,
                 self.distortion,
                 self.depth_bias,
+                self.motion_blur,
+                self.specular,
+                self.colour_noise,
+                self.rolling_shutter,
+                self.colour_depth_offset,
             ])
             .map(|(n, on)| (*n, on))
             .collect()
@@ -212,6 +298,11 @@ impl Realism {
             "intrinsics" => &mut self.intrinsics,
             "distortion" => &mut self.distortion,
             "depth_bias" => &mut self.depth_bias,
+            "motion_blur" => &mut self.motion_blur,
+            "specular" => &mut self.specular,
+            "colour_noise" => &mut self.colour_noise,
+            "rolling_shutter" => &mut self.rolling_shutter,
+            "colour_depth_offset" => &mut self.colour_depth_offset,
             _ => return false,
         };
         *field = on;
@@ -289,6 +380,34 @@ impl Realism {
         } else {
             (0.0, 0.0)
         };
+        camera.exposure_ns = if self.motion_blur {
+            ((10.0 + 23.0 * u(0xB1A)) * 1e6).round() as i64
+        } else {
+            0
+        };
+        camera.gloss = if self.specular {
+            BALL_GLOSS
+        } else {
+            SimGloss::default()
+        };
+        camera.colour_sensor = self.colour_noise.then(|| SimColourSensor {
+            read_sigma_levels: 1.0 + 1.5 * u(0x2EAD),
+            full_scale_electrons: 2000.0 + 2000.0 * u(0xE1EC),
+        });
+        (camera.readout_ns, camera.factory_readout_ns) = if self.rolling_shutter {
+            let f = FACTORY_READOUT_NS as f64;
+            (
+                (f * (1.0 + spread(0x5407, 0.03))).round() as i64,
+                FACTORY_READOUT_NS,
+            )
+        } else {
+            (0, 0)
+        };
+        camera.colour_delay_ns = if self.colour_depth_offset {
+            spread(0xC0DE, 0.5 * camera.frame_period_ns() as f64).round() as i64
+        } else {
+            0
+        };
     }
 
     /// Applies [`Realism::apply_to_camera`] to every camera of every scenario.
@@ -323,12 +442,35 @@ mod tests {
                 Intrinsics::kinect_v1(),
                 Isometry3::identity(),
             );
-            Realism::default().apply_to_camera(&mut c);
+            let all = Realism {
+                colour_depth_offset: true,
+                ..Realism::default()
+            };
+            all.apply_to_camera(&mut c);
             assert!((20_000_000..=90_000_000).contains(&c.latency_ns), "{c:?}");
             assert!((2_000_000..=4_000_000).contains(&c.usb_jitter_ns), "{c:?}");
             assert!((200_000_000..=900_000_000).contains(&c.clock_offset_ns.abs()));
             assert!((10.0..=50.0).contains(&c.clock_drift_ppm.abs()), "{c:?}");
             assert!(c.network.back_ns > c.network.out_ns || c.network.out_ns > 0);
+            assert!((10_000_000..=33_000_000).contains(&c.exposure_ns), "{c:?}");
+            assert_eq!(c.gloss, BALL_GLOSS);
+            let sensor = c.colour_sensor.expect("colour noise on");
+            assert!(
+                (1.0..=2.5).contains(&sensor.read_sigma_levels),
+                "{sensor:?}"
+            );
+            assert!((2000.0..=4000.0).contains(&sensor.full_scale_electrons));
+            // A lit blue channel (205) has about 4 levels of noise.
+            assert!(
+                (3.5..6.0).contains(&sensor.sigma_levels(205.0)),
+                "{sensor:?}"
+            );
+            assert_eq!(c.factory_readout_ns, FACTORY_READOUT_NS);
+            assert!(
+                (c.readout_ns - FACTORY_READOUT_NS).abs() <= 600_000,
+                "{c:?}"
+            );
+            assert!(c.colour_delay_ns.abs() <= c.frame_period_ns() / 2, "{c:?}");
             latencies.push(c.latency_ns);
             Realism::ideal().apply_to_camera(&mut c);
             assert_eq!(
@@ -336,6 +478,12 @@ mod tests {
                 (0, 0, 0)
             );
             assert_eq!(c.clock_drift_ppm, 0.0);
+            assert_eq!(
+                (c.exposure_ns, c.readout_ns, c.factory_readout_ns),
+                (0, 0, 0)
+            );
+            assert!(c.colour_sensor.is_none() && c.gloss.strength == 0.0);
+            assert_eq!(c.colour_delay_ns, 0);
         }
         latencies.sort();
         latencies.dedup();

@@ -28,6 +28,11 @@ const PIXEL_NOISE_PAD: usize = 65_536;
 const MAX_PIXELS: u64 = 8192 * 8192;
 /// Sub-exposures a blurred marker is drawn at (colour motion blur).
 const BLUR_STEPS: usize = 8;
+/// Bands of rows a rolling-shutter colour image is drawn in, each at its middle row's instant
+/// (at 1 m/s and a 20 ms readout a band's ball moves 0.3 mm, under a tenth of a pixel).
+const SHUTTER_BANDS: usize = 64;
+/// Units of a sensor-noise sample: a unit normal times this, rounded to `i8` (±3.97σ).
+const SENSOR_NOISE_UNIT: f64 = 32.0;
 /// Neighbouring background depths further apart than this mark a depth edge, where the static
 /// scene gets flying pixels, metres.
 const DEPTH_EDGE_M: f32 = 0.02;
@@ -103,7 +108,11 @@ pub struct Renderer {
     /// Unit normal samples with exactly zero mean and unit variance.
     gauss: Vec<f32>,
     /// Rounded colour noise, `3·w·h + COLOUR_NOISE_PAD` entries; a frame uses a random window.
+    /// In levels for the fixed noise; in `1/SENSOR_NOISE_UNIT` σ with a colour sensor model.
     colour_noise: Vec<i8>,
+    /// With a colour sensor model: the noisy level for each (level, noise sample) pair,
+    /// `256 · level + sample as u8`, the sample's σ depending on the level (shot noise).
+    sensor_lut: Vec<u8>,
     /// Independent unit normal samples, `w·h + PIXEL_NOISE_PAD`; each frame row reads a random window.
     pixel_noise_pool: Vec<f32>,
     /// Per-frame combined unit depth noise per pixel (scratch).
@@ -263,17 +272,37 @@ impl Renderer {
         let camera_seed = mix64(scenario.seed ^ mix64(camera_index as u64 ^ 0xCA3E_7A00));
         let mut stream = SplitMix64(mix64(camera_seed ^ 0x7AB1E));
         let gauss = unit_normal_table(&mut stream, GAUSS_TABLE_LEN);
-        let colour_len = if draws_colour && noise.colour_sigma_levels > 0.0 {
+        let sensor = camera.colour_sensor.filter(|_| draws_colour);
+        let colour_len = if draws_colour && (noise.colour_sigma_levels > 0.0 || sensor.is_some()) {
             3 * n + COLOUR_NOISE_PAD
         } else {
             0
         };
+        // A sensor model stores unit samples (its σ depends on the level, looked up per pixel);
+        // the fixed noise stores levels.
+        let sample_scale = if sensor.is_some() {
+            SENSOR_NOISE_UNIT
+        } else {
+            noise.colour_sigma_levels
+        };
         let colour_noise = (0..colour_len)
             .map(|_| {
                 let g = f64::from(gauss[stream.next_index(GAUSS_TABLE_LEN)]);
-                (g * noise.colour_sigma_levels).round().clamp(-127.0, 127.0) as i8
+                (g * sample_scale).round().clamp(-127.0, 127.0) as i8
             })
             .collect();
+        let sensor_lut = sensor.map_or_else(Vec::new, |sensor| {
+            let mut lut = vec![0u8; 256 * 256];
+            for level in 0..256usize {
+                let sigma = sensor.sigma_levels(level as f64) / SENSOR_NOISE_UNIT;
+                for sample in -128i32..128 {
+                    let noisy = level as f64 + f64::from(sample) * sigma;
+                    lut[level * 256 + usize::from(sample as i8 as u8)] =
+                        noisy.round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            lut
+        });
 
         let has_depth_noise = draws_depth && noise.depth_sigma_scale > 0.0;
         let pixel_noise_pool = if has_depth_noise {
@@ -319,6 +348,7 @@ impl Renderer {
             bg_rgb,
             gauss,
             colour_noise,
+            sensor_lut,
             pixel_noise_pool,
             unit_noise: if has_depth_noise {
                 vec![0.0; n]
@@ -373,20 +403,23 @@ impl Renderer {
     /// colour camera of its own, `colour` has the colour camera's size and viewpoint and `depth`
     /// the depth camera's.
     pub fn render_into(&mut self, t_true_ns: i64, colour: &mut ColorImage, depth: &mut DepthImage) {
+        let depth_delay_ns = self.camera.colour_delay_ns;
         match self.colour_view.take() {
             Some(mut view) => {
-                self.render_view(t_true_ns, None, Some(depth));
-                view.render_view(t_true_ns, Some(colour), None);
+                self.render_view(t_true_ns - depth_delay_ns, 0, None, Some(depth));
+                view.render_view(t_true_ns, 0, Some(colour), None);
                 self.colour_view = Some(view);
             }
-            None => self.render_view(t_true_ns, Some(colour), Some(depth)),
+            None => self.render_view(t_true_ns, depth_delay_ns, Some(colour), Some(depth)),
         }
     }
 
-    /// Renders this viewpoint's colour and/or depth.
+    /// Renders this viewpoint's colour and/or depth; the balls' depth `depth_delay_ns` before
+    /// `t_true_ns`.
     fn render_view(
         &mut self,
         t_true_ns: i64,
+        depth_delay_ns: i64,
         colour: Option<&mut ColorImage>,
         depth: Option<&mut DepthImage>,
     ) {
@@ -463,19 +496,35 @@ impl Renderer {
         // Painter's order, far to near, so nearer balls cover farther ones; an unlit trigger
         // LED is not drawn. With motion blur, colour draws each ball at sub-exposure instants.
         let trigger_on = crate::scenario::spraying(&self.motion, self.spray.as_ref(), t_true_ns);
-        let blur_times: Vec<i64> = if self.draws_colour && self.camera.exposure_ns > 0 {
+        // With a rolling shutter, each band of rows at its own instant.
+        let blur_offsets: Vec<i64> = if self.draws_colour && self.camera.exposure_ns > 0 {
             let e = self.camera.exposure_ns as f64;
             (0..BLUR_STEPS)
-                .map(|j| t_true_ns + (e * ((j as f64 + 0.5) / BLUR_STEPS as f64 - 0.5)) as i64)
+                .map(|j| (e * ((j as f64 + 0.5) / BLUR_STEPS as f64 - 0.5)) as i64)
                 .collect()
         } else {
-            vec![t_true_ns]
+            vec![0]
         };
-        let at_times: Vec<Vec<(String, Point3<f64>)>> = blur_times
+        let (band_rows, band_offsets) = self.shutter_bands();
+        // Per band, per sub-exposure: every marker's position.
+        let at_times: Vec<Vec<MarkerPositions>> = band_offsets
             .iter()
-            .map(|&t| marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t))
+            .map(|&band| {
+                blur_offsets
+                    .iter()
+                    .map(|&blur| {
+                        let t = t_true_ns + band + blur;
+                        marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t)
+                    })
+                    .collect()
+            })
             .collect();
-        let now = marker_positions(&self.markers, &self.motion, self.tool.as_ref(), t_true_ns);
+        let now = marker_positions(
+            &self.markers,
+            &self.motion,
+            self.tool.as_ref(),
+            t_true_ns - depth_delay_ns,
+        );
         let mut balls: Vec<Ball> = now
             .into_iter()
             .enumerate()
@@ -485,8 +534,13 @@ impl Renderer {
                 centre_camera: self.camera_from_booth * centre_booth,
                 exposure_camera: at_times
                     .iter()
-                    .map(|positions| self.camera_from_booth * positions[j].1)
+                    .map(|band| {
+                        band.iter()
+                            .map(|positions| self.camera_from_booth * positions[j].1)
+                            .collect()
+                    })
                     .collect(),
+                band_rows,
                 radius_m: m.radius_m,
                 rgb: m.rgb,
             })
@@ -500,13 +554,37 @@ impl Renderer {
 
         if !colour_data.is_empty() && !self.colour_noise.is_empty() {
             let offset = stream.next_index(COLOUR_NOISE_PAD);
-            for (c, &e) in colour_data
-                .iter_mut()
-                .zip(&self.colour_noise[offset..offset + 3 * n])
-            {
-                *c = c.saturating_add_signed(e);
+            let samples = &self.colour_noise[offset..offset + 3 * n];
+            if self.sensor_lut.is_empty() {
+                for (c, &e) in colour_data.iter_mut().zip(samples) {
+                    *c = c.saturating_add_signed(e);
+                }
+            } else {
+                for (c, &e) in colour_data.iter_mut().zip(samples) {
+                    *c = self.sensor_lut[usize::from(*c) << 8 | usize::from(e as u8)];
+                }
             }
         }
+    }
+
+    /// The colour image's shutter bands: rows per band, and each band's exposure instant after
+    /// the frame's (its middle row's offset, `(r + 0.5 − H/2) / H · readout`). One band at the
+    /// frame's instant for a global shutter or a view that draws no colour.
+    fn shutter_bands(&self) -> (usize, Vec<i64>) {
+        let h = self.height.max(1);
+        let readout = self.camera.readout_ns;
+        if !self.draws_colour || readout <= 0 {
+            return (h, vec![0]);
+        }
+        let rows = h.div_ceil(SHUTTER_BANDS);
+        let offsets = (0..h.div_ceil(rows))
+            .map(|b| {
+                let (first, last) = (b * rows, ((b + 1) * rows).min(h) - 1);
+                let middle = (first + last) as f64 / 2.0 + 0.5;
+                ((middle / h as f64 - 0.5) * readout as f64).round() as i64
+            })
+            .collect();
+        (rows, offsets)
     }
 
     /// What is true at `t_true_ns`.
@@ -640,6 +718,7 @@ impl Renderer {
         let mut boxes = ball
             .exposure_camera
             .iter()
+            .flatten()
             .chain(std::iter::once(&ball.centre_camera))
             .filter_map(|c| self.screen_box(c, ball.radius_m));
         let Some(first) = boxes.next() else {
@@ -657,26 +736,41 @@ impl Renderer {
         };
         let n_sub = (SUPERSAMPLE * SUPERSAMPLE) as f64;
         let radius_m = ball.radius_m;
+        let gloss = self.camera.gloss;
+        let light = self.towards_light_camera;
         for v in v0..=v1 {
+            let band = &ball.exposure_camera
+                [(v / ball.band_rows.max(1)).min(ball.exposure_camera.len() - 1)];
             for u in u0..=u1 {
                 let i = v * self.width + u;
                 let bg_z = f64::from(z_limit[i]);
                 if !colour.is_empty() {
                     let mut sum = [0.0f64; 3];
                     let mut covered = 0usize;
-                    for centre in &ball.exposure_camera {
+                    for centre in band {
                         for sy in 0..SUPERSAMPLE {
                             for sx in 0..SUPERSAMPLE {
                                 let ray = sub_ray(u, v, sx, sy);
                                 if let Some(t) = ray_sphere(&origin, &ray, centre, radius_m)
                                     && t < bg_z
                                 {
-                                    let normal = (ray * t - centre.coords) / radius_m;
-                                    let shade = self.lighting.ambient
-                                        + self.lighting.diffuse
-                                            * normal.dot(&self.towards_light_camera).max(0.0);
+                                    let surface = ray * t;
+                                    let normal = (surface - centre.coords) / radius_m;
+                                    let lambert = normal.dot(&light).max(0.0);
+                                    let shade =
+                                        self.lighting.ambient + self.lighting.diffuse * lambert;
+                                    // Blinn–Phong: the lobe about the half vector between the
+                                    // light and the eye, added in white (the sensor clips it).
+                                    let highlight = if gloss.strength > 0.0 && lambert > 0.0 {
+                                        let half = (light - surface.normalize()).normalize();
+                                        255.0
+                                            * gloss.strength
+                                            * normal.dot(&half).max(0.0).powf(gloss.shininess)
+                                    } else {
+                                        0.0
+                                    };
                                     for (s, &c) in sum.iter_mut().zip(&ball.rgb) {
-                                        *s += f64::from(c) * shade;
+                                        *s += f64::from(c) * shade + highlight;
                                     }
                                     covered += 1;
                                 }
@@ -684,7 +778,7 @@ impl Renderer {
                         }
                     }
                     if covered > 0 {
-                        let total = n_sub * ball.exposure_camera.len() as f64;
+                        let total = n_sub * band.len() as f64;
                         let uncovered = total - covered as f64;
                         for (ch, s) in sum.iter().enumerate() {
                             let mixed = (s + uncovered * f64::from(colour[3 * i + ch])) / total;
@@ -1056,12 +1150,17 @@ impl Lens {
     }
 }
 
+/// Every marker's name and centre at one instant, booth frame.
+type MarkerPositions = Vec<(String, Point3<f64>)>;
+
 /// A marker ball to draw, camera frame.
 struct Ball {
     /// Centre at the frame's instant (depth).
     centre_camera: Point3<f64>,
-    /// Centres over the colour exposure (one, the frame's instant, without motion blur).
-    exposure_camera: Vec<Point3<f64>>,
+    /// Per band of `band_rows` colour rows, the centres over that band's exposure (one band
+    /// with a global shutter; one centre, the band's instant, without motion blur).
+    exposure_camera: Vec<Vec<Point3<f64>>>,
+    band_rows: usize,
     radius_m: f64,
     rgb: [u8; 3],
 }

@@ -9,12 +9,22 @@ const T0_NS: i64 = 1_700_000_000_123_456_789;
 const FRAME_NS: i64 = 33_333_333;
 
 /// The booth demo scenario with pinhole optics (true intrinsics and lens as the factory's, no
-/// depth bias), so the geometry tests compare against the plain projection; the optics have
-/// their own test ([`optics_image_through_the_true_lens_and_read_with_the_depth_bias`]).
+/// depth bias) and matte balls on global-shutter cameras without motion blur or sensor noise,
+/// so the geometry tests compare against the plain projection; the optics and the appearance
+/// factors have their own tests
+/// ([`optics_image_through_the_true_lens_and_read_with_the_depth_bias`],
+/// [`a_glossy_ball_has_a_clipped_highlight_that_does_not_move_its_centroid`] and the ones after
+/// it).
 fn booth(n: usize) -> Scenario {
     let mut s = crate::scenario::booth(n);
     for c in &mut s.cameras {
         c.optics = crate::realism::SimOptics::default();
+        c.gloss = crate::realism::SimGloss::default();
+        c.exposure_ns = 0;
+        c.colour_sensor = None;
+        c.readout_ns = 0;
+        c.factory_readout_ns = 0;
+        c.colour_delay_ns = 0;
     }
     s
 }
@@ -630,5 +640,159 @@ fn optics_image_through_the_true_lens_and_read_with_the_depth_bias() {
             moved > 1.0,
             "cam {cam}: the lens moved the ball by {moved:.2} px only"
         );
+    }
+}
+
+#[test]
+fn a_glossy_ball_has_a_clipped_highlight_that_does_not_move_its_centroid() {
+    // The ball 1 m in front of a camera looking level at a wall, lit from above: the
+    // highlight sits on the ball's upper half, most of the way to its rim.
+    let (mut s, c) = ball_before_wall(NoiseModel::none());
+    let matte = Renderer::new(&s, 0).expect("renderer").render(T0_NS).0;
+    s.cameras[0].gloss = crate::realism::BALL_GLOSS;
+    let glossy = Renderer::new(&s, 0).expect("renderer").render(T0_NS).0;
+    let k = s.cameras[0].intrinsics;
+    let (pu, pv) = k.project(&c).expect("in front");
+    let radius_px = k.fx * 0.02 / c.z;
+    // The brightest pixel on the ball is clipped, grey-white, and above the centre.
+    let (mut best, mut at) = (0u32, (0usize, 0usize));
+    for v in 0..k.height as usize {
+        for u in 0..k.width as usize {
+            if (u as f64 - pu).hypot(v as f64 - pv) < radius_px {
+                let i = 3 * (v * k.width as usize + u);
+                let sum = glossy.data[i..i + 3].iter().map(|&x| u32::from(x)).sum();
+                if sum > best {
+                    (best, at) = (sum, (u, v));
+                }
+            }
+        }
+    }
+    let i = 3 * (at.1 * k.width as usize + at.0);
+    let px = &glossy.data[i..i + 3];
+    let (_, sat, _) = rgb_to_hsv(px[0], px[1], px[2]);
+    assert!(
+        px.iter().any(|&x| x >= 250) && sat < 80,
+        "highlight {px:?} at {at:?}"
+    );
+    assert!(
+        (at.1 as f64) < pv - 0.3 * radius_px,
+        "highlight at {at:?}, centre {pv:.1}"
+    );
+    // It punches a hole in the threshold mask, which moves the mask's centroid down, away
+    // from it; the tracker's centroid counts the clipped pixels as the ball's and stays put.
+    let spec = &s.markers[0].spec;
+    let hole = glossy
+        .data
+        .chunks_exact(3)
+        .zip(matte.data.chunks_exact(3))
+        .filter(|(g, m)| {
+            let (h, s, v) = rgb_to_hsv(m[0], m[1], m[2]);
+            let (h2, s2, v2) = rgb_to_hsv(g[0], g[1], g[2]);
+            spec.contains_hsv(h, s, v) && !spec.contains_hsv(h2, s2, v2)
+        });
+    let hole_px = hole.count();
+    let mask = blob_centroid(&glossy, spec);
+    let found = boothcap_vision::marker::detect(glossy.view(), spec, None, None).expect("found");
+    let matte_found =
+        boothcap_vision::marker::detect(matte.view(), spec, None, None).expect("found");
+    println!(
+        "highlight {px:?}, hole {hole_px} px of {:.0}; mask centroid off by {:.3} px, \
+         tracker {:.3} px (matte {:.3} px)",
+        std::f64::consts::PI * radius_px * radius_px,
+        (mask.1 - pv),
+        found.v - pv,
+        matte_found.v - pv
+    );
+    assert!(hole_px >= 8, "{hole_px} pixels of highlight");
+    assert!(
+        mask.1 - pv > 0.1,
+        "mask centroid {mask:?} vs ({pu:.2}, {pv:.2})"
+    );
+    assert!(
+        (found.u - pu).abs() < 0.1 && (found.v - pv).abs() < 0.1,
+        "tracker centroid ({:.2}, {:.2}) vs ({pu:.2}, {pv:.2})",
+        found.u,
+        found.v
+    );
+}
+
+#[test]
+fn colour_sensor_noise_grows_with_the_signal() {
+    // The wall's colour with and without the sensor model: the residual's σ per level follows
+    // the photon-transfer curve.
+    let mut s = wall_scenario();
+    s.noise = NoiseModel::none();
+    let clean = Renderer::new(&s, 0).expect("renderer").render(T0_NS).0;
+    let sensor = crate::realism::SimColourSensor {
+        read_sigma_levels: 1.5,
+        full_scale_electrons: 3000.0,
+    };
+    s.cameras[0].colour_sensor = Some(sensor);
+    let mut r = Renderer::new(&s, 0).expect("renderer");
+    let mut buckets: Vec<(f64, f64, f64)> = vec![(0.0, 0.0, 0.0); 256];
+    for k in 0..4 {
+        let noisy = r.render(T0_NS + k * FRAME_NS).0;
+        for (&c, &n) in clean.data.iter().zip(&noisy.data) {
+            let e = f64::from(n) - f64::from(c);
+            let b = &mut buckets[usize::from(c)];
+            *b = (b.0 + 1.0, b.1 + e, b.2 + e * e);
+        }
+    }
+    let mut checked = 0;
+    for (level, &(n, sum, sum2)) in buckets.iter().enumerate() {
+        if n < 5000.0 || !(20..235).contains(&level) {
+            continue;
+        }
+        let sigma = (sum2 / n - (sum / n).powi(2)).sqrt();
+        let want = sensor.sigma_levels(level as f64);
+        assert!(
+            (sigma / want - 1.0).abs() < 0.1,
+            "level {level}: σ {sigma:.2} vs {want:.2}"
+        );
+        assert!((sum / n).abs() < 0.2, "level {level}: mean {:.2}", sum / n);
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} levels checked");
+}
+
+#[test]
+fn rolling_shutter_draws_each_row_band_at_its_instant() {
+    // The ball rises at 2 m/s 1 m in front of the camera; rows are read top to bottom over
+    // 20 ms, so the ball near the top of the image is drawn where it was several ms before
+    // the frame's instant.
+    let (mut s, _) = ball_before_wall(NoiseModel::none());
+    let cam = s.cameras[0].clone();
+    let start = cam.booth_from_camera * Point3::new(0.0, 0.6, 1.0);
+    let end = cam.booth_from_camera * Point3::new(0.0, -0.6, 1.0);
+    s.motion = Motion::Polyline {
+        waypoints_m: vec![start, end],
+        speed_mps: 2.0,
+    };
+    s.cameras[0].readout_ns = 20_000_000;
+    let mut r = Renderer::new(&s, 0).expect("renderer");
+    let spec = s.markers[0].spec.clone();
+    let k = cam.intrinsics;
+    // The path starts below the camera's axis at time 0 (a multiple of its period).
+    for step in [120i64, 240, 420] {
+        // Near the bottom, the middle and the top of the image.
+        let t = step * 1_000_000;
+        let colour = r.render(t).0;
+        let (_, v) = blob_centroid(&colour, &spec);
+        let dt = ((v + 0.5) / f64::from(k.height) - 0.5) * 20e6;
+        let at = |t_ns: f64| {
+            let p = cam.booth_from_camera.inverse() * s.motion.position_at(t_ns.round() as i64);
+            k.project(&p).expect("in front").1
+        };
+        assert!(
+            (at(t as f64 + dt) - v).abs() < 0.3,
+            "row {v:.1}: {:.1} px off its instant",
+            at(t as f64 + dt) - v
+        );
+        if dt.abs() > 4e6 {
+            assert!(
+                (at(t as f64) - v).abs() > 3.0,
+                "row {v:.1} drawn at the frame instant"
+            );
+        }
     }
 }

@@ -53,6 +53,20 @@ pub struct SimCamera {
     /// What the camera's optics do that its factory calibration (`intrinsics`, the lens
     /// distortion its source reports) does not say.
     pub optics: crate::realism::SimOptics,
+    /// How glossy the marker balls look (their specular highlight); matte by default.
+    pub gloss: crate::realism::SimGloss,
+    /// The colour sensor's signal-dependent noise, replacing the noise model's fixed
+    /// `colour_sigma_levels` when set.
+    pub colour_sensor: Option<crate::realism::SimColourSensor>,
+    /// True colour rolling-shutter readout, first row to last, ns (0: global shutter): row `r`
+    /// of `H` is exposed `(r + 0.5 − H/2) / H · readout_ns` after the frame's instant.
+    pub readout_ns: i64,
+    /// The readout the camera's source reports (its factory value), ns.
+    pub factory_readout_ns: i64,
+    /// How long after the depth image the colour image is exposed, ns (negative: before):
+    /// the frame's instant is the colour image's, its depth is drawn `colour_delay_ns` earlier
+    /// (the painter's body is drawn at the colour instant in both of a registered camera).
+    pub colour_delay_ns: i64,
 }
 
 /// The colour camera of a camera whose depth is not registered to colour.
@@ -98,6 +112,11 @@ impl SimCamera {
             drift_epoch_ns: DEFAULT_START_NS,
             network: crate::realism::SimNetwork::loopback(),
             optics: crate::realism::SimOptics::default(),
+            gloss: crate::realism::SimGloss::default(),
+            colour_sensor: None,
+            readout_ns: 0,
+            factory_readout_ns: 0,
+            colour_delay_ns: 0,
         }
     }
 

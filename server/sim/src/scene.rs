@@ -4,6 +4,8 @@
 use boothcap_geometry::math::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::part::ScanPart;
+
 /// Directional light plus ambient, Lambert shading: `albedo · (ambient + diffuse · max(0, n·l))`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Lighting {
@@ -104,6 +106,10 @@ pub struct SceneBox {
 pub struct Scene {
     pub planes: Vec<ScenePlane>,
     pub boxes: Vec<SceneBox>,
+    /// Parts to scan, with their true surfaces (none in the booth scenarios: a scan scenario
+    /// opts in).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parts: Vec<ScanPart>,
     pub lighting: Lighting,
     /// Colour of rays that hit nothing (the dim ceiling void).
     pub void_rgb: [u8; 3],
@@ -183,6 +189,7 @@ impl Scene {
                     },
                 },
             ],
+            parts: Vec::new(),
             lighting: Lighting::booth(),
             void_rgb: [70, 70, 72],
         }
@@ -197,6 +204,7 @@ impl Scene {
         enum Which {
             Plane(usize),
             Box(usize, Vector3<f64>, Point3<f64>),
+            Part(usize, Vector3<f64>),
         }
         let mut best: Option<(f64, Which)> = None;
         for (i, plane) in self.planes.iter().enumerate() {
@@ -216,6 +224,13 @@ impl Scene {
                 && best.as_ref().is_none_or(|(bt, _)| t < *bt)
             {
                 best = Some((t, Which::Box(i, normal_box, o + d * t)));
+            }
+        }
+        for (i, part) in self.parts.iter().enumerate() {
+            if let Some((t, normal_booth)) = part.intersect(origin_booth, direction_booth)
+                && best.as_ref().is_none_or(|(bt, _)| t < *bt)
+            {
+                best = Some((t, Which::Part(i, normal_booth)));
             }
         }
         let (t, which) = best?;
@@ -249,7 +264,40 @@ impl Scene {
                     albedo: b.material.albedo(s, r),
                 }
             }
+            Which::Part(i, normal_booth) => {
+                let part = &self.parts[i];
+                let p = part.booth_from_part.inverse_transform_point(&hit_booth);
+                Hit {
+                    t,
+                    normal_booth,
+                    albedo: part.material.albedo(p.x + p.z, p.y + p.z),
+                }
+            }
         })
+    }
+
+    /// The distance from `p_booth` to the nearest true surface of the scene (planes, boxes and
+    /// parts), metres: ground truth for scoring a reconstruction, never an input to one.
+    pub fn distance_to_surface_m(&self, p_booth: &Point3<f64>) -> f64 {
+        let planes = self
+            .planes
+            .iter()
+            .map(|pl| pl.normal_booth.dot(&(p_booth - pl.origin_m)).abs());
+        let boxes = self.boxes.iter().map(|b| {
+            let p = b.booth_from_box.inverse_transform_point(p_booth);
+            let q = p.coords.abs() - b.half_extents_m;
+            let outside = q.map(|c| c.max(0.0)).norm();
+            let inside = q.max().min(0.0);
+            (outside + inside).abs()
+        });
+        let parts = self
+            .parts
+            .iter()
+            .map(|part| part.distance_to_surface_m(p_booth));
+        planes
+            .chain(boxes)
+            .chain(parts)
+            .fold(f64::INFINITY, f64::min)
     }
 }
 

@@ -1,6 +1,7 @@
 //! The simulated tool's orientation over time: a rest orientation turned by a smooth yaw,
-//! pitch and roll wobble (a painter's wrist), the TCP (nozzle tip) in the tool frame, and the
-//! pivot mode in which the path drives the tip while the gun turns about it.
+//! pitch and roll wobble (a painter's wrist), the TCP (nozzle tip) in the tool frame, the
+//! pivot mode in which the path drives the tip while the gun turns about it, and the aim mode
+//! in which the path drives a point the gun's spray axis stays aimed at.
 
 use boothcap_geometry::math::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -66,6 +67,34 @@ pub struct SimTool {
     /// The path drives the TCP instead of the tool point: the user turns the gun about its
     /// fixed nozzle tip (a pivot calibration) when the path is static.
     pub pivot: bool,
+    /// The path drives the point the spray axis is aimed at (an aim calibration when the path
+    /// is static); not with `pivot`.
+    #[serde(default)]
+    pub aim: Option<SimAim>,
+}
+
+/// A gun kept aimed at the path's point along its spray axis, from a stand-off that varies.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimAim {
+    /// The spray axis in the tool frame, unit length (the truth an aim calibration recovers).
+    pub axis_tool: Vector3<f64>,
+    /// Mean stand-off from the TCP to the aimed-at point, metres.
+    pub stand_off_m: f64,
+    /// Half the stand-off's range, metres (it varies as a sine).
+    pub stand_off_amplitude_m: f64,
+    /// The stand-off's period, ns.
+    pub period_ns: i64,
+}
+
+impl SimAim {
+    /// The stand-off at `t_ns`, metres.
+    pub fn stand_off_m_at(&self, t_ns: i64) -> f64 {
+        if self.period_ns <= 0 {
+            return self.stand_off_m;
+        }
+        let phase = TAU * (t_ns.rem_euclid(self.period_ns) as f64 / self.period_ns as f64);
+        self.stand_off_m + self.stand_off_amplitude_m * phase.sin()
+    }
 }
 
 impl SimTool {
@@ -73,7 +102,10 @@ impl SimTool {
     /// origin is the tool point (where marker offsets start).
     pub fn booth_from_tool(&self, path_m: &Point3<f64>, t_ns: i64) -> Isometry3<f64> {
         let rotation = self.attitude.rotation_at(t_ns);
-        let origin = if self.pivot {
+        let origin = if let Some(aim) = &self.aim {
+            let tcp = path_m - rotation * aim.axis_tool * aim.stand_off_m_at(t_ns);
+            tcp - rotation * self.tcp_tool_m
+        } else if self.pivot {
             path_m - rotation * self.tcp_tool_m
         } else {
             *path_m
@@ -113,23 +145,61 @@ mod tests {
         );
     }
 
+    /// A painter's wrist: yaw, pitch and roll wobbling by 0.4, 0.3 and 0.2 rad.
+    fn wrist() -> Attitude {
+        Attitude {
+            rest_rad: [0.0; 3],
+            amplitude_rad: [0.4, 0.3, 0.2],
+            period_ns: [3_000_000_000, 2_000_000_000, 5_000_000_000],
+            phase_rad: [0.0; 3],
+        }
+    }
+
     #[test]
     fn a_pivoting_tool_keeps_its_tip_on_the_path() {
         let tool = SimTool {
             name: "gun".to_owned(),
-            attitude: Attitude {
-                rest_rad: [0.0; 3],
-                amplitude_rad: [0.4, 0.3, 0.2],
-                period_ns: [3_000_000_000, 2_000_000_000, 5_000_000_000],
-                phase_rad: [0.0; 3],
-            },
+            attitude: wrist(),
             tcp_tool_m: Vector3::new(0.15, 0.0, -0.05),
             pivot: true,
+            aim: None,
         };
         let tip = Point3::new(0.1, 0.2, 1.0);
         for k in 0..50 {
             let pose = tool.booth_from_tool(&tip, k * 100_000_000);
             assert!((tool.tcp_booth_m(&pose) - tip).norm() < 1e-12);
         }
+    }
+
+    #[test]
+    fn an_aiming_tool_keeps_its_spray_axis_on_the_path() {
+        let axis = Vector3::new(0.97, 0.0, -0.24).normalize();
+        let tool = SimTool {
+            name: "gun".to_owned(),
+            attitude: wrist(),
+            tcp_tool_m: Vector3::new(0.15, 0.0, -0.05),
+            pivot: false,
+            aim: Some(SimAim {
+                axis_tool: axis,
+                stand_off_m: 0.3,
+                stand_off_amplitude_m: 0.05,
+                period_ns: 3_100_000_000,
+            }),
+        };
+        let target = Point3::new(0.1, 0.2, 1.0);
+        let mut stand_offs = Vec::new();
+        for k in 0..50 {
+            let pose = tool.booth_from_tool(&target, k * 100_000_000);
+            let to_target = target - tool.tcp_booth_m(&pose);
+            let along = pose.rotation * axis;
+            assert!(
+                to_target.normalize().cross(&along).norm() < 1e-12 && to_target.dot(&along) > 0.0
+            );
+            stand_offs.push(to_target.norm());
+        }
+        let (lo, hi) = stand_offs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(lo < 0.26 && hi > 0.34 && lo >= 0.25 - 1e-9, "{lo} {hi}");
     }
 }

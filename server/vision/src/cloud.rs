@@ -170,6 +170,25 @@ pub fn organized_normals(points: &[Point3<f32>], width: usize, max_jump: f32) ->
     }
     out
 }
+/// Puts cloud points deprojected through a pinhole (the pixel's distorted normalised
+/// coordinate times the depth) on the lens's undistorted rays at the same depth, so the cloud of
+/// a distorted camera is straight (a floor flat). Done on the voxels' centroids: the distortion
+/// varies little across a voxel (a 2 cm voxel at 2 m spans 0.01 in normalised coordinates).
+pub fn undistort_points(points: &mut [CloudPoint], lens: &crate::camera::Distortion) {
+    if lens.is_none() {
+        return;
+    }
+    for p in points.iter_mut() {
+        let q = &mut p.position_m;
+        if !(q.z.is_finite() && q.z > 0.0) {
+            continue;
+        }
+        let z = f64::from(q.z);
+        let (x, y) = lens.undistort(f64::from(q.x) / z, f64::from(q.y) / z);
+        q.x = (x * z) as f32;
+        q.y = (y * z) as f32;
+    }
+}
 
 /// Keeps the points inside the axis-aligned box `min..=max` (same frame as the points).
 pub fn crop(points: &mut Vec<CloudPoint>, min: Point3<f32>, max: Point3<f32>) {
@@ -635,6 +654,54 @@ impl CloudBuilder {
 mod tests {
     use super::*;
     use crate::image::DepthImage;
+
+    #[test]
+    fn a_distorted_cameras_plane_is_flat_once_undistorted() {
+        // A plane 2 m away, tilted, seen through a Kinect-class lens: deprojected through a
+        // pinhole it bends; on the undistorted rays it is the plane again.
+        let lens = crate::camera::Distortion {
+            k1: 0.09,
+            k2: -0.27,
+            p1: 0.0002,
+            p2: -0.0002,
+            k3: 0.09,
+        };
+        let (n, d) = (Vector3::new(0.0f64, -0.3, -1.0).normalize(), 2.0f64);
+        let mut points = Vec::new();
+        let mut truth = Vec::new();
+        for i in 0..21 {
+            for j in 0..21 {
+                let (x, y) = (-0.6 + 0.06 * f64::from(i), -0.45 + 0.045 * f64::from(j));
+                // The true point on the plane along the ray (x, y, 1).
+                let t = -d / (n.x * x + n.y * y + n.z);
+                let p = Point3::new(x * t, y * t, t);
+                truth.push(p);
+                let (xd, yd) = lens.distort(x, y);
+                points.push(CloudPoint {
+                    position_m: Point3::new((xd * t) as f32, (yd * t) as f32, t as f32),
+                    rgb: [0; 3],
+                });
+            }
+        }
+        let off = |pts: &[CloudPoint]| {
+            pts.iter()
+                .map(|p| {
+                    let q = p.position_m.cast::<f64>();
+                    (n.dot(&q.coords) + d).abs()
+                })
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            off(&points) > 0.004,
+            "the pinhole cloud bends: {}",
+            off(&points)
+        );
+        undistort_points(&mut points, &lens);
+        assert!(off(&points) < 1e-5, "flat again: {}", off(&points));
+        for (p, t) in points.iter().zip(&truth) {
+            assert!((p.position_m.cast::<f64>() - t).norm() < 1e-5);
+        }
+    }
 
     fn pt(x: f32, y: f32, z: f32, rgb: [u8; 3]) -> CloudPoint {
         CloudPoint {

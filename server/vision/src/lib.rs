@@ -12,7 +12,7 @@ pub mod tracker;
 pub use camera::{Distortion, Intrinsics};
 pub use cloud::{
     CloudBuilder, CloudPoint, crop, deproject, deproject_organized, organized_normals,
-    voxel_downsample,
+    undistort_points, voxel_downsample,
 };
 pub use hsv::rgb_to_hsv;
 pub use image::{BgraView, ColorImage, DepthImage, DepthView, PixelSource, RgbView};

@@ -712,7 +712,14 @@ fn finish_blob<P: PixelSource>(color: P, lut: &MarkerLut, c: &Component) -> Blob
 /// (its colour minus its grey level) onto the marker's mean chroma gives that fraction linearly
 /// against neutral backgrounds, so edge pixels are weighted by it, interior pixels count fully,
 /// and pixels further than 1.5 px outside the blob are ignored so background texture cannot pull
-/// the centroid. Returns `None` when the marker's colour is too grey to project onto.
+/// the centroid. A glossy ball's specular highlight adds white, which keeps a pixel's chroma
+/// until the sensor clips: a clipped pixel (a channel at [`CLIPPED_LEVEL`] or above) inside the
+/// blob's radius is the ball's highlight and counts fully, so the highlight's hole in the
+/// threshold mask does not push the centroid away from the lit side. Returns `None` when the
+/// marker's colour is too grey to project onto.
+/// A channel this bright is clipped by the sensor (a specular highlight).
+pub const CLIPPED_LEVEL: u8 = 250;
+
 fn refine_centroid<P: PixelSource>(
     color: P,
     lut: &MarkerLut,
@@ -777,7 +784,9 @@ fn refine_centroid<P: PixelSource>(
                     continue;
                 }
                 let (r, g, b) = color.rgb(x, y);
-                let wgt = if r_core > 0.0 && d2 < r_core * r_core && lut.contains(r, g, b) {
+                let wgt = if r_core > 0.0 && d2 < r_core * r_core && lut.contains(r, g, b)
+                    || d2 < radius_px * radius_px && r.max(g).max(b) >= CLIPPED_LEVEL
+                {
                     1.0
                 } else {
                     // The ball's chroma next to this edge pixel, just inside the edge on the

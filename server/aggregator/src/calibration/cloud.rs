@@ -253,6 +253,10 @@ pub async fn floor(
             .collect(),
         robot_from_booth,
         robot_rms_m: active.as_ref().and_then(|a| a.robot_rms_m),
+        corrections: active
+            .as_ref()
+            .map(|a| a.corrections.clone())
+            .unwrap_or_default(),
     };
     let report = FloorFit {
         cameras,
@@ -589,6 +593,7 @@ pub async fn refine(
         poses: refined,
         robot_from_booth: base.robot_from_booth.as_ref().and_then(from_row_major),
         robot_rms_m: base.robot_rms_m,
+        corrections: base.corrections.clone(),
     };
     let rec = store(state, &new).await?;
     tracing::info!(

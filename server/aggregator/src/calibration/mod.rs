@@ -13,6 +13,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
+use boothcap_geometry::camera_correction::CameraCorrection;
 use boothcap_geometry::fusion::{FusedSample, Observation};
 use boothcap_geometry::math::{Isometry3, Point3, RowMajor4, from_row_major, to_row_major};
 use boothcap_geometry::wand::WandCalibration;
@@ -85,6 +86,10 @@ pub struct Record {
     pub poses: BTreeMap<String, RowMajor4>,
     pub robot_from_booth: Option<RowMajor4>,
     pub robot_rms_m: Option<f64>,
+    /// Per camera, what is taken out of its measurements before its pose: latency against the
+    /// reference camera (ns, with σ) and lens correction. A camera missing here (every camera of
+    /// a record from before temporal calibration) has none.
+    pub corrections: BTreeMap<String, CameraCorrection>,
 }
 
 /// What the `calibrations.body` column holds (`cameras` is the poses, as the schema says).
@@ -99,6 +104,9 @@ struct Body {
     robot_from_booth: Option<RowMajor4>,
     #[serde(default)]
     robot_rms_m: Option<f64>,
+    /// Absent in records from before temporal calibration: no latency, identity lens.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    corrections: BTreeMap<String, CameraCorrection>,
 }
 
 impl Record {
@@ -115,6 +123,7 @@ impl Record {
             poses: body.cameras,
             robot_from_booth: body.robot_from_booth,
             robot_rms_m: body.robot_rms_m,
+            corrections: body.corrections,
         }
     }
 
@@ -135,23 +144,32 @@ pub struct NewRecord {
     pub poses: BTreeMap<String, Isometry3<f64>>,
     pub robot_from_booth: Option<Isometry3<f64>>,
     pub robot_rms_m: Option<f64>,
+    /// Per camera latency and lens correction (cameras without any are left out).
+    pub corrections: BTreeMap<String, CameraCorrection>,
 }
 
 impl NewRecord {
-    /// The record of a solved wand run against `reference`: `poses` (the poses to keep for
-    /// cameras the run did not see) with each solved camera put in the booth frame through
-    /// `booth_from_reference`, and the run's statistics per camera.
+    /// The record of a solved wand run against `reference`: `poses` and `corrections` (those to
+    /// keep for cameras the run did not see) with each solved camera put in the booth frame
+    /// through `booth_from_reference`, its latency the run's time offset plus
+    /// `reference_latency_ns` (the reference's own, when an earlier calibration knew it), its lens
+    /// correction the run's, and the run's statistics per camera.
     pub fn from_wand(
         cal: &WandCalibration,
         reference: &str,
         booth_from_reference: &Isometry3<f64>,
+        reference_latency_ns: i64,
         mut poses: BTreeMap<String, Isometry3<f64>>,
+        mut corrections: BTreeMap<String, CameraCorrection>,
     ) -> Self {
         for c in &cal.cameras {
             poses.insert(
                 c.name.clone(),
                 booth_from_reference * c.reference_from_camera,
             );
+            let mut correction = CameraCorrection::from_wand(c);
+            correction.latency_ns = correction.latency_ns.saturating_add(reference_latency_ns);
+            corrections.insert(c.name.clone(), correction);
         }
         Self {
             kind: "wand",
@@ -169,6 +187,7 @@ impl NewRecord {
             poses,
             robot_from_booth: None,
             robot_rms_m: None,
+            corrections,
         }
     }
 
@@ -183,6 +202,7 @@ impl NewRecord {
             camera_stats: self.cameras.clone(),
             robot_from_booth: self.robot_from_booth.as_ref().map(to_row_major),
             robot_rms_m: self.robot_rms_m,
+            corrections: self.corrections.clone(),
         })
         .unwrap_or_default()
     }
@@ -200,6 +220,8 @@ struct Active {
 pub struct Calibrations {
     /// `booth_from_camera` per node: the active calibration's poses.
     poses: RwLock<BTreeMap<String, Isometry3<f64>>>,
+    /// The active calibration's latency and lens correction per node (none for a node missing).
+    corrections: RwLock<BTreeMap<String, CameraCorrection>>,
     active: RwLock<Active>,
     collecting: AtomicBool,
     run: Arc<Mutex<WandRun>>,
@@ -226,6 +248,7 @@ impl Calibrations {
         tokio::spawn(wand::collect(run.clone(), rx));
         Self {
             poses: RwLock::new(BTreeMap::new()),
+            corrections: RwLock::new(BTreeMap::new()),
             active: RwLock::new(Active::default()),
             collecting: AtomicBool::new(false),
             run,
@@ -257,6 +280,30 @@ impl Calibrations {
         *self.poses.write().unwrap_or_else(|e| e.into_inner()) = poses;
     }
 
+    /// The corrections in use, per node.
+    pub fn corrections(&self) -> BTreeMap<String, CameraCorrection> {
+        self.corrections
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// What ingest takes out of `node`'s measurements before its pose: the active calibration's
+    /// latency and lens correction for it (none when it has no entry).
+    pub fn correction(&self, node: &str) -> CameraCorrection {
+        self.corrections
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(node)
+            .copied()
+            .unwrap_or_default()
+    }
+
+    /// Installs per-node corrections (with the poses they belong to).
+    pub fn set_corrections(&self, corrections: BTreeMap<String, CameraCorrection>) {
+        *self.corrections.write().unwrap_or_else(|e| e.into_inner()) = corrections;
+    }
+
     /// The active calibration's id.
     pub fn active_id(&self) -> Option<i64> {
         self.active.read().unwrap_or_else(|e| e.into_inner()).id
@@ -276,10 +323,11 @@ impl Calibrations {
         if !self.collecting.load(Ordering::Relaxed) {
             return;
         }
-        let markers: Vec<(String, [f32; 3], [f32; 3])> = markers
+        // Each marker at the instant it was seen (its row's, under a rolling shutter).
+        let markers: Vec<(String, [f32; 3], [f32; 3], i64)> = markers
             .iter()
             .filter(|m| m.has_position())
-            .map(|m| (m.name.clone(), m.position_m, m.sigma_m))
+            .map(|m| (m.name.clone(), m.position_m, m.sigma_m, m.t_seen_ns(t_ns)))
             .collect();
         if markers.is_empty() {
             return;
@@ -402,9 +450,10 @@ pub async fn active_record(state: &AppState) -> Result<Option<Record>, Calibrati
     }
 }
 
-/// Puts a record's poses and robot frame in use and clears the moved flags.
+/// Puts a record's poses, corrections and robot frame in use and clears the moved flags.
 fn install(state: &AppState, rec: &Record) {
     state.calibrations.set_poses(rec.poses());
+    state.calibrations.set_corrections(rec.corrections.clone());
     *state
         .calibrations
         .active
@@ -422,7 +471,7 @@ fn install(state: &AppState, rec: &Record) {
 /// `uncalibrated` starts with no poses at all (the history is kept, nothing active).
 pub async fn restore(
     state: &AppState,
-    file: Option<BTreeMap<String, Isometry3<f64>>>,
+    file: Option<CalibrationFile>,
     initial: Option<NewRecord>,
     uncalibrated: bool,
 ) -> Result<(), AggregatorError> {
@@ -437,18 +486,20 @@ pub async fn restore(
         .active_calibration()
         .await?
         .map(|r| Record::from_row(&r));
-    let same_poses = |rec: &Record, poses: &BTreeMap<String, Isometry3<f64>>| {
+    let same_file = |rec: &Record, file: &CalibrationFile| {
         let mine = rec.poses();
-        mine.len() == poses.len()
-            && poses.iter().all(|(n, p)| {
+        mine.len() == file.poses.len()
+            && file.poses.iter().all(|(n, p)| {
                 mine.get(n)
                     .is_some_and(|q| (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-9)
             })
+            && rec.corrections == file.corrections
     };
-    if let Some(poses) = file {
-        let id = match active.filter(|a| a.kind == "file" && same_poses(a, &poses)) {
+    if let Some(file) = file {
+        let id = match active.filter(|a| a.kind == "file" && same_file(a, &file)) {
             Some(a) => a.id,
             None => {
+                let CalibrationFile { poses, corrections } = file;
                 let new = NewRecord {
                     kind: "file",
                     reference: None,
@@ -464,6 +515,7 @@ pub async fn restore(
                     poses,
                     robot_from_booth: None,
                     robot_rms_m: None,
+                    corrections,
                 };
                 store(state, &new).await.map_err(err)?.id
             }
@@ -511,13 +563,61 @@ pub async fn restore(
     Ok(())
 }
 
+/// A `--calibration` file: `{"cameras": {name: 4×4 booth_from_camera}, "corrections"?: {name:
+/// {"latency_ns"?, "latency_sigma_ns"?, "lens"?}}}` (the same `corrections` a record shows, so a
+/// record's JSON is a calibration file; files without them have no latency and an identity lens).
+#[derive(Clone, Debug, Default)]
+pub struct CalibrationFile {
+    pub poses: BTreeMap<String, Isometry3<f64>>,
+    pub corrections: BTreeMap<String, CameraCorrection>,
+}
+
+impl CalibrationFile {
+    /// Parses the file's text; the error says which camera or field is wrong.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        #[derive(Deserialize)]
+        struct File {
+            cameras: BTreeMap<String, serde_json::Value>,
+            #[serde(default)]
+            corrections: BTreeMap<String, CameraCorrection>,
+        }
+        let file: File = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        let poses = file
+            .cameras
+            .into_iter()
+            .map(|(name, m)| {
+                serde_json::from_value::<RowMajor4>(m)
+                    .ok()
+                    .and_then(|m| from_row_major(&m))
+                    .map(|iso| (name.clone(), iso))
+                    .ok_or_else(|| format!("camera {name:?}: not a rigid 4×4 transform"))
+            })
+            .collect::<Result<BTreeMap<_, _>, String>>()?;
+        if let Some(name) = file.corrections.keys().find(|n| !poses.contains_key(*n)) {
+            return Err(format!(
+                "corrections: camera {name:?} has no pose in `cameras`"
+            ));
+        }
+        Ok(Self {
+            poses,
+            corrections: file.corrections,
+        })
+    }
+}
+
 impl AppState {
     /// Every node as `/api/nodes` and `/ws/live` show it, with its calibration state.
     pub fn node_views(&self) -> Vec<crate::registry::NodeView> {
         let mut views = self.registry.views(now_ns(), |n| self.pose_of(n));
         let calibrated: BTreeSet<String> = self.calibrations.poses().into_keys().collect();
+        let corrections = self.calibrations.corrections();
         for v in &mut views {
             v.calibrated = calibrated.contains(&v.name);
+            if v.calibrated {
+                let c = corrections.get(&v.name).copied().unwrap_or_default();
+                v.calibration_latency_ms = Some(c.latency_ns as f64 * 1e-6);
+                v.calibration_latency_sigma_ms = Some(c.latency_sigma_ns * 1e-6);
+            }
             let (moved, residual) = self.calibrations.moved(&v.name);
             v.moved = moved;
             v.calibration_residual_m = residual;

@@ -153,6 +153,7 @@ pub async fn solve_and_apply(
         poses: state.calibrations.poses(),
         robot_from_booth: Some(robot_from_booth),
         robot_rms_m: Some(rms),
+        corrections: state.calibrations.corrections(),
     };
     let rec = store(state, &new).await?;
     tracing::info!(

@@ -27,6 +27,8 @@ const MAX_RUN_OBSERVATIONS: usize = 60_000;
 const ALIGN_NS: i64 = 20_000_000;
 /// Fewest time-aligned observations per camera before a run is solved.
 const MIN_OBSERVATIONS: usize = 30;
+/// The longest gap in a camera's track that the solver fits across, ns.
+const MAX_GAP_NS: i64 = 150_000_000;
 /// Live coverage: cells of this size, out of a cube of `COVERAGE_CELLS`³ of them (0.8 m).
 const COVERAGE_CELL_M: f64 = 0.2;
 const COVERAGE_CELLS: usize = 4;
@@ -87,7 +89,8 @@ impl WandRun {
 pub(super) struct WandInput {
     pub(super) node: Arc<str>,
     pub(super) t_ns: i64,
-    pub(super) markers: Vec<(String, [f32; 3], [f32; 3])>,
+    /// Name, position, σ and the instant the marker was seen (aggregator clock).
+    pub(super) markers: Vec<(String, [f32; 3], [f32; 3], i64)>,
 }
 
 /// The collector: appends offered batches to the run while it collects.
@@ -100,7 +103,7 @@ pub(super) async fn collect(run: Arc<Mutex<WandRun>>, mut rx: mpsc::Receiver<Wan
         let Some(marker) = run.marker.clone() else {
             continue;
         };
-        for (name, position_m, sigma_m) in input.markers {
+        for (name, position_m, sigma_m, seen_ns) in input.markers {
             if name != marker {
                 continue;
             }
@@ -113,7 +116,7 @@ pub(super) async fn collect(run: Arc<Mutex<WandRun>>, mut rx: mpsc::Receiver<Wan
                 .entry(input.node.to_string())
                 .or_default()
                 .push(WandObs {
-                    t_ns: input.t_ns,
+                    t_ns: seen_ns,
                     position_m,
                     sigma_m,
                 });
@@ -389,17 +392,42 @@ async fn solve(
             })
         })
         .collect();
-    let options = WandOptions::new(&reference);
+    // Poses, time offsets and lens corrections together (the observations are as the cameras
+    // sent them: no correction of an earlier calibration is in them).
+    let mut options = WandOptions {
+        estimate_lens: true,
+        ..WandOptions::new(&reference)
+    };
+    // A node that falls behind (a loaded host) skips frames, and a quarter of a run's
+    // intervals were measured 100–300 ms on a loaded 2-core machine, where a track fit may
+    // span no gap over 70 ms: up to four of the slowest camera's median frame intervals are
+    // spanned, at most 150 ms (the fit's bias across that at the wand's speed is well under a
+    // millimetre).
+    if let Some(period_ns) = tracks.values().filter_map(|t| median_interval_ns(t)).max() {
+        options.max_gap_ns = options.max_gap_ns.max((period_ns * 4).min(MAX_GAP_NS));
+    }
     let cal = tokio::task::spawn_blocking(move || calibrate_wand(&observations, &options))
         .await
         .map_err(|e| CalibrationError::Internal(format!("wand solver panicked: {e}")))?
         .map_err(|e| CalibrationError::Unsolvable(e.to_string()))?;
-    // The booth frame: through the reference camera's pose in use, else its own frame.
+    // The booth frame: through the reference camera's pose in use, else its own frame. The
+    // wand sees neither the frame's scale (it holds the reference's depth scale at 1) nor the
+    // reference's own latency; the reference's correction in use, when an earlier calibration
+    // knew them (the demo's robot phase), carries both over.
     let booth_from_reference = state
         .booth_from_camera(&reference)
         .unwrap_or_else(Isometry3::identity);
+    let reference_correction = state.correction_of(&reference);
+    let cal = cal.scaled(reference_correction.lens.depth_scale);
     let poses = state.calibrations.poses();
-    let new = NewRecord::from_wand(&cal, &reference, &booth_from_reference, poses);
+    let new = NewRecord::from_wand(
+        &cal,
+        &reference,
+        &booth_from_reference,
+        reference_correction.latency_ns,
+        poses,
+        state.calibrations.corrections(),
+    );
     let rec = store(state, &new).await?;
     tracing::info!(
         "wand calibration {} against {reference}: {}",
@@ -417,6 +445,18 @@ async fn solve(
             .join("; ")
     );
     Ok(rec)
+}
+
+/// The median interval between a camera's successive observations, ns (`None` for fewer than
+/// two).
+fn median_interval_ns(track: &[WandObs]) -> Option<i64> {
+    let mut d: Vec<i64> = track
+        .windows(2)
+        .map(|w| w[1].t_ns - w[0].t_ns)
+        .filter(|d| *d > 0)
+        .collect();
+    d.sort_unstable();
+    d.get(d.len() / 2).copied()
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 //! frame, the floor fit and ICP refinement (`crate::calibration`).
 
 use axum::body::Bytes;
+use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use axum::routing::{get, post};
@@ -62,10 +63,15 @@ async fn wand_start(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<(StatusCode, Json<serde_json::Value>), ApiError> {
-    let b = body(&bytes, &["marker", "reference"])?;
-    let (marker, reference) = (text_field(&b, "marker")?, text_field(&b, "reference")?);
+    let (marker, reference) = wand_start_body(&bytes)?;
     let run = wand::start(&state, marker, reference)?;
     Ok((StatusCode::CREATED, Json(run)))
+}
+
+/// The marker and reference camera a wand start body names (both optional).
+pub(super) fn wand_start_body(bytes: &[u8]) -> Result<(Option<String>, Option<String>), ApiError> {
+    let b = body(bytes, &["marker", "reference"])?;
+    Ok((text_field(&b, "marker")?, text_field(&b, "reference")?))
 }
 
 async fn wand_cancel(State(state): State<AppState>) -> Json<serde_json::Value> {
@@ -85,11 +91,16 @@ async fn robot_point_add(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<(StatusCode, Json<serde_json::Value>), ApiError> {
-    let b = body(&bytes, &["robot_m", "robot_mm", "marker"])?;
-    let robot_m = robot_coordinates(&b)?;
-    let marker = text_field(&b, "marker")?;
+    let (marker, robot_m) = robot_point_body(&bytes)?;
     let points = robot::add_point(&state, marker, robot_m)?;
     Ok((StatusCode::CREATED, Json(points)))
+}
+
+/// A robot point body: the marker (optional) and the coordinates in metres.
+pub(super) fn robot_point_body(bytes: &[u8]) -> Result<(Option<String>, [f64; 3]), ApiError> {
+    let b = body(bytes, &["robot_m", "robot_mm", "marker"])?;
+    let robot_m = robot_coordinates(&b)?;
+    Ok((text_field(&b, "marker")?, robot_m))
 }
 
 async fn robot_points_clear(State(state): State<AppState>) -> Json<serde_json::Value> {
@@ -142,7 +153,7 @@ fn robot_coordinates(b: &serde_json::Map<String, serde_json::Value>) -> Result<[
 }
 
 /// Options of `POST /api/calibrations/robot/solve` (query or JSON body).
-#[derive(Debug, Default, Deserialize)]
+#[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SolveOptions {
     /// Apply the fit even when its RMS residual is over `robot::MAX_ROBOT_RMS_M`.
@@ -152,29 +163,41 @@ struct SolveOptions {
 
 async fn robot_solve(
     State(state): State<AppState>,
-    query: Query<std::collections::HashMap<String, String>>,
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
     bytes: Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let force_query = match query.get("force").map(String::as_str) {
-        None | Some("false") | Some("0") => false,
-        Some("true") | Some("1") => true,
-        Some(other) => {
+    let mut force_query = false;
+    for (key, value) in super::query_pairs(query)? {
+        if key != "force" {
             return Err(ApiError::bad_request(format!(
-                "query `force` must be true or false, got {other:?}"
+                "unknown query parameter `{key}`; expected force"
             )));
         }
-    };
-    let options: SolveOptions = if bytes.iter().all(u8::is_ascii_whitespace) {
-        SolveOptions::default()
-    } else {
-        serde_json::from_slice(&bytes).map_err(|e| {
-            ApiError::bad_request(format!(
-                "body: {e} (expected nothing or {{\"force\": true}})"
-            ))
-        })?
-    };
-    let force = force_query || options.force;
+        force_query = match value.as_str() {
+            "false" | "0" => false,
+            "true" | "1" => true,
+            other => {
+                return Err(ApiError::bad_request(format!(
+                    "query `force` must be true or false, got {other:?}"
+                )));
+            }
+        };
+    }
+    let force = force_query || solve_force(&bytes)?;
     Ok(Json(robot::solve_and_apply(&state, force).await?))
+}
+
+/// Whether a solve body (nothing, or `SolveOptions`) asks to force the fit.
+pub(super) fn solve_force(bytes: &[u8]) -> Result<bool, ApiError> {
+    if bytes.iter().all(u8::is_ascii_whitespace) {
+        return Ok(false);
+    }
+    let options: SolveOptions = serde_json::from_slice(bytes).map_err(|e| {
+        ApiError::bad_request(format!(
+            "body: {e} (expected nothing or {{\"force\": true}})"
+        ))
+    })?;
+    Ok(options.force)
 }
 
 /// An optional `[x, y, z]` field in metres.
@@ -224,7 +247,14 @@ async fn floor(
     State(state): State<AppState>,
     bytes: Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let b = body(&bytes, &["origin", "x_axis_toward", "up", "max_tilt_deg"])?;
+    let request = floor_request(&bytes)?;
+    Ok(Json(cloud::floor(&state, request).await?))
+}
+
+/// A floor body checked: the origin (default the booth's), the x axis's aim, the up direction
+/// and the tilt limit.
+pub(super) fn floor_request(bytes: &[u8]) -> Result<cloud::FloorRequest, ApiError> {
+    let b = body(bytes, &["origin", "x_axis_toward", "up", "max_tilt_deg"])?;
     let origin = point_field(&b, "origin")?.unwrap_or_else(Point3::origin);
     let x_axis_toward = point_field(&b, "x_axis_toward")?;
     let up = match point_field(&b, "up")? {
@@ -234,13 +264,12 @@ async fn floor(
         None => None,
     };
     let max_tilt_deg = number_field(&b, "max_tilt_deg", 0.1..=60.0)?;
-    let request = cloud::FloorRequest {
+    Ok(cloud::FloorRequest {
         origin,
         x_axis_toward,
         up,
         max_tilt_deg,
-    };
-    Ok(Json(cloud::floor(&state, request).await?))
+    })
 }
 
 /// `POST /api/calibrations/{id}/refine`: point-to-plane ICP of each camera's latest cloud
@@ -251,28 +280,32 @@ async fn refine(
     ApiPath(id): ApiPath<i64>,
     bytes: Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let b = body(&bytes, &["reference", "max_correspondence_m"])?;
+    let (reference, max_m) = refine_body(&bytes)?;
     let base = calibration::record(&state, id).await?;
-    let reference = match b.get("reference") {
-        None | Some(serde_json::Value::Null) => base
+    let reference = match reference {
+        None => base
             .reference
             .clone()
             .or_else(|| base.poses.keys().next().cloned()),
-        Some(serde_json::Value::String(r)) => {
-            if !base.poses.contains_key(r) {
+        Some(r) => {
+            if !base.poses.contains_key(&r) {
                 return Err(ApiError::bad_request(format!(
                     "field `reference`: calibration {id} has no pose for {r:?}"
                 )));
             }
-            Some(r.clone())
-        }
-        Some(other) => {
-            return Err(ApiError::bad_request(format!(
-                "field `reference` must be a string, got {other}"
-            )));
+            Some(r)
         }
     }
     .ok_or_else(|| ApiError::unprocessable(format!("calibration {id} has no camera poses")))?;
-    let max_m = number_field(&b, "max_correspondence_m", 0.002..=0.1)?;
     Ok(Json(cloud::refine(&state, base, reference, max_m).await?))
+}
+
+/// A refine body checked: the reference camera (optional; checked against the record's poses by
+/// the route) and the largest correspondence distance, metres.
+pub(super) fn refine_body(bytes: &[u8]) -> Result<(Option<String>, Option<f64>), ApiError> {
+    let b = body(bytes, &["reference", "max_correspondence_m"])?;
+    Ok((
+        text_field(&b, "reference")?,
+        number_field(&b, "max_correspondence_m", 0.002..=0.1)?,
+    ))
 }

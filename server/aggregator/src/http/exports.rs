@@ -1,5 +1,8 @@
-//! `/api/sessions/{id}/export` and `/api/sessions/{id}/compare` (`crate::export`).
+//! `/api/sessions/{id}/export` and `/api/sessions/{id}/compare` (`crate::export`, and
+//! `crate::meshes` for the formats of a session's mesh, `stl`, `gcode` and `film`); the row formats of
+//! an export are streamed.
 
+use axum::body::Body;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::header;
@@ -7,18 +10,30 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
 use boothcap_geometry::compare::CompareOptions;
+use tokio_util::io::ReaderStream;
 
 use super::query_pairs;
 use crate::AppState;
 use crate::error::{ApiError, ApiPath};
 use crate::export::{
-    CompareAnswer, ExportOptions, Robots, compare_sessions, export_session, number,
+    CompareAnswer, ExportOptions, Prepared, Robots, RowExport, STREAM_CHUNK_BYTES,
+    compare_sessions, export_session, number,
 };
+use crate::meshes::{self, FilmQuery, MeshExport};
 
 pub fn routes() -> Router<AppState> {
     Router::new()
         .route("/api/sessions/{id}/export", get(export))
         .route("/api/sessions/{id}/compare", get(compare))
+}
+
+/// A body that writes `rows` as it is sent (chunked), holding the samples and a pipe of
+/// `export::STREAM_BUFFER_BYTES`, never the whole text.
+pub(super) fn row_body(rows: RowExport) -> Body {
+    Body::from_stream(ReaderStream::with_capacity(
+        rows.stream(),
+        STREAM_CHUNK_BYTES,
+    ))
 }
 
 /// `GET /api/sessions/{id}/export?format=F&...`
@@ -28,14 +43,65 @@ async fn export(
     query: Result<Query<Vec<(String, String)>>, QueryRejection>,
 ) -> Result<Response, ApiError> {
     let pairs = query_pairs(query)?;
-    let options = ExportOptions::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
+    // The film on the session's mesh: PLY with the thickness per vertex (`crate::meshes`).
+    if pairs.iter().any(|(k, v)| k == "format" && v == "film") {
+        let query = FilmQuery::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
+        let report = meshes::film(&state.storage, id, &query)
+            .await?
+            .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+        return Ok((
+            [
+                (header::CONTENT_TYPE, "application/x-ply".to_owned()),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"session-{id}-film.ply\""),
+                ),
+            ],
+            report.ply,
+        )
+            .into_response());
+    }
+    // The mesh's formats (a session with a mesh attached, `crate::meshes`).
+    if let Some(kind) = pairs
+        .iter()
+        .find(|(k, _)| k == "format")
+        .and_then(|(_, v)| MeshExport::named(v))
+    {
+        if let Some((k, _)) = pairs.iter().find(|(k, _)| k != "format") {
+            return Err(ApiError::bad_request(format!(
+                "option `{k}` does not apply to format={}",
+                kind.extension()
+            )));
+        }
+        let bytes = meshes::export(&state.storage, id, kind)
+            .await?
+            .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+        return Ok((
+            [
+                (header::CONTENT_TYPE, kind.content_type().to_owned()),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"session-{id}.{}\"", kind.extension()),
+                ),
+            ],
+            bytes,
+        )
+            .into_response());
+    }
+    let mut options = ExportOptions::parse(pairs.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
+    options.max_resampled_rows = state.config.max_resampled_rows;
     let robots = Robots {
         dir: &state.config.robots_dir,
         default_cell: state.config.robot_cell.as_ref(),
     };
-    let body = export_session(&state.storage, id, &options, Some(robots))
+    let prepared = export_session(&state.storage, id, &options, Some(robots))
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
+    // The row formats are written as they are sent, so the text is never held whole.
+    let body = match prepared {
+        Prepared::Whole(bytes) => Body::from(bytes),
+        Prepared::Rows(rows) => row_body(rows),
+    };
     Ok((
         [
             (

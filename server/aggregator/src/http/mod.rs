@@ -4,15 +4,17 @@
 //! the write guard. Handlers parse requests, call the domain services and map their errors
 //! through `crate::error`; the domain never imports this module.
 
+pub mod access;
 pub mod calibrations;
 pub mod exports;
+pub mod fuzzing;
 pub mod markers;
+pub mod meshes;
 pub mod nodes;
 pub mod robots;
 pub mod sessions;
 pub mod tools;
 
-use axum::body::Bytes;
 use axum::extract::{DefaultBodyLimit, State};
 use axum::routing::{get, post};
 use axum::{Json, Router, middleware};
@@ -33,22 +35,24 @@ pub fn app(state: AppState) -> Router {
         .merge(markers::routes())
         .merge(sessions::routes())
         .merge(exports::routes())
+        .merge(meshes::routes())
         .merge(robots::routes())
         .merge(calibrations::routes())
         .merge(tools::routes())
+        .merge(access::routes())
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
         .route("/api/{*rest}", axum::routing::any(no_route))
         .route("/ws/{*rest}", axum::routing::any(no_route))
-        // The token check runs first (route layers added later run earlier), then the origin
-        // and content-type check of writes and WebSocket upgrades.
+        // The token and role check runs first (route layers added later run earlier), then the
+        // origin and content-type check of writes and WebSocket upgrades.
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             guard::check_write_layer,
         ))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
-            auth::require_token,
+            auth::authorize,
         ));
     let login = Router::new()
         .route("/api/login", post(auth::login))
@@ -112,7 +116,7 @@ async fn healthz(State(state): State<AppState>) -> Json<serde_json::Value> {
 
 /// An optional JSON object body (empty means `{}`) with only the `allowed` fields.
 pub(crate) fn body(
-    bytes: &Bytes,
+    bytes: &[u8],
     allowed: &[&str],
 ) -> Result<serde_json::Map<String, serde_json::Value>, ApiError> {
     if bytes.iter().all(u8::is_ascii_whitespace) {

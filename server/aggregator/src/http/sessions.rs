@@ -1,5 +1,5 @@
 //! `/api/sessions`: start, stop, list, read, delete and re-fuse sessions (`crate::sessions`),
-//! their events (`crate::events`) and the fused path as CSV.
+//! their events (`crate::events`) and the fused path as CSV (streamed).
 
 use axum::body::Bytes;
 use axum::extract::State;
@@ -42,20 +42,22 @@ pub struct StartBody {
     pub notes: Option<String>,
 }
 
-async fn start(
-    State(state): State<AppState>,
-    ApiJson(body): ApiJson<StartBody>,
-) -> Result<(StatusCode, Json<Session>), ApiError> {
-    let session = sessions::start(
-        &state,
+impl From<StartBody> for StartSession {
+    fn from(body: StartBody) -> Self {
         StartSession {
             name: body.name,
             operator: body.operator,
             part: body.part,
             notes: body.notes,
-        },
-    )
-    .await?;
+        }
+    }
+}
+
+async fn start(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<StartBody>,
+) -> Result<(StatusCode, Json<Session>), ApiError> {
+    let session = sessions::start(&state, body.into()).await?;
     Ok((StatusCode::CREATED, Json(session)))
 }
 
@@ -75,6 +77,19 @@ struct RefuseBody {
     calibration_id: Option<i64>,
 }
 
+/// The calibration a refuse body names: nothing (or only white space) or a `RefuseBody`.
+pub(super) fn refuse_calibration(body: &[u8]) -> Result<Option<i64>, ApiError> {
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Ok(None);
+    }
+    let body: RefuseBody = serde_json::from_slice(body).map_err(|e| {
+        ApiError::bad_request(format!(
+            "body: {e} (expected nothing or {{\"calibration_id\": N}})"
+        ))
+    })?;
+    Ok(body.calibration_id)
+}
+
 /// `POST /api/sessions/{id}/refuse`: fuses a stopped session again from its raw observations
 /// (with the smoother), with the poses it was recorded with or, given `{"calibration_id": N}`,
 /// with another calibration's.
@@ -84,17 +99,8 @@ async fn refuse(
     body: Bytes,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let session = sessions::not_recording(&state, id).await?;
-    let body: Option<RefuseBody> = if body.iter().all(u8::is_ascii_whitespace) {
-        None
-    } else {
-        Some(serde_json::from_slice(&body).map_err(|e| {
-            ApiError::bad_request(format!(
-                "body: {e} (expected nothing or {{\"calibration_id\": N}})"
-            ))
-        })?)
-    };
-    let (samples, calibration_id) =
-        sessions::refuse(&state, session, body.and_then(|b| b.calibration_id)).await?;
+    let calibration_id = refuse_calibration(&body)?;
+    let (samples, calibration_id) = sessions::refuse(&state, session, calibration_id).await?;
     Ok(Json(serde_json::json!({
         "id": id,
         "samples": samples,
@@ -143,9 +149,7 @@ async fn path_csv(
 ) -> Result<Response, ApiError> {
     let session = sessions::get(&state, id).await?;
     let (samples, _) = crate::export::session_path(&state.storage, id).await?;
-    let mut out = Vec::with_capacity(64 + samples.len() * 96);
-    boothcap_formats::csv::write_path_csv(&mut out, session.started_at_ns, &samples)
-        .map_err(|e| ApiError::internal(e.to_string()))?;
+    let rows = crate::export::RowExport::path_csv(session.started_at_ns, samples);
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
@@ -154,7 +158,7 @@ async fn path_csv(
                 format!("attachment; filename=\"session-{id}.csv\""),
             ),
         ],
-        out,
+        super::exports::row_body(rows),
     )
         .into_response())
 }

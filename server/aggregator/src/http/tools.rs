@@ -7,7 +7,9 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use boothcap_geometry::math::{Quaternion, UnitQuaternion, Vector3};
-use boothcap_geometry::rigid_body::{ToolDefinition, ToolMarker, tcp_rotation_from_spray_axis};
+use boothcap_geometry::rigid_body::{
+    TcpOrientation, ToolDefinition, ToolMarker, tcp_rotation_from_spray_axis,
+};
 use serde::Deserialize;
 use serde_json::json;
 
@@ -23,20 +25,32 @@ pub fn routes() -> Router<AppState> {
         .route("/api/tools/{name}/define", post(define))
         .route("/api/tools/{name}/pivot/start", post(pivot_start))
         .route("/api/tools/{name}/pivot/stop", post(pivot_stop))
+        .route("/api/tools/{name}/aim/start", post(aim_start))
+        .route("/api/tools/{name}/aim/stop", post(aim_stop))
 }
 
 /// The TCP orientation of a PUT or define body: `tcp_quat_wxyz` (w, x, y, z), or
 /// `spray_axis_tool` (the spray direction in the tool frame; the TCP frame's z is turned onto it
-/// by the smallest rotation), not both; identity when neither is given.
-fn tcp_rotation(
+/// by the smallest rotation), or `spray_axis_markers: [from, to]` (the direction from one of the
+/// tool's markers to another, the gun's marker geometry), at most one; not turned when none is
+/// given.
+fn tcp_orientation(
     quat: Option<[f64; 4]>,
     axis: Option<[f64; 3]>,
-) -> Result<UnitQuaternion<f64>, ApiError> {
+    markers: Option<[String; 2]>,
+) -> Result<TcpOrientation, ApiError> {
+    let given =
+        usize::from(quat.is_some()) + usize::from(axis.is_some()) + usize::from(markers.is_some());
+    if given > 1 {
+        return Err(ApiError::bad_request(
+            "give one of tcp_quat_wxyz, spray_axis_tool and spray_axis_markers",
+        ));
+    }
+    if let Some([from, to]) = markers {
+        return Ok(TcpOrientation::MarkerAxis { from, to });
+    }
     match (quat, axis) {
-        (Some(_), Some(_)) => Err(ApiError::bad_request(
-            "give tcp_quat_wxyz or spray_axis_tool, not both",
-        )),
-        (Some([w, x, y, z]), None) => {
+        (Some([w, x, y, z]), _) => {
             let n = (w * w + x * x + y * y + z * z).sqrt();
             if !n.is_finite() || n < 1e-9 {
                 return Err(ApiError::bad_request(format!(
@@ -44,14 +58,19 @@ fn tcp_rotation(
                     [w, x, y, z]
                 )));
             }
-            Ok(UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
+            Ok(TcpOrientation::Rotation(UnitQuaternion::from_quaternion(
+                Quaternion::new(w, x, y, z),
+            )))
         }
-        (None, Some(v)) => tcp_rotation_from_spray_axis(Vector3::from(v)).ok_or_else(|| {
-            ApiError::bad_request(format!(
-                "spray_axis_tool: {v:?} is not a direction (finite, not zero)"
-            ))
-        }),
-        (None, None) => Ok(UnitQuaternion::identity()),
+        (None, Some(v)) => {
+            if tcp_rotation_from_spray_axis(Vector3::from(v)).is_none() {
+                return Err(ApiError::bad_request(format!(
+                    "spray_axis_tool: {v:?} is not a direction (finite, not zero)"
+                )));
+            }
+            Ok(TcpOrientation::SprayAxis(Vector3::from(v)))
+        }
+        (None, None) => Ok(TcpOrientation::Identity),
     }
 }
 
@@ -83,9 +102,10 @@ struct MarkerBody {
     tool_m: [f64; 3],
 }
 
+/// Body of `PUT /api/tools/{name}`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct PutBody {
+pub(super) struct PutBody {
     markers: Vec<MarkerBody>,
     #[serde(default)]
     tcp_tool_m: Option<[f64; 3]>,
@@ -93,6 +113,8 @@ struct PutBody {
     tcp_quat_wxyz: Option<[f64; 4]>,
     #[serde(default)]
     spray_axis_tool: Option<[f64; 3]>,
+    #[serde(default)]
+    spray_axis_markers: Option<[String; 2]>,
 }
 
 fn definition_error(e: boothcap_geometry::rigid_body::RigidBodyError) -> ApiError {
@@ -104,6 +126,12 @@ async fn put_tool(
     ApiPath(name): ApiPath<String>,
     ApiJson(body): ApiJson<PutBody>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
+    let tool = put_definition(name, body)?;
+    Ok(Json(tools::put(&state, tool).await?))
+}
+
+/// The tool a PUT body defines, checked.
+pub(super) fn put_definition(name: String, body: PutBody) -> Result<ToolDefinition, ApiError> {
     check_tool_name(&name)?;
     let mut markers = Vec::new();
     for (i, m) in body.markers.into_iter().enumerate() {
@@ -119,14 +147,20 @@ async fn put_tool(
         Some(v) => finite3("tcp_tool_m", v)?,
         None => Vector3::zeros(),
     };
-    let mut tool = ToolDefinition::new(name, markers, tcp).map_err(definition_error)?;
-    tool.tool_from_tcp = tcp_rotation(body.tcp_quat_wxyz, body.spray_axis_tool)?;
-    Ok(Json(tools::put(&state, tool).await?))
+    let orientation = tcp_orientation(
+        body.tcp_quat_wxyz,
+        body.spray_axis_tool,
+        body.spray_axis_markers,
+    )?;
+    ToolDefinition::new(name, markers, tcp)
+        .and_then(|tool| tool.with_tcp_orientation(&orientation))
+        .map_err(definition_error)
 }
 
+/// Body of `POST /api/tools/{name}/define`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct DefineBody {
+pub(super) struct DefineBody {
     markers: Vec<String>,
     #[serde(default)]
     tcp_tool_m: Option<[f64; 3]>,
@@ -134,6 +168,8 @@ struct DefineBody {
     tcp_quat_wxyz: Option<[f64; 4]>,
     #[serde(default)]
     spray_axis_tool: Option<[f64; 3]>,
+    #[serde(default)]
+    spray_axis_markers: Option<[String; 2]>,
 }
 
 async fn define(
@@ -141,7 +177,17 @@ async fn define(
     ApiPath(name): ApiPath<String>,
     ApiJson(body): ApiJson<DefineBody>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    check_tool_name(&name)?;
+    let (tcp, orientation) = define_request(&name, &body)?;
+    let tool = tools::define(&state, name, &body.markers, tcp, &orientation).await?;
+    Ok(Json(tool))
+}
+
+/// A define body checked (with the tool's name): the TCP position and orientation it gives.
+pub(super) fn define_request(
+    name: &str,
+    body: &DefineBody,
+) -> Result<(Vector3<f64>, TcpOrientation), ApiError> {
+    check_tool_name(name)?;
     for (i, m) in body.markers.iter().enumerate() {
         boothcap_protocol::check_name(&format!("markers[{i}]"), m)
             .map_err(ApiError::bad_request)?;
@@ -162,9 +208,12 @@ async fn define(
         Some(v) => finite3("tcp_tool_m", v)?,
         None => Vector3::zeros(),
     };
-    let tool_from_tcp = tcp_rotation(body.tcp_quat_wxyz, body.spray_axis_tool)?;
-    let tool = tools::define(&state, name, &body.markers, tcp, tool_from_tcp).await?;
-    Ok(Json(tool))
+    let orientation = tcp_orientation(
+        body.tcp_quat_wxyz,
+        body.spray_axis_tool,
+        body.spray_axis_markers.clone(),
+    )?;
+    Ok((tcp, orientation))
 }
 
 async fn delete_tool(
@@ -179,8 +228,23 @@ async fn pivot_start(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    let run = tools::pivot_start(&state, &name)?;
+    let run = tools::run_start(&state, &name, tools::RunKind::Pivot)?;
     Ok((StatusCode::CREATED, Json(run)).into_response())
+}
+
+async fn aim_start(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let run = tools::run_start(&state, &name, tools::RunKind::Aim)?;
+    Ok((StatusCode::CREATED, Json(run)).into_response())
+}
+
+async fn aim_stop(
+    State(state): State<AppState>,
+    ApiPath(name): ApiPath<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    Ok(Json(tools::aim_stop(&state, &name).await?))
 }
 
 async fn pivot_stop(

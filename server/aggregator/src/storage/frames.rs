@@ -6,15 +6,16 @@ use sqlx::Row;
 use super::{Keyframe, RawObservation, Storage, StorageError};
 
 impl Storage {
-    /// Every stored camera frame of a session, in aggregator time, and whether it detected
+    /// Every stored camera frame of a session: its node, its stamp in aggregator time (as sent,
+    /// before any calibrated latency) and whether it detected
     /// `marker` (with or without depth).
     pub async fn trigger_frames(
         &self,
         session_id: i64,
         marker: &str,
-    ) -> Result<Vec<TriggerFrame>, StorageError> {
+    ) -> Result<Vec<(String, TriggerFrame)>, StorageError> {
         let rows = sqlx::query(
-            "SELECT f.t_ns, EXISTS (SELECT 1 FROM observations o WHERE o.session_id = f.session_id \
+            "SELECT f.node, f.t_ns, EXISTS (SELECT 1 FROM observations o WHERE o.session_id = f.session_id \
                AND o.node = f.node AND o.seq = f.seq AND o.marker = ?) AS seen \
              FROM frames f WHERE f.session_id = ? ORDER BY f.t_ns",
         )
@@ -24,10 +25,13 @@ impl Storage {
         .await?;
         rows.iter()
             .map(|r| {
-                Ok(TriggerFrame {
-                    t_ns: r.try_get("t_ns")?,
-                    seen: r.try_get::<i64, _>("seen")? != 0,
-                })
+                Ok((
+                    r.try_get("node")?,
+                    TriggerFrame {
+                        t_ns: r.try_get("t_ns")?,
+                        seen: r.try_get::<i64, _>("seen")? != 0,
+                    },
+                ))
             })
             .collect::<Result<_, sqlx::Error>>()
             .map_err(StorageError::from)

@@ -1,20 +1,24 @@
 //! SQLite storage: the only module that writes SQL. The pool and its row types here; the
 //! queries per table in the submodules (`sessions`, `samples`, `frames`, `events`,
-//! `calibrations`, `nodes`, `tools`), and the batching writer task in [`writer`].
+//! `calibrations`, `nodes`, `tools`, `access`, `meshes`), and the batching writer task in [`writer`].
 //!
 //! One batching writer task owns all writes of live data (frames, observations, fused samples,
 //! cloud keyframes, acknowledgements), so a recording's rows go to disk in few transactions and the node's
 //! acknowledgements follow their rows' commit. Reads and rare writes (sessions) use the pool.
 
+mod access;
 mod calibrations;
 mod events;
 mod frames;
+mod meshes;
 mod nodes;
 mod samples;
 mod sessions;
 mod tools;
 mod writer;
 
+pub use access::{AuditRow, TokenRow};
+pub use meshes::StoredMesh;
 pub use writer::WriteOp;
 
 use std::path::Path;
@@ -198,6 +202,12 @@ impl Storage {
             .await?;
         sqlx::migrate!("../../migrations").run(&pool).await?;
         Ok(Self { pool })
+    }
+
+    /// Closes the pool and waits until every connection is closed: a short-lived process (the
+    /// CLI) calls it before it exits, so its connections end cleanly rather than mid-flight.
+    pub async fn close(self) {
+        self.pool.close().await;
     }
 
     /// Fault injection for tests: caps the database at its current size plus `extra_pages` on
