@@ -133,46 +133,35 @@ async fn answer_to_hello(
     }
 }
 
-/// The (method, path) pairs the router's sources register behind the token check, read from
-/// `server/aggregator/src/http/*.rs`: every `.route("PATH", get(..).post(..))`.
+/// The (method, path) pairs the router registers behind the token check: every operation of
+/// the OpenAPI description (which `utoipa_axum::routes!` builds from the same list as the
+/// router) but the public ones, and the WebSockets, read from the plain
+/// `.route("PATH", get(..))` calls in `server/aggregator/src/http/*.rs`.
 fn routes_in_sources() -> BTreeSet<(String, String)> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("server/aggregator/src/http");
     let mut out = BTreeSet::new();
+    let spec = serde_json::to_value(boothcap_aggregator::http::openapi::spec()).expect("spec");
+    for (path, item) in spec["paths"].as_object().expect("paths") {
+        if path == "/api/login" || path == "/healthz" {
+            continue;
+        }
+        for method in item.as_object().expect("item").keys() {
+            out.insert((method.to_uppercase(), path.clone()));
+        }
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("server/aggregator/src/http");
     for entry in std::fs::read_dir(&dir).expect("http dir") {
         let text = std::fs::read_to_string(entry.expect("entry").path()).expect("source");
-        let mut rest = text.as_str();
-        while let Some(at) = rest.find(".route(") {
-            rest = &rest[at + ".route(".len()..];
-            // The call's text up to its closing parenthesis.
-            let mut depth = 1;
-            let end = rest
-                .char_indices()
-                .find(|&(_, c)| {
-                    depth += match c {
-                        '(' => 1,
-                        ')' => -1,
-                        _ => 0,
-                    };
-                    depth == 0
-                })
-                .map(|(i, _)| i)
-                .expect("closing parenthesis");
-            let call = &rest[..end];
-            let path = call.split('"').nth(1).expect("path literal").to_owned();
-            if path == "/api/login" || path == "/healthz" || path.ends_with("{*rest}") {
+        for call in text.split(".route(\"").skip(1) {
+            let path = call.split('"').next().expect("path literal").to_owned();
+            if path.ends_with("{*rest}") {
                 continue;
             }
-            let after = &call[call.find(',').expect("handler")..];
-            for method in ["get", "post", "put", "delete", "patch"] {
-                let mut found = false;
-                for (i, _) in after.match_indices(&format!("{method}(")) {
-                    let before = after[..i].chars().last();
-                    found |= matches!(before, Some(' ' | '.' | ',' | '\n' | ':'));
-                }
-                if found {
-                    out.insert((method.to_uppercase(), path.clone()));
-                }
-            }
+            let handler = &call[..call.find(')').unwrap_or(call.len())];
+            assert!(
+                handler.contains("get("),
+                "{path}: only the WebSockets are plain routes"
+            );
+            out.insert(("GET".to_owned(), path));
         }
     }
     out

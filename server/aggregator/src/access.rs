@@ -32,7 +32,7 @@ const MAX_FAILING_PEERS: usize = 4096;
 /// What a token may do. `viewer` reads; `operator` also records, marks spray and runs wand
 /// calibrations; `admin` also applies and deletes calibrations, deletes sessions and manages
 /// markers, tools, tokens and the audit log; `node` only streams, as its node names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
     Viewer,
@@ -152,6 +152,8 @@ pub const ROUTES: &[(&str, &str, Need)] = &[
     ("POST", "/api/tokens", Need::Admin),
     ("DELETE", "/api/tokens/{name}", Need::Admin),
     ("GET", "/api/audit", Need::Admin),
+    ("GET", "/api/version", Need::SignedIn),
+    ("GET", "/api/openapi.json", Need::SignedIn),
     ("GET", "/ws/live", Need::Viewer),
     ("GET", "/ws/ingest", Need::Ingest),
 ];
@@ -172,7 +174,7 @@ pub fn need(method: &str, path: &str) -> Need {
 }
 
 /// Who is asking: a token's name and role (node tokens with their node names).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct Principal {
     pub name: String,
     pub role: Role,

@@ -194,9 +194,11 @@ pub async fn authorize(State(state): State<AppState>, mut req: Request, next: Ne
     res
 }
 
-#[derive(Debug, Deserialize)]
+/// Body of `POST /api/login`.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoginBody {
+    /// A token (the `--token`, or a named token's secret).
     pub token: String,
 }
 
@@ -212,6 +214,12 @@ fn set_cookie(state: &AppState, value: &str, max_age_s: u64) -> String {
 
 /// `POST /api/login {"token"}`: starts a dashboard login and sets its session id as an
 /// HttpOnly, SameSite cookie. Wrong tokens count against the address (then 429).
+/// `POST /api/login {"token"}`: the dashboard's login; sets the session cookie (HttpOnly,
+/// SameSite=Strict). Repeated failures from one address are slowed down.
+#[utoipa::path(post, path = "/api/login", tag = "access", request_body = LoginBody,
+    responses((status = 204, description = "Logged in (the cookie is set), or no token is needed"),
+        (status = 401, description = "Not a valid token", body = crate::error::ErrorBody),
+        (status = 429, description = "Too many failures from this address; wait", body = crate::error::ErrorBody)))]
 pub async fn login(
     State(state): State<AppState>,
     connect: Option<Extension<ConnectInfo<SocketAddr>>>,
@@ -271,6 +279,8 @@ pub async fn login(
 }
 
 /// `POST /api/logout`: ends this dashboard login and clears its cookie.
+#[utoipa::path(post, path = "/api/logout", tag = "access",
+    responses((status = 204, description = "Logged out (the cookie is cleared)")))]
 pub async fn logout(State(state): State<AppState>, headers: HeaderMap) -> Response {
     if let Some(id) = cookie(&headers) {
         state.access.logins.end(id);
@@ -279,17 +289,26 @@ pub async fn logout(State(state): State<AppState>, headers: HeaderMap) -> Respon
     (StatusCode::NO_CONTENT, [(header::SET_COOKIE, cookie)]).into_response()
 }
 
+/// What `GET /api/whoami` answers.
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct WhoAmI {
+    #[serde(flatten)]
+    pub principal: Principal,
+    /// Whether the aggregator asks for tokens at all.
+    pub tokens_required: bool,
+}
+
 /// `GET /api/whoami`: the caller's token name, role and node names, and whether tokens are
 /// required at all.
+#[utoipa::path(get, path = "/api/whoami", tag = "access",
+    responses((status = 200, description = "Who is asking", body = WhoAmI)))]
 pub async fn whoami(
     State(state): State<AppState>,
     Extension(principal): Extension<Principal>,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    let required = access::required(&state.storage, state.config.token.as_deref()).await?;
-    let mut body =
-        serde_json::to_value(&principal).map_err(|e| ApiError::internal(format!("whoami: {e}")))?;
-    if let Some(map) = body.as_object_mut() {
-        map.insert("tokens_required".into(), required.into());
-    }
-    Ok(Json(body))
+) -> Result<Json<WhoAmI>, ApiError> {
+    let tokens_required = access::required(&state.storage, state.config.token.as_deref()).await?;
+    Ok(Json(WhoAmI {
+        principal,
+        tokens_required,
+    }))
 }

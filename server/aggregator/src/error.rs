@@ -222,3 +222,11 @@ impl From<crate::access::AccessError> for ApiError {
         ApiError::new(status, e.to_string())
     }
 }
+
+/// Every error's body (`crate::error::ApiError`); some add fields (e.g. a refused fit's
+/// residuals).
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// What was wrong, for a person to read.
+    pub error: String,
+}

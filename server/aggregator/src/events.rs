@@ -13,7 +13,7 @@ use serde::Deserialize;
 use thiserror::Error;
 
 use crate::sessions::{self, SessionError};
-use crate::storage::{EventRow, Storage, StorageError};
+use crate::storage::{EventRow, SessionStatus, Storage, StorageError};
 use crate::{AppState, now_ns};
 
 /// Why an event could not be listed or added; `crate::error` maps each to its status.
@@ -24,7 +24,7 @@ pub enum EventError {
     Invalid(String),
     /// The session does not record (409).
     #[error("session {id} is {status}: events are added during a recording")]
-    NotRecording { id: i64, status: String },
+    NotRecording { id: i64, status: SessionStatus },
     #[error(transparent)]
     Session(#[from] SessionError),
     #[error(transparent)]
@@ -71,7 +71,7 @@ pub async fn derive_trigger_events(
 
 /// Body of `POST /api/sessions/{id}/events`: `t_ns` is aggregator time (ns since the epoch),
 /// `t_s` seconds from the session start; neither means now.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EventBody {
     pub kind: String,
@@ -137,7 +137,7 @@ pub async fn add(state: &AppState, id: i64, body: EventBody) -> Result<EventRow,
     let now = now_ns();
     let kind = check_kind(&body)?;
     let session = sessions::get(state, id).await?;
-    if session.status != "recording" {
+    if session.status != SessionStatus::Recording {
         return Err(EventError::NotRecording {
             id,
             status: session.status,

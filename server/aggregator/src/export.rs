@@ -161,6 +161,43 @@ fn positive(name: &str, value: &str) -> Result<f64, ExportError> {
     Ok(v)
 }
 
+/// The options `ExportOptions::parse` takes (the export's query parameters, the CLI's flags).
+pub const EXPORT_OPTIONS: &[&str] = &[
+    "format",
+    "smooth",
+    "simplify_m",
+    "resample_hz",
+    "max_gap_s",
+    "from_s",
+    "to_s",
+    "outliers",
+    "target",
+    "tool",
+    "wobj",
+    "signal",
+    "module",
+    "orientation",
+    "inline",
+    "colour",
+    "clouds",
+    "tool_number",
+    "base_number",
+    "signal_number",
+    "tcp",
+    "tool_mass_kg",
+    "lead_ms",
+    "speed_override",
+    "approach_m",
+    "home",
+    "max_targets",
+    "force",
+    "robot",
+    "base",
+];
+
+/// The options of `GET /api/sessions/{id}/compare`.
+pub const COMPARE_OPTIONS: &[&str] = &["reference", "align", "assoc", "max_dt_s", "target"];
+
 impl ExportOptions {
     /// Parses `name=value` pairs (a query string or CLI flags). `format` is required.
     pub fn parse<'a>(
@@ -355,11 +392,8 @@ impl ExportOptions {
                 }
                 other => {
                     return Err(ExportError::BadOption(format!(
-                        "unknown option `{other}`; options are format, smooth, simplify_m, \
-                         resample_hz, max_gap_s, from_s, to_s, outliers, target, tool, wobj, \
-                         signal, module, orientation, inline, colour, clouds, tool_number, \
-                         base_number, signal_number, tcp, tool_mass_kg, lead_ms, speed_override, \
-                         approach_m, home, max_targets, force, robot, base"
+                        "unknown option `{other}`; options are {}",
+                        EXPORT_OPTIONS.join(", ")
                     )));
                 }
             }
@@ -1654,7 +1688,7 @@ mod tests {
             operator: None,
             part: Some("p1".into()),
             notes: None,
-            status: "stopped".into(),
+            status: crate::storage::SessionStatus::Stopped,
             started_at: "2023-11-14T22:13:20Z".into(),
             stopped_at: None,
             started_at_ns: t0,

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::{AppState, now_ns};
 
 /// What `/healthz` says beyond `"status"`.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, utoipa::ToSchema)]
 pub struct HealthView {
     /// The last storage failure still in force (commits are being retried), if any.
     pub storage_error: Option<String>,

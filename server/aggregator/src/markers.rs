@@ -118,12 +118,16 @@ pub struct NodeMarkers {
 }
 
 /// Answer of `GET /api/markers` and `PUT /api/markers`.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, utoipa::ToSchema)]
 pub struct MarkersView {
-    /// The configured list, or (before one is put) the markers the nodes report.
+    /// The configured list, or (before one is put) the markers the nodes report: each
+    /// `{"name", "hue": [lo, hi], "sat": [lo, hi], "val": [lo, hi], "radius_m"}`.
+    #[schema(value_type = Vec<Object>)]
     pub markers: Vec<MarkerSpec>,
     /// Whether `markers` was put through this API (and is pushed to the nodes).
     pub configured: bool,
+    /// What each node tracks.
+    #[schema(value_type = Vec<Object>)]
     pub nodes: Vec<NodeMarkers>,
 }
 

@@ -22,7 +22,7 @@ use crate::storage::{Storage, StoredMesh};
 pub const MAX_MESH_BYTES: usize = 64 * 1024 * 1024;
 
 /// What a session's mesh holds, as the REST API shows it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct MeshInfo {
     pub session_id: i64,
     pub format: String,

@@ -46,7 +46,7 @@ pub struct NodeEntry {
 }
 
 /// Counts of what the aggregator refused from a node name, for `/api/nodes` and the dashboard.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, utoipa::ToSchema)]
 pub struct Refused {
     /// Marker batches whose sequence number jumped too far ahead (the connection was closed).
     pub seq: u64,
@@ -59,7 +59,7 @@ pub struct Refused {
 }
 
 /// A node as `/api/nodes` shows it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct NodeView {
     pub name: String,
     pub connected: bool,
@@ -70,6 +70,8 @@ pub struct NodeView {
     pub drops: u64,
     pub frames: u64,
     pub tracking: bool,
+    /// The camera's model and intrinsics, as its hello gave them (`protocol::CameraInfo`).
+    #[schema(value_type = Object)]
     pub camera: CameraInfo,
     pub markers: Vec<String>,
     pub booth_from_camera: Option<[[f64; 4]; 4]>,

@@ -115,7 +115,8 @@ pub struct RobotCheckOptions {
     pub links: bool,
 }
 
-const PROCESS_OPTIONS: [&str; 9] = [
+/// The path options a robot check forwards to the export that builds its path.
+pub const PROCESS_OPTIONS: [&str; 9] = [
     "smooth",
     "simplify_m",
     "resample_hz",
@@ -125,6 +126,18 @@ const PROCESS_OPTIONS: [&str; 9] = [
     "outliers",
     "target",
     "orientation",
+];
+
+/// The robot check's own options (beside the path's `PROCESS_OPTIONS`).
+pub const CHECK_OPTIONS: &[&str] = &[
+    "robot",
+    "base",
+    "tcp",
+    "wrist_margin_deg",
+    "elbow_margin_deg",
+    "shoulder_margin_mm",
+    "orientation_window_s",
+    "links",
 ];
 
 impl RobotCheckOptions {
@@ -170,9 +183,8 @@ impl RobotCheckOptions {
                 n if PROCESS_OPTIONS.contains(&n) => forwarded.push((n, value)),
                 other => {
                     return Err(ExportError::BadOption(format!(
-                        "unknown option `{other}`; options are robot, base, tcp, \
-                         wrist_margin_deg, elbow_margin_deg, shoulder_margin_mm, \
-                         orientation_window_s, links, {}",
+                        "unknown option `{other}`; options are {}, {}",
+                        CHECK_OPTIONS.join(", "),
                         PROCESS_OPTIONS.join(", ")
                     )));
                 }
@@ -326,7 +338,7 @@ pub async fn check_session(
 }
 
 /// The default cell as `GET /api/robots` gives it.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, utoipa::ToSchema)]
 pub struct DefaultCellView {
     pub robot: String,
     /// The robot base in the session's frame (the booth frame for the demo): x, y, z (m), qw,
@@ -340,7 +352,7 @@ pub struct DefaultCellView {
 }
 
 /// `GET /api/robots`.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, utoipa::ToSchema)]
 pub struct RobotsView {
     /// The model names a check or export takes as `robot=`, sorted.
     pub robots: Vec<String>,

@@ -9,7 +9,7 @@ use thiserror::Error;
 use tokio::sync::watch;
 
 use crate::pipeline::FusionInput;
-use crate::storage::{NewSession, Session, SessionStats, StorageError, WriteOp};
+use crate::storage::{NewSession, Session, SessionStats, SessionStatus, StorageError, WriteOp};
 use crate::{AppState, live, now_ns};
 
 /// Why a session operation failed; `crate::error` maps each to its status.
@@ -265,7 +265,7 @@ pub async fn finalise(state: &AppState, id: i64) -> Result<usize, StorageError> 
 /// The session `id` if it can be fused again: it exists and does not record.
 pub async fn not_recording(state: &AppState, id: i64) -> Result<Session, SessionError> {
     let session = get(state, id).await?;
-    if session.status == "recording" {
+    if session.status == SessionStatus::Recording {
         return Err(SessionError::Recording(id));
     }
     Ok(session)
@@ -343,7 +343,7 @@ async fn with_stats(state: &AppState, mut session: Session) -> Result<Session, S
         return Ok(session);
     }
     let cache = &state.sessions.recording_stats;
-    if session.status == "recording" {
+    if session.status == SessionStatus::Recording {
         let cached = cache.lock().ok().and_then(|c| {
             c.as_ref()
                 .filter(|(id, at, _)| *id == session.id && at.elapsed() < RECORDING_STATS_TTL)

@@ -12,7 +12,7 @@ use boothcap_geometry::math::{Isometry3, Point3, Translation3, Vector3};
 use boothcap_geometry::rigid_body::{
     RigidBodies, TcpOrientation, ToolDefinition, ToolMarker, pivot_calibration,
 };
-use serde_json::json;
+use serde::Serialize;
 use tokio::sync::watch;
 
 use crate::AppState;
@@ -246,28 +246,86 @@ pub fn parse_tool_flag(text: &str) -> Result<ToolDefinition, String> {
     }
 }
 
-/// The REST contract's JSON of a tool.
-pub fn tool_json(tool: &ToolDefinition) -> serde_json::Value {
-    json!({
-        "name": tool.name,
-        "markers": tool.markers.iter().map(|m| json!({
-            "marker": m.marker,
-            "tool_m": [m.tool_m.x, m.tool_m.y, m.tool_m.z],
-        })).collect::<Vec<_>>(),
-        "tcp_tool_m": [tool.tcp_tool_m.x, tool.tcp_tool_m.y, tool.tcp_tool_m.z],
-        "pivot_rms_m": tool.pivot_rms_m,
-        "tcp_quat_wxyz": [
-            tool.tool_from_tcp.w,
-            tool.tool_from_tcp.i,
-            tool.tool_from_tcp.j,
-            tool.tool_from_tcp.k,
-        ],
-        "spray_axis_tool": [
-            tool.spray_axis_tool().x,
-            tool.spray_axis_tool().y,
-            tool.spray_axis_tool().z,
-        ],
-    })
+/// A tool as the REST contract shows it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct ToolView {
+    pub name: String,
+    pub markers: Vec<ToolMarkerView>,
+    /// The TCP (the gun's nozzle) in the tool frame, metres.
+    pub tcp_tool_m: [f64; 3],
+    /// RMS residual of the pivot calibration that found the TCP, metres.
+    pub pivot_rms_m: Option<f64>,
+    /// `tool_from_tcp`'s rotation, w, x, y, z.
+    pub tcp_quat_wxyz: [f64; 4],
+    /// The spray direction (the TCP frame's z) in the tool frame.
+    pub spray_axis_tool: [f64; 3],
+}
+
+/// One marker of a tool.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct ToolMarkerView {
+    pub marker: String,
+    /// Where the marker sits in the tool frame, metres.
+    pub tool_m: [f64; 3],
+}
+
+/// A tool as the REST contract shows it.
+pub fn tool_view(tool: &ToolDefinition) -> ToolView {
+    let xyz = |v: &Vector3<f64>| [v.x, v.y, v.z];
+    let q = &tool.tool_from_tcp;
+    ToolView {
+        name: tool.name.clone(),
+        markers: tool
+            .markers
+            .iter()
+            .map(|m| ToolMarkerView {
+                marker: m.marker.clone(),
+                tool_m: [m.tool_m.x, m.tool_m.y, m.tool_m.z],
+            })
+            .collect(),
+        tcp_tool_m: xyz(&tool.tcp_tool_m),
+        pivot_rms_m: tool.pivot_rms_m,
+        tcp_quat_wxyz: [q.w, q.i, q.j, q.k],
+        spray_axis_tool: xyz(&tool.spray_axis_tool()),
+    }
+}
+
+/// A pivot or aim run as its start answers it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct ToolRun {
+    pub tool: String,
+    /// `pivot` or `aim`.
+    pub kind: &'static str,
+    /// Always `collecting`.
+    pub state: &'static str,
+    pub started_at: String,
+}
+
+/// What `POST /api/tools/{name}/aim/stop` answers: the stored tool and the aim solve.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct AimSolved {
+    pub tool: ToolView,
+    /// The point the gun was aimed at, booth frame, metres.
+    pub target_booth_m: [f64; 3],
+    pub spray_axis_tool: [f64; 3],
+    pub rms_m: f64,
+    pub poses: usize,
+    /// Spread of the gun's attitudes over the run, degrees.
+    pub spread_deg: f64,
+    /// Nearest and farthest TCP distance from the target, metres.
+    pub stand_off_m: [f64; 2],
+}
+
+/// What `POST /api/tools/{name}/pivot/stop` answers: the stored tool and the pivot solve.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct PivotSolved {
+    pub tool: ToolView,
+    /// The fixed point the tool turned about, booth frame, metres.
+    pub pivot_booth_m: [f64; 3],
+    pub rms_m: f64,
+    pub poses: usize,
+    /// How far the tool turned over the run, degrees.
+    pub turn_deg: f64,
 }
 
 /// Why a tool operation failed; `crate::error` maps each to its status.
@@ -297,8 +355,8 @@ pub fn check_tool_name(name: &str) -> Result<(), ToolError> {
     boothcap_protocol::check_name("tool name", name).map_err(ToolError::Invalid)
 }
 
-/// Stores a tool, makes fusion use it, and returns it as JSON.
-async fn store(state: &AppState, tool: ToolDefinition) -> Result<serde_json::Value, ToolError> {
+/// Stores a tool, makes fusion use it, and returns it as the API shows it.
+async fn store(state: &AppState, tool: ToolDefinition) -> Result<ToolView, ToolError> {
     if tool.markers.iter().any(|m| m.marker == tool.name) {
         return Err(ToolError::Invalid(format!(
             "name: the tool {:?} must not be named like one of its markers",
@@ -306,17 +364,14 @@ async fn store(state: &AppState, tool: ToolDefinition) -> Result<serde_json::Val
         )));
     }
     state.storage.put_tool(&tool).await?;
-    let body = tool_json(&tool);
+    let body = tool_view(&tool);
     state.tools.publish(&tool.name.clone(), Some(tool));
     Ok(body)
 }
 
 /// Stores a tool defined by hand (`PUT /api/tools/{name}`); with the same TCP as before (only
 /// the spray axis edited) it keeps its pivot RMS.
-pub async fn put(
-    state: &AppState,
-    mut tool: ToolDefinition,
-) -> Result<serde_json::Value, ToolError> {
+pub async fn put(state: &AppState, mut tool: ToolDefinition) -> Result<ToolView, ToolError> {
     if let Some(old) = state
         .tools
         .definitions()
@@ -335,7 +390,7 @@ pub async fn define(
     markers: &[String],
     tcp: Vector3<f64>,
     orientation: &TcpOrientation,
-) -> Result<serde_json::Value, ToolError> {
+) -> Result<ToolView, ToolError> {
     let observed = state.tools.seen_together(markers).map_err(|missing| {
         ToolError::Unsolvable(format!(
             "markers not seen now: {}; every marker of the tool must be in view of a camera",
@@ -378,11 +433,7 @@ fn known_tool(state: &AppState, name: &str) -> Result<ToolDefinition, ToolError>
 }
 
 /// Starts collecting a calibration run of `kind` for tool `name`; returns the run.
-pub fn run_start(
-    state: &AppState,
-    name: &str,
-    kind: RunKind,
-) -> Result<serde_json::Value, ToolError> {
+pub fn run_start(state: &AppState, name: &str, kind: RunKind) -> Result<ToolRun, ToolError> {
     known_tool(state, name)?;
     let mut pivot = state.tools.pivot.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(run) = pivot.as_ref() {
@@ -402,12 +453,12 @@ pub fn run_start(
         started_ns,
         poses: Vec::new(),
     });
-    Ok(json!({
-        "tool": name,
-        "kind": kind.noun(),
-        "state": "collecting",
-        "started_at": crate::storage::rfc3339(started_ns),
-    }))
+    Ok(ToolRun {
+        tool: name.to_owned(),
+        kind: kind.noun(),
+        state: "collecting",
+        started_at: crate::storage::rfc3339(started_ns),
+    })
 }
 
 /// Takes tool `name`'s run of `kind` out of the state: its poses.
@@ -427,7 +478,7 @@ fn take_run(state: &AppState, name: &str, kind: RunKind) -> Result<Vec<Isometry3
 
 /// Ends tool `name`'s aim run and solves its spray axis (with the TCP it has); the tool is
 /// stored with its TCP frame turned onto that axis.
-pub async fn aim_stop(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+pub async fn aim_stop(state: &AppState, name: &str) -> Result<AimSolved, ToolError> {
     let tool = known_tool(state, name)?;
     let poses = take_run(state, name, RunKind::Aim)?;
     let (tcp, guess) = (tool.tcp_tool_m, tool.spray_axis_tool());
@@ -440,19 +491,19 @@ pub async fn aim_stop(state: &AppState, name: &str) -> Result<serde_json::Value,
         .map_err(|e| ToolError::Unsolvable(e.to_string()))?;
     let tool_body = store(state, tool).await?;
     let (p, a) = (result.target_booth_m, result.spray_axis_tool);
-    Ok(json!({
-        "tool": tool_body,
-        "target_booth_m": [p.x, p.y, p.z],
-        "spray_axis_tool": [a.x, a.y, a.z],
-        "rms_m": result.rms_m,
-        "poses": result.poses,
-        "spread_deg": result.spread_deg,
-        "stand_off_m": [result.stand_off_m.0, result.stand_off_m.1],
-    }))
+    Ok(AimSolved {
+        tool: tool_body,
+        target_booth_m: [p.x, p.y, p.z],
+        spray_axis_tool: [a.x, a.y, a.z],
+        rms_m: result.rms_m,
+        poses: result.poses,
+        spread_deg: result.spread_deg,
+        stand_off_m: [result.stand_off_m.0, result.stand_off_m.1],
+    })
 }
 
 /// Ends tool `name`'s pivot run and solves its TCP; the tool is stored with it.
-pub async fn pivot_stop(state: &AppState, name: &str) -> Result<serde_json::Value, ToolError> {
+pub async fn pivot_stop(state: &AppState, name: &str) -> Result<PivotSolved, ToolError> {
     let mut tool = known_tool(state, name)?;
     let poses = take_run(state, name, RunKind::Pivot)?;
     let result = tokio::task::spawn_blocking(move || pivot_calibration(&poses))
@@ -463,13 +514,13 @@ pub async fn pivot_stop(state: &AppState, name: &str) -> Result<serde_json::Valu
     tool.pivot_rms_m = Some(result.rms_m);
     let tool_body = store(state, tool).await?;
     let p = result.pivot_booth_m;
-    Ok(json!({
-        "tool": tool_body,
-        "pivot_booth_m": [p.x, p.y, p.z],
-        "rms_m": result.rms_m,
-        "poses": result.poses,
-        "turn_deg": result.turn_deg,
-    }))
+    Ok(PivotSolved {
+        tool: tool_body,
+        pivot_booth_m: [p.x, p.y, p.z],
+        rms_m: result.rms_m,
+        poses: result.poses,
+        turn_deg: result.turn_deg,
+    })
 }
 
 #[cfg(test)]

@@ -121,7 +121,7 @@ fn booth_points(cloud: &CameraCloud, booth_from_camera: &Isometry3<f64>) -> Vec<
 }
 
 /// How the floor fit went, as `POST /api/calibrations/floor` answers it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct FloorFit {
     /// Cameras whose clouds were searched.
     pub cameras: Vec<String>,
@@ -150,12 +150,28 @@ pub struct FloorRequest {
     pub max_tilt_deg: Option<f64>,
 }
 
+/// What `POST /api/calibrations/floor` answers: the fit and the record it stored and applied.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct FloorAnswer {
+    pub fit: FloorFit,
+    pub calibration: Record,
+}
+
+/// What `POST /api/calibrations/{id}/refine` answers: each camera's refinement and the `icp`
+/// record (none when no camera's correction passed the guard).
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct Refinement {
+    pub reference: String,
+    pub cameras: Vec<CameraRefinement>,
+    pub calibration: Option<Record>,
+}
+
 /// The booth frame from the floor in the latest clouds of the calibrated cameras; a `floor`
 /// record, stored and applied. Returns the fit and the record.
 pub async fn floor(
     state: &AppState,
     request: FloorRequest,
-) -> Result<serde_json::Value, CalibrationError> {
+) -> Result<FloorAnswer, CalibrationError> {
     let FloorRequest {
         origin,
         x_axis_toward: toward,
@@ -278,11 +294,14 @@ pub async fn floor(
         report.tilt_corrected_deg,
         report.height_corrected_m * 1e3
     );
-    Ok(serde_json::json!({ "fit": report, "calibration": rec }))
+    Ok(FloorAnswer {
+        fit: report,
+        calibration: rec,
+    })
 }
 
 /// What ICP did to one camera, as `POST /api/calibrations/{id}/refine` answers it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct CameraRefinement {
     pub name: String,
     /// Whether the refined pose went into the new record.
@@ -303,10 +322,13 @@ pub struct CameraRefinement {
     /// How far the same registration with half the correspondence distance lands from this
     /// one (rotation, and at the overlap's centroid): infinite when that one failed.
     #[serde(serialize_with = "finite_or_null")]
+    #[schema(value_type = Option<f64>)]
     pub disagreement_deg: f64,
     #[serde(serialize_with = "finite_or_null")]
+    #[schema(value_type = Option<f64>)]
     pub disagreement_m: f64,
     /// The pose ICP arrived at (row-major `booth_from_camera`), whether accepted or not.
+    #[schema(value_type = Option<Vec<Vec<f64>>>)]
     pub refined_booth_from_camera: Option<RowMajor4>,
 }
 
@@ -512,7 +534,7 @@ pub async fn refine(
     base: Record,
     reference: String,
     max_m: Option<f64>,
-) -> Result<serde_json::Value, CalibrationError> {
+) -> Result<Refinement, CalibrationError> {
     let id = base.id;
     let max_m = max_m.unwrap_or(ICP_MAX_CORRESPONDENCE_M);
     let poses: BTreeMap<String, Isometry3<f64>> = base
@@ -580,11 +602,11 @@ pub async fn refine(
         cameras.push(r);
     }
     if !cameras.iter().any(|c| c.accepted) {
-        return Ok(serde_json::json!({
-            "reference": reference,
-            "cameras": cameras,
-            "calibration": null,
-        }));
+        return Ok(Refinement {
+            reference,
+            cameras,
+            calibration: None,
+        });
     }
     let new = NewRecord {
         kind: "icp",
@@ -613,9 +635,9 @@ pub async fn refine(
             .collect::<Vec<_>>()
             .join("; ")
     );
-    Ok(serde_json::json!({
-        "reference": reference,
-        "cameras": cameras,
-        "calibration": rec,
-    }))
+    Ok(Refinement {
+        reference,
+        cameras,
+        calibration: Some(rec),
+    })
 }

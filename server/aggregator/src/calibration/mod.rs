@@ -65,7 +65,7 @@ pub enum CalibrationError {
 }
 
 /// Per-camera figures of a calibration.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct CameraStat {
     pub name: String,
     pub rms_residual_m: Option<f64>,
@@ -74,21 +74,26 @@ pub struct CameraStat {
 }
 
 /// A calibration record as the API shows it.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct Record {
     pub id: i64,
     pub created_at: String,
     pub kind: String,
     pub active: bool,
     pub reference: Option<String>,
+    /// Per camera, what the solve saw (observations, residuals).
     pub cameras: Vec<CameraStat>,
     /// `booth_from_camera` per camera, row-major 4×4.
+    #[schema(value_type = BTreeMap<String, Vec<Vec<f64>>>)]
     pub poses: BTreeMap<String, RowMajor4>,
+    /// `robot_from_booth`, row-major 4×4.
+    #[schema(value_type = Option<Vec<Vec<f64>>>)]
     pub robot_from_booth: Option<RowMajor4>,
     pub robot_rms_m: Option<f64>,
     /// Per camera, what is taken out of its measurements before its pose: latency against the
     /// reference camera (ns, with σ) and lens correction. A camera missing here (every camera of
     /// a record from before temporal calibration) has none.
+    #[schema(value_type = Object)]
     pub corrections: BTreeMap<String, CameraCorrection>,
 }
 

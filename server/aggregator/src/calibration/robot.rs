@@ -5,25 +5,33 @@ use boothcap_geometry::math::{Isometry3, Matrix3, Point3, Translation3, UnitQuat
 use boothcap_protocol::check_name;
 use serde::Serialize;
 
-use super::{CalibrationError, NewRecord, apply, lock, store};
+use super::{CalibrationError, NewRecord, Record, apply, lock, store};
 use crate::{AppState, now_ns};
 
 /// A robot reference point takes the marker's fused position only if it is this recent, ns.
 const FRESH_FUSED_NS: i64 = 500_000_000;
 
 /// A robot reference point: the marker's fused booth position and the robot's coordinates.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, utoipa::ToSchema)]
 pub struct RobotPoint {
     pub booth_m: [f64; 3],
     pub robot_m: [f64; 3],
 }
 
-fn points_json(points: &[RobotPoint]) -> serde_json::Value {
-    serde_json::json!({ "points": points })
+/// The robot points taken so far, as `/api/calibrations/robot/points` answers them.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct RobotPoints {
+    pub points: Vec<RobotPoint>,
 }
 
-/// The points taken so far, as `{"points": [...]}`.
-pub fn points(state: &AppState) -> serde_json::Value {
+fn points_json(points: &[RobotPoint]) -> RobotPoints {
+    RobotPoints {
+        points: points.to_vec(),
+    }
+}
+
+/// The points taken so far.
+pub fn points(state: &AppState) -> RobotPoints {
     points_json(&lock(&state.calibrations.robot_points))
 }
 
@@ -33,7 +41,7 @@ pub fn add_point(
     state: &AppState,
     marker: Option<String>,
     robot_m: [f64; 3],
-) -> Result<serde_json::Value, CalibrationError> {
+) -> Result<RobotPoints, CalibrationError> {
     let marker = marker.unwrap_or_else(|| "blue".to_owned());
     check_name("field `marker`", &marker).map_err(CalibrationError::Invalid)?;
     let latest = lock(&state.calibrations.latest_fused).get(&marker).copied();
@@ -58,7 +66,7 @@ pub fn add_point(
 pub const MAX_ROBOT_COORDINATE_M: f64 = 10.0;
 
 /// Forgets every point; returns the (empty) points.
-pub fn clear(state: &AppState) -> serde_json::Value {
+pub fn clear(state: &AppState) -> RobotPoints {
     let mut points = lock(&state.calibrations.robot_points);
     points.clear();
     points_json(&points)
@@ -118,13 +126,22 @@ pub fn solve_robot(points: &[RobotPoint]) -> Result<RobotFit, String> {
     })
 }
 
+/// What `POST /api/calibrations/robot/solve` answers: the applied record and each point's
+/// residual, metres.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct RobotSolved {
+    #[serde(flatten)]
+    pub record: Record,
+    pub residuals_m: Vec<f64>,
+}
+
 /// Solves the robot frame from the points taken, stores it as a `robot` record over the active
 /// poses and applies it; a fit over [`MAX_ROBOT_RMS_M`] is refused unless `force`. Returns the
 /// applied record with each point's residual (`residuals_m`).
 pub async fn solve_and_apply(
     state: &AppState,
     force: bool,
-) -> Result<serde_json::Value, CalibrationError> {
+) -> Result<RobotSolved, CalibrationError> {
     let points = lock(&state.calibrations.robot_points).clone();
     let fit = solve_robot(&points).map_err(CalibrationError::Unsolvable)?;
     let (robot_from_booth, rms) = (fit.robot_from_booth, fit.rms_m);
@@ -166,11 +183,11 @@ pub async fn solve_and_apply(
             ""
         }
     );
-    let applied = apply(state, rec.id).await?;
-    let mut v = serde_json::to_value(&applied)
-        .map_err(|e| CalibrationError::Internal(format!("robot record as JSON: {e}")))?;
-    v["residuals_m"] = serde_json::json!(fit.residuals_m);
-    Ok(v)
+    let record = apply(state, rec.id).await?;
+    Ok(RobotSolved {
+        record,
+        residuals_m: fit.residuals_m,
+    })
 }
 
 #[cfg(test)]

@@ -34,7 +34,7 @@ const COVERAGE_CELL_M: f64 = 0.2;
 const COVERAGE_CELLS: usize = 4;
 
 /// State of a wand run, as `GET /api/calibrations/wand` names it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum RunState {
     Idle,
@@ -179,8 +179,37 @@ fn progress(tracks: &BTreeMap<String, Vec<WandObs>>) -> Vec<CameraStat> {
         .collect()
 }
 
+/// A wand run as `GET /api/calibrations/wand` shows it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct WandView {
+    pub state: RunState,
+    /// Seconds collected so far (or in all, once stopped).
+    pub elapsed_s: f64,
+    pub marker: Option<String>,
+    pub reference: Option<String>,
+    /// Per camera: observations another camera saw at about the same time, and coverage.
+    pub cameras: Vec<WandCamera>,
+    /// Observations dropped over the run's cap.
+    pub dropped: usize,
+    /// Why the solve failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// The record the solve stored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub result: Option<Record>,
+}
+
+/// One camera's progress in a wand run.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct WandCamera {
+    pub name: String,
+    pub observations: usize,
+    /// Share of the shared volume's cells visited, 0 to 1.
+    pub coverage: f64,
+}
+
 /// The run as `GET /api/calibrations/wand` shows it.
-fn run_view(run: &WandRun) -> serde_json::Value {
+fn run_view(run: &WandRun) -> WandView {
     let end = match run.state {
         RunState::Collecting => now_ns(),
         _ => run.ended_ns.unwrap_or(run.started_ns),
@@ -189,33 +218,32 @@ fn run_view(run: &WandRun) -> serde_json::Value {
     for t in tracks.values_mut() {
         t.sort_by_key(|o| o.t_ns);
     }
-    let cameras: Vec<serde_json::Value> = progress(&tracks)
+    let cameras = progress(&tracks)
         .into_iter()
-        .map(|c| {
-            serde_json::json!({
-                "name": c.name, "observations": c.observations, "coverage": c.coverage,
-            })
+        .map(|c| WandCamera {
+            name: c.name,
+            observations: c.observations,
+            coverage: c.coverage,
         })
         .collect();
-    let mut v = serde_json::json!({
-        "state": run.state,
-        "elapsed_s": if run.state == RunState::Idle { 0.0 } else { (end - run.started_ns).max(0) as f64 * 1e-9 },
-        "marker": run.marker,
-        "reference": run.reference,
-        "cameras": cameras,
-        "dropped": run.dropped,
-    });
-    if let Some(e) = &run.error {
-        v["error"] = serde_json::json!(e);
+    WandView {
+        state: run.state,
+        elapsed_s: if run.state == RunState::Idle {
+            0.0
+        } else {
+            (end - run.started_ns).max(0) as f64 * 1e-9
+        },
+        marker: run.marker.clone(),
+        reference: run.reference.clone(),
+        cameras,
+        dropped: run.dropped,
+        error: run.error.clone(),
+        result: run.result.clone(),
     }
-    if let Some(r) = &run.result {
-        v["result"] = serde_json::json!(r);
-    }
-    v
 }
 
 /// The current (or last) run.
-pub fn view(state: &AppState) -> serde_json::Value {
+pub fn view(state: &AppState) -> WandView {
     run_view(&lock(&state.calibrations.run))
 }
 
@@ -225,7 +253,7 @@ pub fn start(
     state: &AppState,
     b_marker: Option<String>,
     b_reference: Option<String>,
-) -> Result<serde_json::Value, CalibrationError> {
+) -> Result<WandView, CalibrationError> {
     let nodes = state.registry.views(now_ns(), |_| None);
     let connected: Vec<&crate::registry::NodeView> = nodes.iter().filter(|n| n.connected).collect();
     let marker = match b_marker {
@@ -283,7 +311,7 @@ pub fn start(
 }
 
 /// Cancels the run (collecting or not); returns the idle run.
-pub fn cancel(state: &AppState) -> serde_json::Value {
+pub fn cancel(state: &AppState) -> WandView {
     let mut run = lock(&state.calibrations.run);
     state.calibrations.set_collecting(false);
     *run = WandRun::idle();

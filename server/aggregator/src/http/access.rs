@@ -4,9 +4,10 @@
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::StatusCode;
-use axum::routing::{delete, get, post};
-use axum::{Extension, Json, Router};
-use serde::Deserialize;
+use axum::{Extension, Json};
+use serde::{Deserialize, Serialize};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use super::query_pairs;
 use crate::AppState;
@@ -15,45 +16,60 @@ use crate::auth;
 use crate::error::{ApiError, ApiJson, ApiPath};
 use crate::storage::{AuditRow, TokenRow};
 
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/api/whoami", get(auth::whoami))
-        .route("/api/logout", post(auth::logout))
-        .route("/api/tokens", get(list).post(create))
-        .route("/api/tokens/{name}", delete(revoke))
-        .route("/api/audit", get(audit))
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(auth::whoami))
+        .routes(routes!(auth::logout))
+        .routes(routes!(list, create))
+        .routes(routes!(revoke))
+        .routes(routes!(audit))
 }
 
+/// `GET /api/tokens`: the named tokens (never their secrets).
+#[utoipa::path(get, path = "/api/tokens", tag = "access",
+    responses((status = 200, description = "The tokens", body = [TokenRow])))]
 async fn list(State(state): State<AppState>) -> Result<Json<Vec<TokenRow>>, ApiError> {
     Ok(Json(state.storage.tokens().await?))
 }
 
 /// Body of `POST /api/tokens`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 struct NewToken {
     name: String,
+    /// `viewer`, `operator`, `admin` or `node`.
     role: String,
+    /// For a `node` token: the node names it may stream as.
     #[serde(default)]
     nodes: Vec<String>,
 }
 
+/// What `POST /api/tokens` answers: the token and its secret (shown this once).
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+struct CreatedToken {
+    #[serde(flatten)]
+    token: TokenRow,
+    secret: String,
+}
+
 /// `POST /api/tokens {"name","role","nodes"?}`: 201 with the token and its secret, shown once.
+#[utoipa::path(post, path = "/api/tokens", tag = "access", request_body = NewToken,
+    responses((status = 201, description = "The token and its secret", body = CreatedToken),
+        (status = 409, description = "A token of that name exists", body = super::openapi::ErrorBody)))]
 async fn create(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<NewToken>,
-) -> Result<(StatusCode, Json<serde_json::Value>), ApiError> {
+) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
     let role = Role::parse(&body.role)?;
-    let (secret, row) = access::create_token(&state.storage, &body.name, role, &body.nodes).await?;
-    let mut answer =
-        serde_json::to_value(row).map_err(|e| ApiError::internal(format!("token answer: {e}")))?;
-    if let Some(map) = answer.as_object_mut() {
-        map.insert("secret".into(), secret.into());
-    }
-    Ok((StatusCode::CREATED, Json(answer)))
+    let (secret, token) =
+        access::create_token(&state.storage, &body.name, role, &body.nodes).await?;
+    Ok((StatusCode::CREATED, Json(CreatedToken { token, secret })))
 }
 
 /// `DELETE /api/tokens/{name}`: revokes the token and ends its dashboard logins.
+#[utoipa::path(delete, path = "/api/tokens/{name}", tag = "access",
+    params(("name" = String, Path, description = "Token name")),
+    responses((status = 204, description = "Revoked")))]
 async fn revoke(
     State(state): State<AppState>,
     Extension(caller): Extension<Principal>,
@@ -70,6 +86,10 @@ const MAX_AUDIT_PAGE: i64 = 1000;
 
 /// `GET /api/audit?limit=N&before=ID`: audit entries, newest first (page on with `before`, the
 /// last entry's id).
+#[utoipa::path(get, path = "/api/audit", tag = "access",
+    params(("limit" = Option<i64>, Query, description = "At most this many entries (default 200, at most 1000)"),
+        ("before" = Option<i64>, Query, description = "Only entries with an id below this one")),
+    responses((status = 200, description = "Audit entries, newest first", body = [AuditRow])))]
 async fn audit(
     State(state): State<AppState>,
     query: Result<Query<Vec<(String, String)>>, QueryRejection>,

@@ -2,29 +2,30 @@
 //! `crate::meshes` for the formats of a session's mesh, `stl`, `gcode` and `film`); the row formats of
 //! an export are streamed.
 
+use axum::Json;
 use axum::body::Body;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::{Json, Router};
 use boothcap_geometry::compare::CompareOptions;
 use tokio_util::io::ReaderStream;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use super::query_pairs;
 use crate::AppState;
 use crate::error::{ApiError, ApiPath};
 use crate::export::{
-    CompareAnswer, ExportOptions, Prepared, Robots, RowExport, STREAM_CHUNK_BYTES,
+    COMPARE_OPTIONS, CompareAnswer, ExportOptions, Prepared, Robots, RowExport, STREAM_CHUNK_BYTES,
     compare_sessions, export_session, number,
 };
 use crate::meshes::{self, FilmQuery, MeshExport};
 
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/api/sessions/{id}/export", get(export))
-        .route("/api/sessions/{id}/compare", get(compare))
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(export))
+        .routes(routes!(compare))
 }
 
 /// A body that writes `rows` as it is sent (chunked), holding the samples and a pipe of
@@ -36,7 +37,14 @@ pub(super) fn row_body(rows: RowExport) -> Body {
     ))
 }
 
-/// `GET /api/sessions/{id}/export?format=F&...`
+/// `GET /api/sessions/{id}/export?format=F&...`: the session in one of DESIGN's formats (the
+/// path as CSV, TUM, C3D, TRC, MCAP, JSON; robot programs for ABB, KUKA, FANUC, UR; the mesh's
+/// STL, G-code and film). The query parameters are `export::EXPORT_OPTIONS` and, for
+/// `format=film`, `meshes::FILM_OPTIONS`.
+#[utoipa::path(get, path = "/api/sessions/{id}/export", tag = "exports",
+    params(("id" = i64, Path, description = "Session id")),
+    responses((status = 200, description = "The file, as an attachment", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 422, description = "The session has nothing to export in this format", body = super::openapi::ErrorBody)))]
 async fn export(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
@@ -123,6 +131,9 @@ async fn export(
 
 /// `GET /api/sessions/{id}/compare?reference=ID[&align=][&assoc=][&max_dt_s=][&target=]`:
 /// times count from each session's start, so repeated recordings of one motion line up.
+#[utoipa::path(get, path = "/api/sessions/{id}/compare", tag = "exports",
+    params(("id" = i64, Path, description = "Session id")),
+    responses((status = 200, description = "The paths' differences (APE, RPE)", content_type = "application/json", body = Object)))]
 async fn compare(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
@@ -147,7 +158,8 @@ async fn compare(
             "target" => target = Some(value),
             _ => {
                 return Err(ApiError::bad_request(format!(
-                    "unknown option `{name}`; options are reference, align, assoc, max_dt_s, target"
+                    "unknown option `{name}`; options are {}",
+                    COMPARE_OPTIONS.join(", ")
                 )));
             }
         }

@@ -4,31 +4,32 @@
 //! exports are `export?format=stl|gcode|film` (`super::exports`).
 
 use axum::Json;
-use axum::Router;
 use axum::body::Bytes;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, Query, State};
 use axum::http::StatusCode;
-use axum::routing::get;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use super::query_pairs;
 use crate::AppState;
 use crate::error::{ApiError, ApiPath};
 use crate::meshes::{self, FilmQuery, FilmReport, MAX_MESH_BYTES, MeshInfo};
 
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route(
-            "/api/sessions/{id}/mesh",
-            get(info)
-                .put(attach)
-                .layer(DefaultBodyLimit::max(MAX_MESH_BYTES)),
-        )
-        .route("/api/sessions/{id}/film", get(film))
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(info, attach))
+        .layer(DefaultBodyLimit::max(MAX_MESH_BYTES))
+        .merge(OpenApiRouter::new().routes(routes!(film)))
 }
 
 /// `GET /api/sessions/{id}/film?...`: the film the session's spray lays on its mesh (the
 /// gun's options as `FilmQuery` names them) and the gun's stand-off and angle to the surface.
+/// The query parameters are `meshes::FILM_OPTIONS`.
+#[utoipa::path(get, path = "/api/sessions/{id}/film", tag = "meshes",
+    params(("id" = i64, Path, description = "Session id")),
+    responses((status = 200, description = "The film and the gun's stand-off", content_type = "application/json", body = Object),
+        (status = 422, description = "The session has no mesh", body = super::openapi::ErrorBody)))]
 async fn film(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
@@ -49,6 +50,11 @@ async fn film(
 
 /// `PUT /api/sessions/{id}/mesh?format=stl|ply|obj` with the file as the body: `201` with
 /// what it holds (replacing a mesh the session had).
+#[utoipa::path(put, path = "/api/sessions/{id}/mesh", tag = "meshes",
+    params(("id" = i64, Path, description = "Session id"),
+        ("format" = String, Query, description = "The file's format: stl, ply or obj")),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The mesh file (metres, the session's frame)"),
+    responses((status = 201, description = "What the mesh holds", body = MeshInfo)))]
 async fn attach(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
@@ -76,6 +82,10 @@ async fn attach(
 }
 
 /// `GET /api/sessions/{id}/mesh`: what the session's mesh holds (422 without one).
+#[utoipa::path(get, path = "/api/sessions/{id}/mesh", tag = "meshes",
+    params(("id" = i64, Path, description = "Session id")),
+    responses((status = 200, description = "What the mesh holds", body = MeshInfo),
+        (status = 422, description = "The session has no mesh", body = super::openapi::ErrorBody)))]
 async fn info(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,

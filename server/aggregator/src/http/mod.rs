@@ -11,16 +11,20 @@ pub mod fuzzing;
 pub mod markers;
 pub mod meshes;
 pub mod nodes;
+pub mod openapi;
 pub mod robots;
 pub mod sessions;
 pub mod tools;
 
 use axum::extract::{DefaultBodyLimit, State};
-use axum::routing::{get, post};
+use axum::routing::get;
 use axum::{Json, Router, middleware};
+use serde::Serialize;
 use tower_http::compression::CompressionLayer;
 use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use crate::error::ApiError;
 use crate::{AppState, auth, guard, ingest, live, web};
@@ -28,9 +32,9 @@ use crate::{AppState, auth, guard, ingest, live, web};
 /// Largest REST request body, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
 
-/// The HTTP application: REST, WebSockets, the dashboard's files, and the layers.
-pub fn app(state: AppState) -> Router {
-    let protected = Router::new()
+/// The REST routes behind the token check, each with its OpenAPI operation (`openapi`).
+pub(crate) fn api_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
         .merge(nodes::routes())
         .merge(markers::routes())
         .merge(sessions::routes())
@@ -40,12 +44,28 @@ pub fn app(state: AppState) -> Router {
         .merge(calibrations::routes())
         .merge(tools::routes())
         .merge(access::routes())
+        .merge(openapi::routes())
+}
+
+/// The routes anyone may call: `/healthz` and the dashboard's login.
+pub(crate) fn public_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(healthz))
+        .routes(routes!(auth::login))
+}
+
+/// The HTTP application: REST, WebSockets, the dashboard's files, and the layers.
+pub fn app(state: AppState) -> Router {
+    let (api, _) = api_routes().split_for_parts();
+    let protected = api
         .route("/ws/ingest", get(ingest::handler))
         .route("/ws/live", get(live::handler))
         .route("/api/{*rest}", axum::routing::any(no_route))
         .route("/ws/{*rest}", axum::routing::any(no_route))
-        // The token and role check runs first (route layers added later run earlier), then the
-        // origin and content-type check of writes and WebSocket upgrades.
+        // Route layers added later run earlier: the token and role check first, then the
+        // origin and content-type check of writes and WebSocket upgrades, then the refusal of
+        // a query string the operation does not take.
+        .route_layer(middleware::from_fn(openapi::check_query))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             guard::check_write_layer,
@@ -54,20 +74,18 @@ pub fn app(state: AppState) -> Router {
             state.clone(),
             auth::authorize,
         ));
-    let login = Router::new()
-        .route("/api/login", post(auth::login))
-        .route_layer(middleware::from_fn_with_state(
-            state.clone(),
-            guard::check_write_layer,
-        ));
+    let (public, _) = public_routes().split_for_parts();
+    let public = public.route_layer(middleware::from_fn_with_state(
+        state.clone(),
+        guard::check_write_layer,
+    ));
     // start() checked the origins; CORS answers preflights before the token check.
     let cors = crate::cors::layer(&state.config.cors_origins)
         .ok()
         .flatten();
     let idle = crate::serve::Limits::from_config(&state.config).idle_timeout;
     let router = Router::new()
-        .route("/healthz", get(healthz))
-        .merge(login)
+        .merge(public)
         .merge(protected)
         .fallback(web::static_file)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
@@ -96,60 +114,42 @@ async fn no_route(uri: axum::http::Uri) -> ApiError {
     ApiError::not_found(format!("no API route {}", uri.path()))
 }
 
-/// `{"status": "ok"}`, or `"degraded"` while storage fails or the disk is nearly full, with
-/// the details (still 200: the process is alive and serving).
-async fn healthz(State(state): State<AppState>) -> Json<serde_json::Value> {
-    let view = state.health.view();
-    let status = if state.health.ok() { "ok" } else { "degraded" };
-    let live_clients = state
-        .live
-        .clients
-        .load(std::sync::atomic::Ordering::Relaxed);
-    let mut body = serde_json::json!({"status": status, "live_clients": live_clients});
-    if let (Some(map), Ok(serde_json::Value::Object(extra))) =
-        (body.as_object_mut(), serde_json::to_value(view))
-    {
-        map.extend(extra);
-    }
-    Json(body)
+/// What `/healthz` answers.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct Health {
+    /// `ok`, or `degraded` while storage fails or the disk is nearly full.
+    pub status: &'static str,
+    /// `/ws/live` clients connected.
+    pub live_clients: usize,
+    #[serde(flatten)]
+    pub view: crate::maintenance::HealthView,
 }
 
-/// An optional JSON object body (empty means `{}`) with only the `allowed` fields.
-pub(crate) fn body(
+/// `GET /healthz`: `{"status": "ok"}`, or `"degraded"` while storage fails or the disk is
+/// nearly full, with the details (still 200: the process is alive and serving).
+#[utoipa::path(get, path = "/healthz", tag = "meta",
+    responses((status = 200, description = "Alive; ok or degraded", body = Health)))]
+async fn healthz(State(state): State<AppState>) -> Json<Health> {
+    Json(Health {
+        status: if state.health.ok() { "ok" } else { "degraded" },
+        live_clients: state
+            .live
+            .clients
+            .load(std::sync::atomic::Ordering::Relaxed),
+        view: state.health.view(),
+    })
+}
+
+/// An optional JSON body: empty (or only white space) is `T::default()`, else it is decoded as
+/// `T` (whose `deny_unknown_fields` refuses a field it does not name).
+pub(crate) fn optional_body<T: serde::de::DeserializeOwned + Default>(
     bytes: &[u8],
-    allowed: &[&str],
-) -> Result<serde_json::Map<String, serde_json::Value>, ApiError> {
+) -> Result<T, ApiError> {
     if bytes.iter().all(u8::is_ascii_whitespace) {
-        return Ok(serde_json::Map::new());
+        return Ok(T::default());
     }
-    let value: serde_json::Value = serde_json::from_slice(bytes)
-        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))?;
-    let serde_json::Value::Object(map) = value else {
-        return Err(ApiError::bad_request(
-            "invalid request body: expected a JSON object",
-        ));
-    };
-    if let Some(k) = map.keys().find(|k| !allowed.contains(&k.as_str())) {
-        return Err(ApiError::bad_request(format!(
-            "unknown field `{k}`; expected one of: {}",
-            allowed.join(", ")
-        )));
-    }
-    Ok(map)
-}
-
-/// An optional string field (`null` counts as missing).
-pub(crate) fn text_field(
-    map: &serde_json::Map<String, serde_json::Value>,
-    name: &str,
-) -> Result<Option<String>, ApiError> {
-    match map.get(name) {
-        None | Some(serde_json::Value::Null) => Ok(None),
-        Some(serde_json::Value::String(s)) => Ok(Some(s.clone())),
-        Some(other) => Err(ApiError::bad_request(format!(
-            "field `{name}` must be a string, got {other}"
-        ))),
-    }
+    serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
 }
 
 /// A query as its `(name, value)` pairs, a malformed one refused as `{"error": ...}`.

@@ -1,23 +1,29 @@
 //! `/api/sessions/{id}/robot-check` and `/api/robots` (`crate::robot_check`).
 
+use axum::Json;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
-use axum::routing::get;
-use axum::{Json, Router};
 use boothcap_robot::check::CheckReport;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use super::query_pairs;
 use crate::AppState;
 use crate::error::{ApiError, ApiPath};
 use crate::robot_check::{RobotCheckOptions, RobotsView, check_session};
 
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/api/sessions/{id}/robot-check", get(robot_check))
-        .route("/api/robots", get(robots))
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(robot_check))
+        .routes(routes!(robots))
 }
 
-/// `GET /api/sessions/{id}/robot-check?robot=NAME&...`
+/// `GET /api/sessions/{id}/robot-check?robot=NAME&...`: whether the robot can follow the
+/// session's path (reach, joint limits, singularities, speed), sample by sample. The query
+/// options are `crate::robot_check::OPTIONS` (see the parameters).
+#[utoipa::path(get, path = "/api/sessions/{id}/robot-check", tag = "robots",
+    params(("id" = i64, Path, description = "Session id")),
+    responses((status = 200, description = "The check, per sample and in sum", content_type = "application/json", body = Object)))]
 async fn robot_check(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
@@ -38,6 +44,8 @@ async fn robot_check(
 }
 
 /// `GET /api/robots`: what the dashboard's robot chooser offers and the live view draws.
+#[utoipa::path(get, path = "/api/robots", tag = "robots",
+    responses((status = 200, description = "The robot models and the cell", body = RobotsView)))]
 async fn robots(State(state): State<AppState>) -> Result<Json<RobotsView>, ApiError> {
     let view = crate::robot_check::robots(
         state.config.robots_dir.clone(),

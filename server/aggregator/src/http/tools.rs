@@ -1,32 +1,33 @@
 //! `/api/tools`: tools (rigid bodies) defined by hand or from the markers seen now, and pivot
 //! calibration runs (`crate::tools`).
 
+use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
-use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post, put};
-use axum::{Json, Router};
 use boothcap_geometry::math::{Quaternion, UnitQuaternion, Vector3};
 use boothcap_geometry::rigid_body::{
     TcpOrientation, ToolDefinition, ToolMarker, tcp_rotation_from_spray_axis,
 };
 use serde::Deserialize;
-use serde_json::json;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
+use super::openapi::ErrorBody;
 use crate::AppState;
 use crate::error::{ApiError, ApiJson, ApiPath};
-use crate::tools::{self, check_tool_name, tool_json};
+use crate::tools::{self, AimSolved, PivotSolved, ToolRun, ToolView, check_tool_name, tool_view};
 
 /// The `/api/tools` routes (merged into the protected API router).
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/api/tools", get(list))
-        .route("/api/tools/{name}", put(put_tool).delete(delete_tool))
-        .route("/api/tools/{name}/define", post(define))
-        .route("/api/tools/{name}/pivot/start", post(pivot_start))
-        .route("/api/tools/{name}/pivot/stop", post(pivot_stop))
-        .route("/api/tools/{name}/aim/start", post(aim_start))
-        .route("/api/tools/{name}/aim/stop", post(aim_stop))
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(list))
+        .routes(routes!(put_tool, delete_tool))
+        .routes(routes!(define))
+        .routes(routes!(pivot_start))
+        .routes(routes!(pivot_stop))
+        .routes(routes!(aim_start))
+        .routes(routes!(aim_stop))
 }
 
 /// The TCP orientation of a PUT or define body: `tcp_quat_wxyz` (w, x, y, z), or
@@ -84,26 +85,25 @@ fn finite3(field: &str, v: [f64; 3]) -> Result<Vector3<f64>, ApiError> {
     }
 }
 
-async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
-    Json(json!(
-        state
-            .tools
-            .definitions()
-            .iter()
-            .map(tool_json)
-            .collect::<Vec<_>>()
-    ))
+/// `GET /api/tools`: the tools defined.
+#[utoipa::path(get, path = "/api/tools", tag = "tools",
+    responses((status = 200, description = "The tools", body = [ToolView])))]
+async fn list(State(state): State<AppState>) -> Json<Vec<ToolView>> {
+    Json(state.tools.definitions().iter().map(tool_view).collect())
 }
 
-#[derive(Debug, Deserialize)]
+/// One marker of a tool defined by hand.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 struct MarkerBody {
     marker: String,
+    /// Where it sits in the tool frame, metres.
     tool_m: [f64; 3],
 }
 
-/// Body of `PUT /api/tools/{name}`.
-#[derive(Debug, Deserialize)]
+/// Body of `PUT /api/tools/{name}`: the markers in the tool frame, the TCP, and at most one of
+/// `tcp_quat_wxyz`, `spray_axis_tool`, `spray_axis_markers` for the TCP's orientation.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub(super) struct PutBody {
     markers: Vec<MarkerBody>,
@@ -121,11 +121,15 @@ fn definition_error(e: boothcap_geometry::rigid_body::RigidBodyError) -> ApiErro
     ApiError::bad_request(e.to_string())
 }
 
+/// `PUT /api/tools/{name}`: defines (or replaces) a tool by hand.
+#[utoipa::path(put, path = "/api/tools/{name}", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")), request_body = PutBody,
+    responses((status = 200, description = "The tool as stored", body = ToolView)))]
 async fn put_tool(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
     ApiJson(body): ApiJson<PutBody>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<ToolView>, ApiError> {
     let tool = put_definition(name, body)?;
     Ok(Json(tools::put(&state, tool).await?))
 }
@@ -157,8 +161,9 @@ pub(super) fn put_definition(name: String, body: PutBody) -> Result<ToolDefiniti
         .map_err(definition_error)
 }
 
-/// Body of `POST /api/tools/{name}/define`.
-#[derive(Debug, Deserialize)]
+/// Body of `POST /api/tools/{name}/define`: the tool's markers (seen together now), the TCP
+/// and at most one orientation field, as `PutBody`.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub(super) struct DefineBody {
     markers: Vec<String>,
@@ -172,11 +177,16 @@ pub(super) struct DefineBody {
     spray_axis_markers: Option<[String; 2]>,
 }
 
+/// `POST /api/tools/{name}/define`: defines a tool from where its markers are seen now.
+#[utoipa::path(post, path = "/api/tools/{name}/define", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")), request_body = DefineBody,
+    responses((status = 200, description = "The tool as stored", body = ToolView),
+        (status = 422, description = "Its markers are not seen together now", body = ErrorBody)))]
 async fn define(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
     ApiJson(body): ApiJson<DefineBody>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<ToolView>, ApiError> {
     let (tcp, orientation) = define_request(&name, &body)?;
     let tool = tools::define(&state, name, &body.markers, tcp, &orientation).await?;
     Ok(Json(tool))
@@ -216,40 +226,68 @@ pub(super) fn define_request(
     Ok((tcp, orientation))
 }
 
+/// `DELETE /api/tools/{name}`: the tool and its calibration run.
+#[utoipa::path(delete, path = "/api/tools/{name}", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")),
+    responses((status = 204, description = "Deleted")))]
 async fn delete_tool(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
-) -> Result<Response, ApiError> {
+) -> Result<StatusCode, ApiError> {
     tools::delete(&state, &name).await?;
-    Ok(StatusCode::NO_CONTENT.into_response())
+    Ok(StatusCode::NO_CONTENT)
 }
 
+/// `POST /api/tools/{name}/pivot/start`: starts collecting the tool's poses while its TCP
+/// stays on one point.
+#[utoipa::path(post, path = "/api/tools/{name}/pivot/start", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")),
+    responses((status = 201, description = "The run, collecting", body = ToolRun),
+        (status = 409, description = "A run is collecting", body = ErrorBody)))]
 async fn pivot_start(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
-) -> Result<Response, ApiError> {
+) -> Result<(StatusCode, Json<ToolRun>), ApiError> {
     let run = tools::run_start(&state, &name, tools::RunKind::Pivot)?;
-    Ok((StatusCode::CREATED, Json(run)).into_response())
+    Ok((StatusCode::CREATED, Json(run)))
 }
 
+/// `POST /api/tools/{name}/aim/start`: starts collecting the tool's poses while the gun aims
+/// at one point from different places.
+#[utoipa::path(post, path = "/api/tools/{name}/aim/start", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")),
+    responses((status = 201, description = "The run, collecting", body = ToolRun),
+        (status = 409, description = "A run is collecting", body = ErrorBody)))]
 async fn aim_start(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
-) -> Result<Response, ApiError> {
+) -> Result<(StatusCode, Json<ToolRun>), ApiError> {
     let run = tools::run_start(&state, &name, tools::RunKind::Aim)?;
-    Ok((StatusCode::CREATED, Json(run)).into_response())
+    Ok((StatusCode::CREATED, Json(run)))
 }
 
+/// `POST /api/tools/{name}/aim/stop`: solves the spray axis; the tool is stored with it.
+#[utoipa::path(post, path = "/api/tools/{name}/aim/stop", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")),
+    responses((status = 200, description = "The tool and the solve", body = AimSolved),
+        (status = 409, description = "No aim run of this tool", body = ErrorBody),
+        (status = 422, description = "Too little to solve from", body = ErrorBody)))]
 async fn aim_stop(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<AimSolved>, ApiError> {
     Ok(Json(tools::aim_stop(&state, &name).await?))
 }
 
+/// `POST /api/tools/{name}/pivot/stop`: solves the TCP; the tool is stored with it.
+#[utoipa::path(post, path = "/api/tools/{name}/pivot/stop", tag = "tools",
+    params(("name" = String, Path, description = "Tool name")),
+    responses((status = 200, description = "The tool and the solve", body = PivotSolved),
+        (status = 409, description = "No pivot run of this tool", body = ErrorBody),
+        (status = 422, description = "Too little to solve from", body = ErrorBody)))]
 async fn pivot_stop(
     State(state): State<AppState>,
     ApiPath(name): ApiPath<String>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<PivotSolved>, ApiError> {
     Ok(Json(tools::pivot_stop(&state, &name).await?))
 }

@@ -6,7 +6,7 @@ use sqlx::Row;
 use super::{Storage, StorageError};
 
 /// A stored token (never its secret: only the secret's hash is stored, and never shown).
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct TokenRow {
     pub name: String,
     pub role: String,
@@ -18,7 +18,7 @@ pub struct TokenRow {
 }
 
 /// One audit entry.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct AuditRow {
     pub id: i64,
     pub t_ns: i64,

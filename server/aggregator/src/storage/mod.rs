@@ -50,15 +50,54 @@ pub enum StorageError {
     WriterGone,
 }
 
+/// Where a session is in its life: `recording` until stopped; `interrupted` when the
+/// aggregator stopped without stopping it (recovered at the next start).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SessionStatus {
+    Recording,
+    Stopped,
+    Interrupted,
+}
+
+impl SessionStatus {
+    /// The name stored in the `sessions.status` column and shown by the API.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Recording => "recording",
+            Self::Stopped => "stopped",
+            Self::Interrupted => "interrupted",
+        }
+    }
+}
+
+impl std::fmt::Display for SessionStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for SessionStatus {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "recording" => Ok(Self::Recording),
+            "stopped" => Ok(Self::Stopped),
+            "interrupted" => Ok(Self::Interrupted),
+            other => Err(format!("unknown session status {other:?}")),
+        }
+    }
+}
+
 /// A session as the REST API shows it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct Session {
     pub id: i64,
     pub name: String,
     pub operator: Option<String>,
     pub part: Option<String>,
     pub notes: Option<String>,
-    pub status: String,
+    pub status: SessionStatus,
     pub started_at: String,
     pub stopped_at: Option<String>,
     pub started_at_ns: i64,
@@ -72,6 +111,7 @@ pub struct Session {
     pub stats: SessionStats,
     /// Whether `stats` are the stored ones.
     #[serde(skip)]
+    #[schema(ignore)]
     pub stats_cached: bool,
 }
 
@@ -86,7 +126,7 @@ pub struct TargetTrack {
 
 /// Statistics of a session's path, of its main target: the one seen in the most samples (the
 /// trigger marker only when there is no other).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SessionStats {
     /// The main target, `null` while the session has no samples.
     pub target: Option<String>,
@@ -97,7 +137,7 @@ pub struct SessionStats {
 }
 
 /// A stored event as the REST API shows it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct EventRow {
     pub id: i64,
     pub t_ns: i64,

@@ -22,7 +22,10 @@ fn session_from_row(
         operator: row.try_get("operator")?,
         part: row.try_get("part")?,
         notes: row.try_get("notes")?,
-        status: row.try_get("status")?,
+        status: row
+            .try_get::<String, _>("status")?
+            .parse()
+            .map_err(|e: String| sqlx::Error::Decode(e.into()))?,
         started_at: rfc3339(started_at_ns),
         stopped_at: stopped_at_ns.map(rfc3339),
         started_at_ns,
