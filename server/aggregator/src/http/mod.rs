@@ -148,8 +148,24 @@ pub(crate) fn optional_body<T: serde::de::DeserializeOwned + Default>(
     if bytes.iter().all(u8::is_ascii_whitespace) {
         return Ok(T::default());
     }
-    serde_json::from_slice(bytes)
-        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
+    if bytes.iter().find(|b| !b.is_ascii_whitespace()) != Some(&b'{') {
+        return Err(ApiError::bad_request(
+            "invalid request body: expected a JSON object",
+        ));
+    }
+    // Decoded through serde_path_to_error (as axum's `Json` is), so an error names the field.
+    let mut decoder = serde_json::Deserializer::from_slice(bytes);
+    let invalid = |e: String| ApiError::bad_request(format!("invalid request body: {e}"));
+    let value = serde_path_to_error::deserialize(&mut decoder).map_err(|e| {
+        let path = e.path().to_string();
+        invalid(if path == "." {
+            e.into_inner().to_string()
+        } else {
+            format!("field `{path}`: {}", e.into_inner())
+        })
+    })?;
+    decoder.end().map_err(|e| invalid(e.to_string()))?;
+    Ok(value)
 }
 
 /// A query as its `(name, value)` pairs, a malformed one refused as `{"error": ...}`.

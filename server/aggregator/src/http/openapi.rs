@@ -158,7 +158,46 @@ pub fn finish(mut api: OpenApi) -> OpenApi {
                 .or_insert_with(|| error.clone());
         }
     }
+    unique_operation_ids(&mut api);
     api
+}
+
+/// Operation ids are the handlers' names, which repeat across resources (`list`, `get`): a
+/// repeated one is prefixed with its operation's first tag (`sessions_list`), and one still
+/// repeated after that with its method and path, so every id is unique as OpenAPI requires.
+fn unique_operation_ids(api: &mut OpenApi) {
+    let mut count = BTreeMap::<String, usize>::new();
+    for item in api.paths.paths.values_mut() {
+        for (_, op) in operations_mut(item) {
+            *count
+                .entry(op.operation_id.clone().unwrap_or_default())
+                .or_default() += 1;
+        }
+    }
+    let mut taken = std::collections::BTreeSet::new();
+    for (path, item) in api.paths.paths.iter_mut() {
+        for (method, op) in operations_mut(item) {
+            let id = op.operation_id.clone().unwrap_or_default();
+            let mut unique = id.clone();
+            if id.is_empty() || count[&id] > 1 {
+                let tag = op.tags.iter().flatten().next().cloned();
+                unique = match tag {
+                    Some(tag) if !id.is_empty() => format!("{tag}_{id}"),
+                    _ => String::new(),
+                };
+            }
+            if unique.is_empty() || !taken.insert(unique.clone()) {
+                unique = format!("{method}{path}")
+                    .to_lowercase()
+                    .split(|c: char| !c.is_ascii_alphanumeric())
+                    .filter(|w| !w.is_empty())
+                    .collect::<Vec<_>>()
+                    .join("_");
+                taken.insert(unique.clone());
+            }
+            op.operation_id = Some(unique);
+        }
+    }
 }
 
 /// The paths anyone may call, without a token.
