@@ -208,3 +208,34 @@ fn bad_sources_and_formats_are_refused() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("stl, ply or obj"));
 }
+
+/// A scan run from a script (stderr piped, no `--json`) reports its progress a tenth at a time,
+/// without terminal escapes, and still writes its mesh.
+#[test]
+fn a_piped_scan_shows_its_progress_a_tenth_at_a_time() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let stl = dir.path().join("part.stl");
+    let out = boothcap(&[
+        "scan",
+        "--source",
+        "sim:handheld:20",
+        "--out",
+        stl.to_str().expect("utf8"),
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("scan: frame "))
+        .collect();
+    // 20 frames: a line at frames 2, 4, …, 20.
+    assert_eq!(lines.len(), 10, "{stderr}");
+    assert!(lines[0].starts_with("scan: frame 2/20 (10 %"), "{stderr}");
+    assert!(lines[9].starts_with("scan: frame 20/20 (100 %"), "{stderr}");
+    assert!(lines[9].contains("0 lost"), "{stderr}");
+    assert!(
+        !stderr.contains('\x1b'),
+        "escape codes in a piped log: {stderr:?}"
+    );
+    assert!(std::fs::metadata(&stl).expect("the mesh").len() > 84);
+}

@@ -1,8 +1,8 @@
 //! `boothcap eval`: a simulated scenario through the real pipeline, compared with ground truth.
 
-use std::io::IsTerminal;
-
 use anyhow::Context;
+
+use crate::progress::Progress;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -117,15 +117,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             p.duration_ns = (seconds * 1e9) as i64;
         }
     }
-    let show = !args.json && std::io::stderr().is_terminal();
-    let report = boothcap_eval::evaluate(&name, &phases, &options, |done, total| {
-        if show {
-            eprint!("\reval {name}: phase {done}/{total}");
-        }
+    let mut progress = Progress::new(format!("eval {name}: phase"), phases.len(), args.json);
+    let report = boothcap_eval::evaluate(&name, &phases, &options, |done, _| {
+        progress.update(done, "");
     })?;
-    if show {
-        eprintln!();
-    }
+    progress.finish();
     if let Some(dir) = &args.plots {
         for path in boothcap_eval::write_plots(&report, dir)? {
             eprintln!("wrote {}", path.display());

@@ -14,6 +14,8 @@ use boothcap_scan::{CropBox, DepthFrame, MeshFormat, Pinhole, ScanOptions, Scann
 use boothcap_sim::HandheldScan;
 use boothcap_vision::{DepthImage, Intrinsics};
 
+use crate::progress::Progress;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Where the depth frames come from: sim:handheld[:FRAMES] or replay:PATH.
@@ -141,6 +143,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut poses: Vec<Option<Isometry3<f64>>> = Vec::with_capacity(count);
     let mut render_s = 0.0;
     let mut stage_ms = [0.0f64; 4];
+    let mut progress = Progress::new("scan: frame", count, args.json);
+    let mut lost = 0;
     for k in 0..count {
         let t = Instant::now();
         let image = frames.depth(k).with_context(|| format!("frame {k}"))?;
@@ -162,6 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         if let Some(why) = &report.lost {
             tracing::warn!(frame = k, "tracking failed, frame skipped: {why}");
+            lost += 1;
         }
         for (sum, t) in stage_ms.iter_mut().zip([
             report.times.filter_ms,
@@ -172,7 +177,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             *sum += t;
         }
         poses.push(report.world_from_camera);
+        progress.update(
+            k + 1,
+            &format!(
+                "{lost} lost, {:.0} ms a frame",
+                (started.elapsed().as_secs_f64() - render_s) * 1e3 / (k + 1) as f64
+            ),
+        );
     }
+    progress.finish();
     let fused_s = started.elapsed().as_secs_f64() - render_s;
     let mesh = scanner.mesh(crop.as_ref(), args.largest, args.decimate_m);
     let seconds = started.elapsed().as_secs_f64() - render_s;

@@ -18,6 +18,7 @@ mod cmd_scan;
 mod cmd_token;
 mod cmd_track;
 mod config_file;
+mod progress;
 mod shutdown;
 
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
