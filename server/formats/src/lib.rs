@@ -1,8 +1,9 @@
 //! Readers and writers of the file formats boothcap speaks: path CSV, JSON, the seed's Kinect log,
 //! TRC marker trajectories, TUM trajectories, PLY and PCD point clouds, with format detection by
-//! content; and robot programs for ABB (RAPID), KUKA (KRL), FANUC (TP) and Universal Robots
-//! (URScript) from one brand-neutral, checked program description (`program`); MCAP files of ROS 2
-//! messages (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`).
+//! content (PLY through the one parser, `ply`, which `boothcap-scan`'s mesh reader also uses);
+//! and robot programs for ABB (RAPID), KUKA (KRL), FANUC (TP) and Universal Robots (URScript)
+//! from one brand-neutral, checked program description (`program`); MCAP files of ROS 2 messages
+//! (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`).
 //!
 //! Pure: functions take and return in-memory values or `std::io` writers.
 
@@ -16,6 +17,7 @@ pub mod json;
 pub mod kinectlog;
 pub mod krl;
 pub mod mcap;
+pub mod ply;
 pub mod pointcloud_read;
 pub mod program;
 pub mod rapid;

@@ -1,7 +1,8 @@
 //! The reader of point cloud files: PCD (PCL's format, `DATA ascii` and `binary`) and PLY
-//! (`ascii`, `binary_little_endian`, `binary_big_endian`), recognised by content, not by file
-//! name; positions in f64, and normals and colours when the file has them. It reads boothcap's
-//! own exports (`cloud::write_ply`, `cloud::write_pcd`) and other tools' files alike.
+//! (`ascii`, `binary_little_endian`, `binary_big_endian`, parsed by [`crate::ply`], the one PLY
+//! parser), recognised by content, not by file name; positions in f64, and normals and colours
+//! when the file has them. It reads boothcap's own exports (`cloud::write_ply`,
+//! `cloud::write_pcd`) and other tools' files alike.
 //!
 //! Colours come from a PCD `rgb` or `rgba` field of 4 bytes (a float holding the bits of
 //! `0x00RRGGBB`, PCL's packing, or an unsigned or signed integer; the alpha byte is ignored) and
@@ -12,6 +13,8 @@
 
 use boothcap_geometry::math::{Point3, Vector3};
 use thiserror::Error;
+
+use crate::ply::{self, PlyError, Scalar, parse_number};
 
 /// Why a cloud file could not be read.
 #[derive(Clone, Debug, Error, PartialEq)]
@@ -61,87 +64,21 @@ pub fn read_point_cloud(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     }
 }
 
-/// A scalar type of a PCD field or PLY property.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Scalar {
-    I8,
-    U8,
-    I16,
-    U16,
-    I32,
-    U32,
-    I64,
-    U64,
-    F32,
-    F64,
-}
-
-impl Scalar {
-    fn size(self) -> usize {
-        match self {
-            Scalar::I8 | Scalar::U8 => 1,
-            Scalar::I16 | Scalar::U16 => 2,
-            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
-            Scalar::I64 | Scalar::U64 | Scalar::F64 => 8,
-        }
-    }
-
-    fn ply(name: &str) -> Option<Self> {
-        Some(match name {
-            "char" | "int8" => Scalar::I8,
-            "uchar" | "uint8" => Scalar::U8,
-            "short" | "int16" => Scalar::I16,
-            "ushort" | "uint16" => Scalar::U16,
-            "int" | "int32" => Scalar::I32,
-            "uint" | "uint32" => Scalar::U32,
-            "float" | "float32" => Scalar::F32,
-            "double" | "float64" => Scalar::F64,
-            _ => return None,
-        })
-    }
-
-    fn pcd(kind: &str, size: usize) -> Option<Self> {
-        Some(match (kind, size) {
-            ("I", 1) => Scalar::I8,
-            ("U", 1) => Scalar::U8,
-            ("I", 2) => Scalar::I16,
-            ("U", 2) => Scalar::U16,
-            ("I", 4) => Scalar::I32,
-            ("U", 4) => Scalar::U32,
-            ("I", 8) => Scalar::I64,
-            ("U", 8) => Scalar::U64,
-            ("F", 4) => Scalar::F32,
-            ("F", 8) => Scalar::F64,
-            _ => return None,
-        })
-    }
-
-    /// Decodes one value from exactly `size()` bytes.
-    fn decode(self, b: &[u8], little: bool) -> f64 {
-        macro_rules! num {
-            ($t:ty, $n:expr) => {{
-                let mut a = [0u8; $n];
-                a.copy_from_slice(&b[..$n]);
-                if little {
-                    <$t>::from_le_bytes(a) as f64
-                } else {
-                    <$t>::from_be_bytes(a) as f64
-                }
-            }};
-        }
-        match self {
-            Scalar::I8 => num!(i8, 1),
-            Scalar::U8 => num!(u8, 1),
-            Scalar::I16 => num!(i16, 2),
-            Scalar::U16 => num!(u16, 2),
-            Scalar::I32 => num!(i32, 4),
-            Scalar::U32 => num!(u32, 4),
-            Scalar::I64 => num!(i64, 8),
-            Scalar::U64 => num!(u64, 8),
-            Scalar::F32 => num!(f32, 4),
-            Scalar::F64 => num!(f64, 8),
-        }
-    }
+/// The scalar type of a PCD field: its `TYPE` letter and `SIZE` in bytes.
+fn pcd_scalar(kind: &str, size: usize) -> Option<Scalar> {
+    Some(match (kind, size) {
+        ("I", 1) => Scalar::I8,
+        ("U", 1) => Scalar::U8,
+        ("I", 2) => Scalar::I16,
+        ("U", 2) => Scalar::U16,
+        ("I", 4) => Scalar::I32,
+        ("U", 4) => Scalar::U32,
+        ("I", 8) => Scalar::I64,
+        ("U", 8) => Scalar::U64,
+        ("F", 4) => Scalar::F32,
+        ("F", 8) => Scalar::F64,
+        _ => return None,
+    })
 }
 
 /// Splits off the header: the lines up to and including the one `is_last` accepts, and the byte
@@ -177,7 +114,7 @@ fn header_lines(
     Err(CloudReadError::Header {
         format,
         line: lines.len(),
-        reason: "the header never ends (no DATA / end_header line)".to_owned(),
+        reason: "the header never ends (no DATA line)".to_owned(),
     })
 }
 
@@ -337,7 +274,7 @@ pub fn read_pcd(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     let mut scalars = Vec::new();
     for (f, (t, s)) in fields.iter().zip(types.iter().zip(&sizes)) {
         scalars.push(
-            Scalar::pcd(t, *s)
+            pcd_scalar(t, *s)
                 .ok_or_else(|| herr(data_line, format!("field {f}: no type {t} of size {s}")))?,
         );
     }
@@ -516,112 +453,32 @@ fn packed_text_bits(word: &str, scalar: Scalar) -> Option<u32> {
     }
 }
 
-/// Parses a number as C's `strtod` would for PCD/PLY files, including `nan` and `inf`.
-fn parse_number(word: &str) -> Option<f64> {
-    word.parse::<f64>().ok().or_else(|| {
-        match word.to_ascii_lowercase().trim_start_matches(['+', '-']) {
-            "nan" | "-nan" => Some(f64::NAN),
-            "inf" | "infinity" => Some(f64::INFINITY),
-            _ => None,
-        }
-    })
-}
-
-/// One property of a PLY element.
-#[derive(Clone, Debug)]
-enum Property {
-    Scalar(String, Scalar),
-    /// A count type and an item type; the list's name is not needed.
-    List(Scalar, Scalar),
-}
-
-#[derive(Clone, Debug)]
-struct Element {
-    name: String,
-    count: usize,
-    properties: Vec<Property>,
-}
-
-/// Reads a PLY file's `vertex` element (ascii, binary_little_endian or binary_big_endian).
+/// Reads a PLY file's `vertex` element (ascii, binary_little_endian or binary_big_endian)
+/// through [`crate::ply`]; the elements before it are walked over, those after it not read.
+/// A data error in an element before the vertices is reported at point 0 with that element's
+/// name and item.
 pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
     const F: &str = "PLY";
-    let (lines, data_start) = header_lines(bytes, F, |l| l.trim() == "end_header")?;
     let herr = |line: usize, reason: String| CloudReadError::Header {
         format: F,
         line,
         reason,
     };
-    let mut encoding = None;
-    let mut elements: Vec<Element> = Vec::new();
-    for (i, line) in lines.iter().enumerate() {
-        let n = i + 1;
-        let w: Vec<&str> = line.split_whitespace().collect();
-        match w.as_slice() {
-            ["ply"] if n == 1 => {}
-            ["format", e, version] => {
-                if *version != "1.0" {
-                    return Err(herr(
-                        n,
-                        format!("format version {version}: only 1.0 exists"),
-                    ));
-                }
-                encoding = Some(match *e {
-                    "ascii" => None,
-                    "binary_little_endian" => Some(true),
-                    "binary_big_endian" => Some(false),
-                    other => return Err(herr(n, format!("unknown format {other:?}"))),
-                });
-            }
-            ["comment", ..] | ["obj_info", ..] | [] | ["end_header"] => {}
-            ["element", name, count] => elements.push(Element {
-                name: (*name).to_owned(),
-                count: count
-                    .parse()
-                    .map_err(|_| herr(n, format!("element count {count:?} is not a number")))?,
-                properties: Vec::new(),
-            }),
-            ["property", "list", ct, it, _name] => {
-                let (Some(c), Some(t)) = (Scalar::ply(ct), Scalar::ply(it)) else {
-                    return Err(herr(n, format!("unknown list types {ct} {it}")));
-                };
-                let Some(el) = elements.last_mut() else {
-                    return Err(herr(n, "a property before any element".to_owned()));
-                };
-                el.properties.push(Property::List(c, t));
-            }
-            ["property", ty, name] => {
-                let Some(t) = Scalar::ply(ty) else {
-                    return Err(herr(n, format!("unknown property type {ty:?}")));
-                };
-                let Some(el) = elements.last_mut() else {
-                    return Err(herr(n, "a property before any element".to_owned()));
-                };
-                el.properties.push(Property::Scalar((*name).to_owned(), t));
-            }
-            _ if n == 1 => return Err(herr(1, "the first line must be \"ply\"".to_owned())),
-            _ => return Err(herr(n, format!("cannot read header line {line:?}"))),
-        }
-    }
-    let last = lines.len();
-    let Some(encoding) = encoding else {
-        return Err(herr(last, "no format line".to_owned()));
+    let file = ply::parse(bytes).map_err(|e| from_ply(e, ""))?;
+    let Some(vi) = file.element("vertex") else {
+        return Err(herr(file.header_lines, "no vertex element".to_owned()));
     };
-    let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
-        return Err(herr(last, "no vertex element".to_owned()));
-    };
-    let vertex = &elements[vi];
-    let scalar_index = |names: &[&str]| {
-        vertex
-            .properties
-            .iter()
-            .position(|p| matches!(p, Property::Scalar(n, _) if names.contains(&n.as_str())))
-    };
+    let vertex = &file.elements[vi];
+    let scalar_index = |names: &[&str]| names.iter().find_map(|n| vertex.scalar(n)).map(|s| s.0);
     let (Some(x), Some(y), Some(z)) = (
         scalar_index(&["x"]),
         scalar_index(&["y"]),
         scalar_index(&["z"]),
     ) else {
-        return Err(herr(last, "the vertex element lacks x, y and z".to_owned()));
+        return Err(herr(
+            vertex.line,
+            "the vertex element lacks x, y and z".to_owned(),
+        ));
     };
     let normal = match (
         scalar_index(&["nx", "normal_x"]),
@@ -631,11 +488,9 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         (Some(a), Some(b), Some(c)) => Some([a, b, c]),
         _ => None,
     };
-    let uchar_index = |name: &str| {
-        vertex
-            .properties
-            .iter()
-            .position(|p| matches!(p, Property::Scalar(n, Scalar::U8) if n == name))
+    let uchar_index = |name: &str| match vertex.scalar(name) {
+        Some((i, Scalar::U8)) => Some(i),
+        _ => None,
     };
     let colour = match (
         uchar_index("red"),
@@ -650,99 +505,49 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, CloudReadError> {
         normal,
         colour,
     };
-    let mut cloud = Builder::new(layout, vertex.count.min(bytes.len() - data_start));
-    let body = &bytes[data_start..];
-    let derr = |point: usize, reason: String| CloudReadError::Data {
-        format: F,
-        point,
-        reason,
-    };
-    let mut values = vec![0.0; vertex.properties.len()];
-    match encoding {
-        None => {
-            let text = std::str::from_utf8(body)
-                .map_err(|_| derr(0, "ASCII data that is not text".to_owned()))?;
-            let mut rows = text.lines().filter(|l| !l.trim().is_empty());
-            // Rows of the elements before the vertices (one row per item).
-            for e in &elements[..vi] {
-                for _ in 0..e.count {
-                    rows.next();
-                }
-            }
-            for k in 0..vertex.count {
-                let Some(row) = rows.next() else {
-                    return Err(derr(
-                        k + 1,
-                        format!("only {k} vertex rows, the header says {}", vertex.count),
-                    ));
-                };
-                let mut words = row.split_whitespace();
-                for (slot, p) in values.iter_mut().zip(&vertex.properties) {
-                    let word = words
-                        .next()
-                        .ok_or_else(|| derr(k + 1, "fewer values than properties".to_owned()))?;
-                    let v = parse_number(word)
-                        .ok_or_else(|| derr(k + 1, format!("{word:?} is not a number")))?;
-                    *slot = v;
-                    if let Property::List(..) = p {
-                        // Skip the list's items: the vertex list properties carry nothing ICP
-                        // needs.
-                        for _ in 0..(v.max(0.0) as usize) {
-                            words.next();
-                        }
-                    }
-                }
-                cloud.push(&values, 0);
-            }
+    let mut cloud = Builder::new(layout, file.capacity(vi));
+    let mut values = Vec::with_capacity(vertex.properties.len());
+    file.walk_first(vi + 1, |item| {
+        if item.element == vi {
+            values.clear();
+            values.extend((0..vertex.properties.len()).map(|p| item.scalar(p)));
+            cloud.push(&values, 0);
         }
-        Some(little) => {
-            let mut pos = 0;
-            let truncated = |k: usize| {
-                derr(
-                    k + 1,
-                    format!("the binary data ends after {} bytes", body.len()),
-                )
-            };
-            let read = |s: Scalar, pos: &mut usize, k: usize| -> Result<f64, CloudReadError> {
-                let end = *pos + s.size();
-                let b = body.get(*pos..end).ok_or_else(|| truncated(k))?;
-                *pos = end;
-                Ok(s.decode(b, little))
-            };
-            for e in &elements[..vi] {
-                for _ in 0..e.count {
-                    for p in &e.properties {
-                        match p {
-                            Property::Scalar(_, s) => {
-                                read(*s, &mut pos, 0)?;
-                            }
-                            Property::List(c, t) => {
-                                let n = read(*c, &mut pos, 0)?;
-                                for _ in 0..(n.max(0.0) as usize) {
-                                    read(*t, &mut pos, 0)?;
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            for k in 0..vertex.count {
-                for (slot, p) in values.iter_mut().zip(&vertex.properties) {
-                    match p {
-                        Property::Scalar(_, s) => *slot = read(*s, &mut pos, k)?,
-                        Property::List(c, t) => {
-                            let n = read(*c, &mut pos, k)?;
-                            for _ in 0..(n.max(0.0) as usize) {
-                                read(*t, &mut pos, k)?;
-                            }
-                        }
-                    }
-                }
-                cloud.push(&values, 0);
-            }
-        }
-    }
+        Ok(())
+    })
+    .map_err(|e| from_ply(e, &vertex.name))?;
     Ok(cloud.finish())
+}
+
+/// A PLY parser's error as the cloud reader's: a data error of the `vertices` element at its
+/// point, one of another element at point 0.
+fn from_ply(e: PlyError, vertices: &str) -> CloudReadError {
+    const F: &str = "PLY";
+    match e {
+        PlyError::Header { line, reason } => CloudReadError::Header {
+            format: F,
+            line,
+            reason,
+        },
+        PlyError::Data {
+            element,
+            item,
+            reason,
+        } if element == vertices => CloudReadError::Data {
+            format: F,
+            point: item,
+            reason,
+        },
+        PlyError::Data {
+            element,
+            item,
+            reason,
+        } => CloudReadError::Data {
+            format: F,
+            point: 0,
+            reason: format!("before the vertices, {element} {item}: {reason}"),
+        },
+    }
 }
 
 #[cfg(test)]
@@ -1062,6 +867,42 @@ COUNT 1 1 1 3\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary
         check(
             b"ply\nformat ascii 1.0\nelement vertex 1\n",
             "the header never ends",
+        );
+    }
+
+    #[test]
+    fn ply_counts_beyond_the_file_are_errors_not_allocations() {
+        // 4 billion vertices claimed in a file of two: the third is missing (a buffer reserved
+        // for the claim, 96 GB, would abort the test).
+        let mut b = b"ply\nformat binary_big_endian 1.0\nelement vertex 4000000000\n\
+            property float x\nproperty float y\nproperty float z\nend_header\n"
+            .to_vec();
+        for v in [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0] {
+            b.extend_from_slice(&v.to_be_bytes());
+        }
+        let err = read_point_cloud(&b).expect_err("truncated");
+        assert_eq!(
+            err,
+            CloudReadError::Data {
+                format: "PLY",
+                point: 3,
+                reason: "the binary data ends after 24 bytes, in property x (the header claims \
+                         4000000000 vertex items)"
+                    .to_owned(),
+            }
+        );
+        // An element before the vertices claiming more than the file holds is named with its
+        // item, at point 0 (before any point).
+        let mut c = b"ply\nformat binary_little_endian 1.0\nelement camera 4000000000\n\
+            property double f\nelement vertex 1\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n"
+            .to_vec();
+        c.extend_from_slice(&525.0f64.to_le_bytes());
+        let err = read_point_cloud(&c).expect_err("truncated").to_string();
+        assert_eq!(
+            err,
+            "PLY data, point 0: before the vertices, camera 2: the binary data ends after 8 \
+             bytes, in property f (the header claims 4000000000 camera items)"
         );
     }
 }

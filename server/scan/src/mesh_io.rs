@@ -1,11 +1,15 @@
 //! Mesh writers and readers: binary STL (what slicers and CAD read), binary little-endian PLY
 //! and Wavefront OBJ, chosen by the file's extension. The readers take other tools' files too:
 //! STL binary or ASCII, PLY ASCII or binary (either byte order, any scalar types, other
-//! elements and properties skipped), OBJ with `v`/`f` lines (polygons fanned into triangles).
+//! elements and properties skipped; parsed by `boothcap_formats::ply`, the workspace's one PLY
+//! parser, which the point cloud reader also uses), OBJ with `v`/`f` lines (polygons fanned
+//! into triangles).
 
 use std::collections::HashMap;
 use std::io::{self, Write};
 use std::path::Path;
+
+use boothcap_formats::ply::{self, PlyError};
 
 use crate::ScanError;
 use crate::mesh::Mesh;
@@ -300,237 +304,78 @@ fn read_stl(bytes: &[u8]) -> Result<Mesh, MeshReadError> {
     Ok(w.mesh)
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Scalar {
-    I8,
-    U8,
-    I16,
-    U16,
-    I32,
-    U32,
-    F32,
-    F64,
-}
-
-impl Scalar {
-    fn parse(name: &str) -> Option<Self> {
-        Some(match name {
-            "char" | "int8" => Self::I8,
-            "uchar" | "uint8" => Self::U8,
-            "short" | "int16" => Self::I16,
-            "ushort" | "uint16" => Self::U16,
-            "int" | "int32" => Self::I32,
-            "uint" | "uint32" => Self::U32,
-            "float" | "float32" => Self::F32,
-            "double" | "float64" => Self::F64,
-            _ => return None,
-        })
-    }
-
-    fn size(self) -> usize {
-        match self {
-            Self::I8 | Self::U8 => 1,
-            Self::I16 | Self::U16 => 2,
-            Self::I32 | Self::U32 | Self::F32 => 4,
-            Self::F64 => 8,
-        }
-    }
-
-    fn read(self, b: &[u8], big_endian: bool) -> f64 {
-        macro_rules! num {
-            ($t:ty, $n:expr) => {{
-                let mut a = [0u8; $n];
-                a.copy_from_slice(&b[..$n]);
-                if big_endian {
-                    <$t>::from_be_bytes(a) as f64
-                } else {
-                    <$t>::from_le_bytes(a) as f64
-                }
-            }};
-        }
-        match self {
-            Self::I8 => f64::from(b[0] as i8),
-            Self::U8 => f64::from(b[0]),
-            Self::I16 => num!(i16, 2),
-            Self::U16 => num!(u16, 2),
-            Self::I32 => num!(i32, 4),
-            Self::U32 => num!(u32, 4),
-            Self::F32 => num!(f32, 4),
-            Self::F64 => num!(f64, 8),
-        }
-    }
-}
-
-#[derive(Debug)]
-struct PlyProperty {
-    name: String,
-    /// `Some(count type)` for a list property.
-    list: Option<Scalar>,
-    scalar: Scalar,
-}
-
-#[derive(Debug)]
-struct PlyElement {
-    name: String,
-    count: usize,
-    properties: Vec<PlyProperty>,
-}
-
-/// Reads one value of `ty` from a binary body (`pos` advanced) or from ASCII words.
-enum PlyBody<'a> {
-    Binary {
-        bytes: &'a [u8],
-        pos: usize,
-        big_endian: bool,
-    },
-    Ascii(std::str::SplitAsciiWhitespace<'a>),
-}
-
-impl PlyBody<'_> {
-    fn next(&mut self, ty: Scalar) -> Result<f64, MeshReadError> {
-        match self {
-            Self::Binary {
-                bytes,
-                pos,
-                big_endian,
-            } => {
-                let end = *pos + ty.size();
-                let b = bytes
-                    .get(*pos..end)
-                    .ok_or_else(|| malformed("PLY", "the body ends before its elements do"))?;
-                *pos = end;
-                Ok(ty.read(b, *big_endian))
-            }
-            Self::Ascii(words) => words
-                .next()
-                .ok_or_else(|| malformed("PLY", "the body ends before its elements do"))?
-                .parse()
-                .map_err(|_| malformed("PLY", "a value that is not a number")),
-        }
-    }
-}
-
+/// Reads a PLY mesh through `boothcap_formats::ply`: the first `vertex` element's x, y, z and
+/// the first `face` element's `vertex_indices` (or `vertex_index`) lists, each polygon fanned into
+/// triangles; other elements and properties are walked over (those after both not read). A face
+/// corner must be a whole number that indexes one of the header's vertices.
 fn read_ply(bytes: &[u8]) -> Result<Mesh, MeshReadError> {
-    let end = bytes
-        .windows(10)
-        .position(|w| w == b"end_header")
-        .ok_or_else(|| malformed("PLY", "no end_header"))?;
-    let header = std::str::from_utf8(&bytes[..end])
-        .map_err(|_| malformed("PLY", "the header is not text"))?;
-    let mut body_start = end + 10;
-    // The header ends with "end_header" and one line break (\n or \r\n).
-    if bytes.get(body_start) == Some(&b'\r') {
-        body_start += 1;
-    }
-    if bytes.get(body_start) == Some(&b'\n') {
-        body_start += 1;
-    }
-    let mut lines = header.lines();
-    if lines.next().map(str::trim) != Some("ply") {
-        return Err(malformed("PLY", "the file does not start with `ply`"));
-    }
-    let mut format = None;
-    let mut elements: Vec<PlyElement> = Vec::new();
-    for (k, line) in lines.enumerate() {
-        let words: Vec<&str> = line.split_whitespace().collect();
-        let bad = || malformed("PLY", format!("header line {}: {line:?}", k + 2));
-        match words.as_slice() {
-            ["format", f, _] => format = Some(f.to_string()),
-            ["element", name, count] => elements.push(PlyElement {
-                name: name.to_string(),
-                count: count.parse().map_err(|_| bad())?,
-                properties: Vec::new(),
-            }),
-            ["property", "list", count, ty, name] => elements
-                .last_mut()
-                .ok_or_else(bad)?
-                .properties
-                .push(PlyProperty {
-                    name: name.to_string(),
-                    list: Some(Scalar::parse(count).ok_or_else(bad)?),
-                    scalar: Scalar::parse(ty).ok_or_else(bad)?,
-                }),
-            ["property", ty, name] => {
-                elements
-                    .last_mut()
-                    .ok_or_else(bad)?
-                    .properties
-                    .push(PlyProperty {
-                        name: name.to_string(),
-                        list: None,
-                        scalar: Scalar::parse(ty).ok_or_else(bad)?,
-                    })
-            }
-            ["comment", ..] | ["obj_info", ..] | [] => {}
-            _ => return Err(bad()),
-        }
-    }
-    let body = &bytes[body_start..];
-    let mut reader = match format.as_deref() {
-        Some("ascii") => PlyBody::Ascii(
-            std::str::from_utf8(body)
-                .map_err(|_| malformed("PLY", "an ASCII body that is not text"))?
-                .split_ascii_whitespace(),
-        ),
-        Some("binary_little_endian") => PlyBody::Binary {
-            bytes: body,
-            pos: 0,
-            big_endian: false,
-        },
-        Some("binary_big_endian") => PlyBody::Binary {
-            bytes: body,
-            pos: 0,
-            big_endian: true,
-        },
-        other => return Err(malformed("PLY", format!("format {other:?}"))),
+    let bad = |e: PlyError| malformed("PLY", e.to_string());
+    let file = ply::parse(bytes).map_err(bad)?;
+    let header = |line: usize, reason: &str| {
+        bad(PlyError::Header {
+            line,
+            reason: reason.to_owned(),
+        })
     };
-    let mut mesh = Mesh::default();
-    for element in &elements {
-        let axis = |name: &str| element.properties.iter().position(|p| p.name == name);
-        let xyz = [axis("x"), axis("y"), axis("z")];
-        let faces = element.properties.iter().position(|p| {
-            p.list.is_some() && (p.name == "vertex_indices" || p.name == "vertex_index")
-        });
-        let mut row = Vec::new();
-        for _ in 0..element.count {
-            let mut point = [0f32; 3];
-            for (k, property) in element.properties.iter().enumerate() {
-                match property.list {
-                    Some(count_ty) => {
-                        let n = reader.next(count_ty)?;
-                        if !(0.0..=1e6).contains(&n) {
-                            return Err(malformed("PLY", format!("a list of {n} items")));
-                        }
-                        row.clear();
-                        for _ in 0..n as usize {
-                            row.push(reader.next(property.scalar)?);
-                        }
-                        if element.name == "face" && faces == Some(k) {
-                            for j in 1..row.len().saturating_sub(1) {
-                                let t = [row[0], row[j], row[j + 1]];
-                                if t.iter().any(|&i| i < 0.0 || i.fract() != 0.0) {
-                                    return Err(malformed("PLY", format!("face indices {t:?}")));
-                                }
-                                mesh.triangles.push(t.map(|i| i as u32));
-                            }
-                        }
-                    }
-                    None => {
-                        let v = reader.next(property.scalar)?;
-                        if let Some(a) = xyz.iter().position(|&i| i == Some(k)) {
-                            point[a] = v as f32;
-                        }
-                    }
+    // Without a vertex element the mesh has no vertices: `read_mesh` refuses it as empty, or
+    // its faces as indexing past them.
+    let vertices = match file.element("vertex") {
+        Some(vi) => {
+            let v = &file.elements[vi];
+            let (Some((x, _)), Some((y, _)), Some((z, _))) =
+                (v.scalar("x"), v.scalar("y"), v.scalar("z"))
+            else {
+                return Err(header(v.line, "the vertex element lacks x, y and z"));
+            };
+            Some((vi, [x, y, z]))
+        }
+        None => None,
+    };
+    // The face element and its corner list, when the file has both.
+    let faces = file.element("face").and_then(|fi| {
+        let list = file.elements[fi].list(&["vertex_indices", "vertex_index"])?;
+        Some((fi, list))
+    });
+    let n_vertices = vertices.map_or(0, |(vi, _)| file.elements[vi].count);
+    let mut mesh = Mesh {
+        vertices_m: Vec::with_capacity(vertices.map_or(0, |(vi, _)| file.capacity(vi))),
+        triangles: Vec::with_capacity(faces.map_or(0, |(fi, _)| file.capacity(fi))),
+    };
+    let mut corners = Vec::new();
+    // The elements up to the last one needed; the rest is not read.
+    let needed = [vertices.map(|v| v.0), faces.map(|f| f.0)]
+        .into_iter()
+        .flatten()
+        .max()
+        .map_or(0, |last| last + 1);
+    file.walk_first(needed, |item| {
+        if let Some((vi, xyz)) = vertices
+            && item.element == vi
+        {
+            mesh.vertices_m.push(xyz.map(|p| item.scalar(p) as f32));
+        } else if let Some((fi, list)) = faces
+            && item.element == fi
+        {
+            corners.clear();
+            for &i in item.list(list) {
+                if !(i >= 0.0 && i.fract() == 0.0) {
+                    return Err(format!("vertex index {i} is negative or not whole"));
                 }
+                if i >= n_vertices as f64 {
+                    return Err(format!(
+                        "vertex index {i} is past the {n_vertices} vertices (they count from 0)"
+                    ));
+                }
+                corners.push(i as u32);
             }
-            if element.name == "vertex" {
-                if xyz.iter().any(Option::is_none) {
-                    return Err(malformed("PLY", "vertices without x, y and z"));
-                }
-                mesh.vertices_m.push(point);
+            for k in 1..corners.len().saturating_sub(1) {
+                mesh.triangles
+                    .push([corners[0], corners[k], corners[k + 1]]);
             }
         }
-    }
+        Ok(())
+    })
+    .map_err(bad)?;
     Ok(mesh)
 }
 
@@ -664,5 +509,206 @@ mod tests {
         assert!(err.to_string().contains("indexes past"), "{err}");
         let err = read_mesh(b"garbage", MeshFormat::Stl).expect_err("garbage");
         assert!(err.to_string().starts_with("STL:"), "{err}");
+    }
+
+    /// A big-endian mesh as other tools write one: an element before the vertices, properties
+    /// around x, y, z (colours split, a double, a list), a face element with more than the
+    /// corners, and an element after it.
+    fn big_endian_mesh() -> Vec<u8> {
+        let mut b = b"ply\nformat binary_big_endian 1.0\ncomment from another tool\n\
+            obj_info scanner v2\nelement camera 1\nproperty float focal\n\
+            property list uchar float distortion\nelement vertex 5\nproperty uchar red\n\
+            property float x\nproperty double y\nproperty float z\n\
+            property list uchar short tags\nproperty uchar green\nproperty uchar blue\n\
+            element face 2\nproperty uchar flags\nproperty list uchar uint vertex_indices\n\
+            property float area\nelement edge 1\nproperty int a\nproperty int b\nend_header\n"
+            .to_vec();
+        b.extend_from_slice(&525.0f32.to_be_bytes());
+        b.push(2);
+        for k in [0.25f32, -0.125] {
+            b.extend_from_slice(&k.to_be_bytes());
+        }
+        for (i, p) in [
+            [0.0f32, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.5],
+            [0.0, 1.0, 0.0],
+            [2.0, 0.5, -0.25],
+        ]
+        .iter()
+        .enumerate()
+        {
+            b.push(10 * i as u8);
+            b.extend_from_slice(&p[0].to_be_bytes());
+            b.extend_from_slice(&f64::from(p[1]).to_be_bytes());
+            b.extend_from_slice(&p[2].to_be_bytes());
+            b.push(i as u8 % 2);
+            if i % 2 == 1 {
+                b.extend_from_slice(&(-7i16).to_be_bytes());
+            }
+            b.extend_from_slice(&[20 + i as u8, 30 + i as u8]);
+        }
+        for corners in [&[0u32, 1, 2, 3][..], &[1, 4, 2]] {
+            b.push(0x80);
+            b.push(corners.len() as u8);
+            for c in corners {
+                b.extend_from_slice(&c.to_be_bytes());
+            }
+            b.extend_from_slice(&1.5f32.to_be_bytes());
+        }
+        for v in [0i32, 4] {
+            b.extend_from_slice(&v.to_be_bytes());
+        }
+        b
+    }
+
+    #[test]
+    fn one_big_endian_ply_gives_the_mesh_its_triangles_and_the_cloud_its_points() {
+        let bytes = big_endian_mesh();
+        let m = read_mesh(&bytes, MeshFormat::Ply).expect("mesh");
+        let vertices = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.5],
+            [0.0, 1.0, 0.0],
+            [2.0, 0.5, -0.25],
+        ];
+        assert_eq!(m.vertices_m, vertices);
+        // The quad fanned from its first corner, then the triangle.
+        assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3], [1, 4, 2]]);
+        // The same bytes through the point cloud reader: the vertices and their colours.
+        let c = boothcap_formats::pointcloud_read::read_ply(&bytes).expect("cloud");
+        let points: Vec<V3> = c
+            .points_m
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        assert_eq!(points, vertices);
+        assert_eq!(
+            c.colors,
+            Some(vec![
+                [0, 20, 30],
+                [10, 21, 31],
+                [20, 22, 32],
+                [30, 23, 33],
+                [40, 24, 34]
+            ])
+        );
+        assert_eq!((c.normals, c.dropped_non_finite), (None, 0));
+    }
+
+    #[test]
+    fn an_ascii_quad_is_fanned_and_faces_may_come_first() {
+        // CRLF line ends, comments, the `vertex_index` name, a char count, faces before the
+        // vertices they index (checked against the header's vertex count).
+        let ply = "ply\r\nformat ascii 1.0\r\ncomment quad\r\nelement face 1\r\n\
+                   property list char int vertex_index\r\nproperty uchar tag\r\n\
+                   element vertex 4\r\nproperty float x\r\nproperty float y\r\n\
+                   property float z\r\nproperty float confidence\r\nend_header\r\n\
+                   4 3 2 1 0 7\r\n0 0 0 1\r\n1 0 0 1\r\n\r\n1 1 0 1\r\n0 1 0 0.5\r\n";
+        let m = read_mesh(ply.as_bytes(), MeshFormat::Ply).expect("quad");
+        assert_eq!(m.triangles, vec![[3, 2, 1], [3, 1, 0]]);
+        assert_eq!(
+            m.vertices_m,
+            vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0]
+            ]
+        );
+    }
+
+    #[test]
+    fn broken_plys_are_refused_with_the_item_and_the_reason() {
+        let err = |bytes: &[u8]| {
+            read_mesh(bytes, MeshFormat::Ply)
+                .expect_err("refused")
+                .to_string()
+        };
+        // A truncated binary body: the last face is cut short. The cloud reader, which needs
+        // only the vertices, still reads it.
+        let mut bytes = Vec::new();
+        write_mesh(&tetra(), MeshFormat::Ply, &mut bytes).expect("write");
+        let cut = &bytes[..bytes.len() - 3];
+        let body = 4 * 12 + 4 * 13 - 3;
+        assert_eq!(
+            err(cut),
+            format!(
+                "PLY: data, face 4: the binary data ends after {body} bytes, in property \
+                 vertex_indices (the header claims 4 face items)"
+            )
+        );
+        let c = boothcap_formats::pointcloud_read::read_ply(cut).expect("the vertices");
+        assert_eq!(c.points_m.len(), 4);
+        // A header claiming 4 billion vertices of a 24-byte body: an error at the third, not
+        // an allocation of 48 GB (which would abort the test).
+        let mut huge = b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n\
+            property float x\nproperty float y\nproperty float z\nelement face 4000000000\n\
+            property list uchar int vertex_indices\nend_header\n"
+            .to_vec();
+        for v in [0.0f32, 1.0, 2.0, 3.0, 4.0, 5.0] {
+            huge.extend_from_slice(&v.to_le_bytes());
+        }
+        let reason = "the binary data ends after 24 bytes, in property x (the header claims \
+                      4000000000 vertex items)";
+        assert_eq!(err(&huge), format!("PLY: data, vertex 3: {reason}"));
+        let cloud = boothcap_formats::pointcloud_read::read_ply(&huge).expect_err("cloud");
+        assert_eq!(cloud.to_string(), format!("PLY data, point 3: {reason}"));
+        // Face corners past the vertices, negative or fractional.
+        let face = |corners: &str| {
+            format!(
+                "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+                 property float z\nelement face 2\nproperty list uchar int vertex_indices\n\
+                 end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n{corners}\n"
+            )
+        };
+        assert_eq!(
+            err(face("3 0 1 3").as_bytes()),
+            "PLY: data, face 2: vertex index 3 is past the 3 vertices (they count from 0)"
+        );
+        assert_eq!(
+            err(face("3 0 -1 2").as_bytes()),
+            "PLY: data, face 2: vertex index -1 is negative or not whole"
+        );
+        assert_eq!(
+            err(face("3 0 1.5 2").as_bytes()),
+            "PLY: data, face 2: vertex index 1.5 is negative or not whole"
+        );
+        // Header faults name the line.
+        assert_eq!(
+            err(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n"),
+            "PLY: header, line 3: the vertex element lacks x, y and z"
+        );
+        // No vertices: faces index past them; no faces either is an empty mesh.
+        assert_eq!(
+            err(
+                b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\n\
+                  end_header\n3 0 1 2\n"
+            ),
+            "PLY: data, face 1: vertex index 0 is past the 0 vertices (they count from 0)"
+        );
+        assert!(matches!(
+            read_mesh(b"ply\nformat ascii 1.0\nend_header\n", MeshFormat::Ply),
+            Err(MeshReadError::Empty)
+        ));
+        assert_eq!(
+            err(
+                b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty quad x\n\
+                  end_header\n"
+            ),
+            "PLY: header, line 4: unknown property type \"quad\""
+        );
+        // A vertex list of an absurd length.
+        let mut list = b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n\
+            property float x\nproperty float y\nproperty float z\nelement face 1\n\
+            property list int int vertex_indices\nend_header\n"
+            .to_vec();
+        list.extend_from_slice(&[0; 12]);
+        list.extend_from_slice(&i32::MAX.to_le_bytes());
+        assert_eq!(
+            err(&list),
+            "PLY: data, face 1: list vertex_indices: a list of 2147483647 items (at most 1000000)"
+        );
     }
 }
