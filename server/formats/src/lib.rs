@@ -2,7 +2,8 @@
 //! TRC marker trajectories, TUM trajectories, PLY and PCD point clouds, with format detection by
 //! content; and robot programs for ABB (RAPID), KUKA (KRL), FANUC (TP) and Universal Robots
 //! (URScript) from one brand-neutral, checked program description (`program`); MCAP files of ROS 2
-//! messages (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`).
+//! messages (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`); what each
+//! export's frame, axes, units and time base are (`stamp`).
 //!
 //! Pure: functions take and return in-memory values or `std::io` writers.
 
@@ -20,6 +21,7 @@ pub mod pointcloud_read;
 pub mod program;
 pub mod rapid;
 pub mod ros2;
+pub mod stamp;
 pub mod trc;
 pub mod tum;
 pub mod urscript;

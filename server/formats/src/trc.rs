@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use std::io::{self, Write};
 
 use crate::text::{compact, ns_to_seconds, seconds_to_ns, tsv_field};
+use crate::stamp::{Axes, Stamp, Units};
 use crate::{FormatError, PathSample};
 
 /// A TRC file as read.
@@ -68,7 +69,21 @@ impl Trc {
     }
 }
 
-/// Writes the samples of every target as a TRC file in millimetres, one frame per distinct
+/// How a TRC file is written: its name (in the first line), the time origin, the nominal frame
+/// rate, the length unit, the axes and the stamp (the first line's fifth field, which OpenSim
+/// keeps as its `header` metadata; the unit is also the `Units` field).
+#[derive(Clone, Debug)]
+pub struct TrcHeader<'a> {
+    pub file_name: &'a str,
+    /// Times are seconds from this instant (ns since the Unix epoch).
+    pub t0_ns: i64,
+    pub data_rate_hz: f64,
+    pub units: Units,
+    pub axes: Axes,
+    pub stamp: Option<&'a Stamp>,
+}
+
+/// Writes the samples of every target as a TRC file in millimetres, z up, one frame per distinct
 /// sample time. Times are seconds from `t0_ns`; `data_rate_hz` is the nominal frame rate.
 pub fn write_trc(
     out: &mut impl Write,
@@ -77,6 +92,32 @@ pub fn write_trc(
     data_rate_hz: f64,
     samples: &[PathSample],
 ) -> io::Result<()> {
+    let header = TrcHeader {
+        file_name,
+        t0_ns,
+        data_rate_hz,
+        units: Units::Mm,
+        axes: Axes::ZUp,
+        stamp: None,
+    };
+    write_trc_with(out, &header, samples)
+}
+
+/// Writes the samples of every target as a TRC file as `header` says (units, axes, stamp), one
+/// frame per distinct sample time.
+pub fn write_trc_with(
+    out: &mut impl Write,
+    header: &TrcHeader<'_>,
+    samples: &[PathSample],
+) -> io::Result<()> {
+    let TrcHeader {
+        file_name,
+        t0_ns,
+        data_rate_hz,
+        units,
+        axes,
+        stamp,
+    } = *header;
     let mut markers: Vec<&str> = Vec::new();
     for s in samples {
         if !markers.contains(&s.target.as_str()) {
@@ -88,10 +129,18 @@ pub fn write_trc(
         let k = markers.iter().position(|m| *m == s.target).unwrap_or(0);
         frames
             .entry(s.t_ns)
-            .or_insert_with(|| vec![None; markers.len()])[k] = Some(s.position_m);
+            .or_insert_with(|| vec![None; markers.len()])[k] = Some(axes.from_z_up(s.position_m));
     }
     let rate = compact(data_rate_hz, 6);
-    writeln!(out, "PathFileType\t4\t(X/Y/Z)\t{}", tsv_field(file_name))?;
+    // Micrometres either way: 6 decimals of a millimetre, 9 of a metre.
+    let per_m = units.per_m();
+    let digits = if units == Units::M { 9 } else { 6 };
+    write!(out, "PathFileType\t4\t(X/Y/Z)\t{}", tsv_field(file_name))?;
+    if let Some(stamp) = stamp {
+        // Spaces between its words, no tab or line break: one field.
+        write!(out, "\t{}", stamp.line())?;
+    }
+    writeln!(out)?;
     writeln!(
         out,
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames"
@@ -99,7 +148,7 @@ pub fn write_trc(
     let n = frames.len();
     writeln!(
         out,
-        "{rate}\t{rate}\t{n}\t{}\tmm\t{rate}\t1\t{n}",
+        "{rate}\t{rate}\t{n}\t{}\t{units}\t{rate}\t1\t{n}",
         markers.len()
     )?;
     write!(out, "Frame#\tTime")?;
@@ -119,7 +168,7 @@ pub fn write_trc(
             match p {
                 Some(p) => {
                     for v in p {
-                        write!(out, "\t{}", compact(v * 1e3, 6))?;
+                        write!(out, "\t{}", compact(v * per_m, digits))?;
                     }
                 }
                 None => write!(out, "\t\t\t")?,

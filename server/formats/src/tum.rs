@@ -4,6 +4,7 @@
 use std::io::{self, Write};
 
 use crate::text::{ns_to_seconds, seconds_to_ns};
+use crate::stamp::Stamp;
 use crate::{FormatError, PathSample};
 
 /// The target name given to poses read from a TUM file.
@@ -12,7 +13,21 @@ pub const TUM_TARGET: &str = "pose";
 /// Writes one line per sample; timestamps are seconds since the Unix epoch with nine decimals
 /// (exact ns). A sample without orientation gets the identity quaternion, since evo needs one.
 pub fn write_tum(out: &mut impl Write, samples: &[PathSample]) -> io::Result<()> {
+    write_tum_with(out, samples, None)
+}
+
+/// [`write_tum`] with the stamp in `#` lines after the column line (evo skips them): its
+/// `key=value` line ([`Stamp::line`]) and the same in words.
+pub fn write_tum_with(
+    out: &mut impl Write,
+    samples: &[PathSample],
+    stamp: Option<&Stamp>,
+) -> io::Result<()> {
     writeln!(out, "# boothcap trajectory: timestamp tx ty tz qx qy qz qw")?;
+    if let Some(stamp) = stamp {
+        writeln!(out, "# {}", stamp.line())?;
+        writeln!(out, "# {}", stamp.words())?;
+    }
     for s in samples {
         let [x, y, z] = s.position_m;
         let [qw, qx, qy, qz] = s.orientation.unwrap_or([1.0, 0.0, 0.0, 0.0]);
