@@ -66,6 +66,18 @@ async fn a_recorded_session_exports_in_every_format() {
     assert_eq!(doc["session"]["id"].as_i64(), Some(id));
     let samples = doc["samples"].as_array().expect("samples");
     assert_eq!(samples.len(), rows.len());
+    // What its numbers are in: the frame and the calibration the session was recorded with,
+    // z up, metres, and each time column's base.
+    let calibration = stopped["calibration_id"].clone();
+    assert_eq!(doc["frame"], "booth");
+    assert_eq!(doc["calibration_id"], calibration);
+    assert_eq!(doc["axes"], "z-up");
+    assert_eq!(doc["units"], "m");
+    assert_eq!(
+        doc["time_base"],
+        serde_json::json!({"t_s": "session", "t_ns": "unix"})
+    );
+    assert_eq!(doc["session_start_ns"].as_i64(), Some(start_ns));
     // t_unix_s, the CSV's last column: the sample's epoch time to the ns, t_s after the start.
     for (r, j) in rows.iter().zip(samples) {
         let t_ns = j["t_ns"].as_i64().expect("t_ns");
@@ -104,6 +116,32 @@ async fn a_recorded_session_exports_in_every_format() {
     assert_eq!(status, 200);
     let poses = tum::read_tum(&tum_text).expect("TUM parses");
     assert_eq!(poses.len(), samples.len());
+    // Its stamp in `#` lines (which evo skips, below): parseable, and the same in words.
+    let stamp_of = |line: &str| {
+        boothcap_formats::stamp::parse_line(line).unwrap_or_else(|| panic!("stamp {line:?}"))
+    };
+    let tum_stamp = stamp_of(
+        tum_text
+            .lines()
+            .find_map(|l| l.strip_prefix("# boothcap frame="))
+            .map(|rest| format!("boothcap frame={rest}"))
+            .as_deref()
+            .expect("a stamp line"),
+    );
+    let want_calibration = calibration
+        .as_i64()
+        .map_or_else(|| "none".to_owned(), |c| c.to_string());
+    for (key, want) in [
+        ("frame", "booth"),
+        ("calibration", want_calibration.as_str()),
+        ("axes", "z-up"),
+        ("units", "m"),
+        ("time_base", "unix"),
+    ] {
+        assert_eq!(tum_stamp[key], want, "{key} in {tum_text:.400}");
+    }
+    assert_eq!(tum_stamp["session"], id.to_string());
+    assert!(tum_text.contains("\n# booth frame ("), "{tum_text:.400}");
     assert_eq!(poses[0].t_ns, samples[0]["t_ns"].as_i64().expect("t_ns"));
 
     // TRC: parses, the marker is there, millimetres.
@@ -112,6 +150,17 @@ async fn a_recorded_session_exports_in_every_format() {
     let parsed = trc::read_trc(&text).expect("TRC parses");
     assert_eq!(parsed.markers, ["blue"]);
     assert_eq!(parsed.units, "mm");
+    // The stamp is the first line's fifth field: millimetres, seconds from the session start.
+    let first = text.lines().next().expect("a first line");
+    let field = first.split('\t').nth(4).expect("a fifth field");
+    let trc_stamp = stamp_of(field);
+    assert_eq!(trc_stamp["units"], "mm", "{first}");
+    assert_eq!(trc_stamp["time_base"], "session", "{first}");
+    assert_eq!(
+        trc_stamp["session_start_ns"],
+        start_ns.to_string(),
+        "{first}"
+    );
     assert!(
         (parsed.data_rate_hz - 30.0).abs() < 0.5,
         "{}",
@@ -138,6 +187,15 @@ async fn a_recorded_session_exports_in_every_format() {
         std::fs::write(&p, body).expect("write export");
         paths.push(p);
     }
+    // evo reads the stamped TUM file (its `#` lines skipped), every pose.
+    let evo_poses = common::python_required(
+        "evo.tools.file_interface",
+        "import sys\n\
+         from evo.tools import file_interface\n\
+         print(file_interface.read_tum_trajectory_file(sys.argv[1]).num_poses)",
+        &[&paths[0]],
+    );
+    assert_eq!(evo_poses, samples.len().to_string(), "{evo_poses}");
     for (k, want_base) in [(1, "epoch"), (2, "epoch"), (3, "from_start")] {
         let cmp = compare_json(&paths[0], &paths[k], &[]);
         assert_eq!(cmp["n"].as_u64(), Some(samples.len() as u64), "{cmp}");

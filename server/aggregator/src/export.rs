@@ -22,6 +22,7 @@ use std::collections::BTreeMap;
 use boothcap_formats::cloud::{ColouredPoint, camera_colour};
 use boothcap_formats::program::{Frame, ProgramOptions, ProgramTarget, program_name};
 use boothcap_formats::rapid::{RapidOptions, RapidTarget};
+use boothcap_formats::stamp::{Axes, Stamp, TimeBase, Units};
 use boothcap_formats::{Format, PathSample, SessionEvent};
 use boothcap_geometry::compare::{Align, Assoc, CompareOptions, Stats, TimedPosition, compare};
 use boothcap_geometry::math::{Isometry3, Point3, UnitQuaternion, from_row_major};
@@ -1029,14 +1030,15 @@ enum RowFormat {
     Csv(boothcap_formats::csv::PathCsvColumns),
     Json {
         session: Box<Session>,
-        frame: &'static str,
+        stamp: Stamp,
         events: Vec<SessionEvent>,
     },
     Trc {
         file_name: String,
         rate_hz: f64,
+        stamp: Stamp,
     },
-    Tum,
+    Tum(Stamp),
     Kinectlog,
 }
 
@@ -1078,16 +1080,36 @@ impl RowExport {
             },
             RowFormat::Json {
                 session,
-                frame,
+                stamp,
                 events,
-            } => boothcap_formats::json::write_session_json(
-                &mut *out, &**session, frame, t0, samples, events,
+            } => boothcap_formats::json::write_session_json_with(
+                &mut *out,
+                &**session,
+                stamp,
+                &serde_json::Map::new(),
+                samples,
+                events,
             )
             .map_err(std::io::Error::other),
-            RowFormat::Trc { file_name, rate_hz } => {
-                boothcap_formats::trc::write_trc(out, file_name, t0, *rate_hz, samples)
+            RowFormat::Trc {
+                file_name,
+                rate_hz,
+                stamp,
+            } => boothcap_formats::trc::write_trc_with(
+                out,
+                &boothcap_formats::trc::TrcHeader {
+                    file_name,
+                    t0_ns: t0,
+                    data_rate_hz: *rate_hz,
+                    units: stamp.units,
+                    axes: stamp.axes,
+                    stamp: Some(stamp),
+                },
+                samples,
+            ),
+            RowFormat::Tum(stamp) => {
+                boothcap_formats::tum::write_tum_with(out, samples, Some(stamp))
             }
-            RowFormat::Tum => boothcap_formats::tum::write_tum(out, samples),
             RowFormat::Kinectlog => boothcap_formats::kinectlog::write_kinectlog(
                 out,
                 &boothcap_formats::kinectlog::LogHeader::boothcap(t0),
@@ -1215,6 +1237,18 @@ pub fn prepare(
         booth_from_cameras,
     } = data;
     let t0 = session.started_at_ns;
+    // What the row formats' numbers are in, written into each (TUM `#` lines, the TRC's first
+    // line, JSON fields): the frame and calibration, z up, the unit and the time base.
+    let (calibration_id, session_id) = (session.calibration_id, session.id);
+    let stamp = move |units: Units, time_base: TimeBase| Stamp {
+        frame: if robot_frame { "robot" } else { "booth" },
+        calibration_id,
+        axes: Axes::ZUp,
+        units,
+        time_base,
+        session_id,
+        session_start_ns: t0,
+    };
     if let Some(t) = &options.target
         && !matches!(options.format, Format::Ply | Format::Pcd)
         && !samples.iter().any(|s| &s.target == t)
@@ -1260,7 +1294,7 @@ pub fn prepare(
                 ),
                 Format::Json => rows(
                     RowFormat::Json {
-                        frame: if robot_frame { "robot" } else { "booth" },
+                        stamp: stamp(Units::M, TimeBase::Session),
                         session: Box::new(session),
                         events,
                     },
@@ -1272,6 +1306,7 @@ pub fn prepare(
                         RowFormat::Trc {
                             file_name: format!("session-{}.trc", session.id),
                             rate_hz,
+                            stamp: stamp(Units::Mm, TimeBase::Session),
                         },
                         processed,
                     )
@@ -1323,7 +1358,7 @@ pub fn prepare(
             check_resampled_rows(&picked, t0, options)?;
             let processed = processed(picked, t0, &options.process);
             if options.format == Format::Tum {
-                rows(RowFormat::Tum, processed)
+                rows(RowFormat::Tum(stamp(Units::M, TimeBase::Unix)), processed)
             } else {
                 rows(RowFormat::Kinectlog, processed)
             }

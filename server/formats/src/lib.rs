@@ -3,7 +3,8 @@
 //! content (PLY through the one parser, `ply`, which `boothcap-scan`'s mesh reader also uses);
 //! and robot programs for ABB (RAPID), KUKA (KRL), FANUC (TP) and Universal Robots (URScript)
 //! from one brand-neutral, checked program description (`program`); MCAP files of ROS 2 messages
-//! (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`).
+//! (`mcap`, on `ros2`'s CDR encoding) and C3D files, written and read (`c3d`); what each
+//! export's frame, axes, units and time base are (`stamp`).
 //!
 //! Pure: functions take and return in-memory values or `std::io` writers.
 
@@ -22,6 +23,7 @@ pub mod pointcloud_read;
 pub mod program;
 pub mod rapid;
 pub mod ros2;
+pub mod stamp;
 pub mod trc;
 pub mod tum;
 pub mod urscript;
