@@ -45,6 +45,26 @@ async fn a_recorded_session_exports_in_every_format() {
     assert_eq!(status, 200, "{csv}");
     let (header, rows) = parse_csv(&csv);
     assert_eq!(header.join(","), EXPORT_CSV_HEADER);
+    // Its header row is DESIGN's, so what its numbers are in comes as response headers.
+    let answer = reqwest::get(export("format=csv")).await.expect("GET");
+    let said = |name: &str| {
+        answer
+            .headers()
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_owned)
+    };
+    assert_eq!(said("x-boothcap-frame").as_deref(), Some("booth"));
+    assert_eq!(said("x-boothcap-units").as_deref(), Some("m"));
+    assert_eq!(said("x-boothcap-time-base").as_deref(), Some("session"));
+    assert_eq!(
+        said("x-boothcap-session-start-ns"),
+        Some(start_ns.to_string())
+    );
+    let path_answer = reqwest::get(agg.url(&format!("/api/sessions/{id}/path.csv")))
+        .await
+        .expect("GET");
+    assert!(path_answer.headers().get("x-boothcap-frame").is_none());
     assert!(
         rows.len() as f64 > duration_s * 30.0 - 4.0,
         "{} rows",

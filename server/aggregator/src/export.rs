@@ -1027,7 +1027,9 @@ pub struct RowExport {
 
 #[derive(Clone, Debug)]
 enum RowFormat {
-    Csv(boothcap_formats::csv::PathCsvColumns),
+    /// The CSV's header is DESIGN's, so its stamp goes only in the response headers (`None` for
+    /// `path.csv`, which answers as it always has).
+    Csv(boothcap_formats::csv::PathCsvColumns, Option<Stamp>),
     Json {
         session: Box<Session>,
         stamp: Stamp,
@@ -1039,7 +1041,8 @@ enum RowFormat {
         stamp: Stamp,
     },
     Tum(Stamp),
-    Kinectlog,
+    /// The seed's layout has no place for the stamp: the response headers carry it.
+    Kinectlog(Stamp),
 }
 
 impl RowExport {
@@ -1047,10 +1050,22 @@ impl RowExport {
     /// (`GET /api/sessions/{id}/path.csv`).
     pub fn path_csv(t0_ns: i64, samples: Vec<PathSample>) -> Self {
         Self {
-            format: RowFormat::Csv(boothcap_formats::csv::PathCsvColumns::Stable),
+            format: RowFormat::Csv(boothcap_formats::csv::PathCsvColumns::Stable, None),
             t0_ns,
             samples,
             spray: None,
+        }
+    }
+
+    /// What its numbers are in (`None` for `path.csv`): the `X-Boothcap-*` response headers
+    /// (`Stamp::headers`) of an export.
+    pub fn stamp(&self) -> Option<&Stamp> {
+        match &self.format {
+            RowFormat::Csv(_, stamp) => stamp.as_ref(),
+            RowFormat::Json { stamp, .. }
+            | RowFormat::Trc { stamp, .. }
+            | RowFormat::Tum(stamp)
+            | RowFormat::Kinectlog(stamp) => Some(stamp),
         }
     }
 
@@ -1072,7 +1087,7 @@ impl RowExport {
     pub fn write_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
         let (t0, samples) = (self.t0_ns, &self.samples[..]);
         match &self.format {
-            RowFormat::Csv(columns) => match &self.spray {
+            RowFormat::Csv(columns, _) => match &self.spray {
                 Some(spray) => {
                     boothcap_formats::csv::write_path_csv_spray(out, t0, samples, *columns, spray)
                 }
@@ -1110,7 +1125,7 @@ impl RowExport {
             RowFormat::Tum(stamp) => {
                 boothcap_formats::tum::write_tum_with(out, samples, Some(stamp))
             }
-            RowFormat::Kinectlog => boothcap_formats::kinectlog::write_kinectlog(
+            RowFormat::Kinectlog(_) => boothcap_formats::kinectlog::write_kinectlog(
                 out,
                 &boothcap_formats::kinectlog::LogHeader::boothcap(t0),
                 samples,
@@ -1289,7 +1304,10 @@ pub fn prepare(
             let processed = processed(samples, t0, &options.process);
             match options.format {
                 Format::Csv => rows(
-                    RowFormat::Csv(boothcap_formats::csv::PathCsvColumns::WithUnixTime),
+                    RowFormat::Csv(
+                        boothcap_formats::csv::PathCsvColumns::WithUnixTime,
+                        Some(stamp(Units::M, TimeBase::Session)),
+                    ),
                     processed,
                 ),
                 Format::Json => rows(
@@ -1360,7 +1378,10 @@ pub fn prepare(
             if options.format == Format::Tum {
                 rows(RowFormat::Tum(stamp(Units::M, TimeBase::Unix)), processed)
             } else {
-                rows(RowFormat::Kinectlog, processed)
+                rows(
+                    RowFormat::Kinectlog(stamp(Units::M, TimeBase::TimeOfDay)),
+                    processed,
+                )
             }
         }
         Format::Rapid | Format::Krl | Format::Fanuc | Format::Urscript => {

@@ -43,7 +43,13 @@ pub(super) fn row_body(rows: RowExport) -> Body {
 /// `format=film`, `meshes::FILM_OPTIONS`.
 #[utoipa::path(get, path = "/api/sessions/{id}/export", tag = "exports",
     params(("id" = i64, Path, description = "Session id")),
-    responses((status = 200, description = "The file, as an attachment", content_type = "application/octet-stream", body = Vec<u8>),
+    responses((status = 200, description = "The file, as an attachment; the path formats (csv, json, kinectlog, trc, tum) say what their numbers are in as X-Boothcap-* headers", content_type = "application/octet-stream", body = Vec<u8>,
+            headers(("x-boothcap-frame" = String, description = "booth or robot"),
+                ("x-boothcap-calibration" = String, description = "The calibration the session was recorded with, or none"),
+                ("x-boothcap-axes" = String, description = "z-up"),
+                ("x-boothcap-units" = String, description = "m or mm"),
+                ("x-boothcap-time-base" = String, description = "unix, session or time-of-day"),
+                ("x-boothcap-session-start-ns" = String, description = "The session's start, ns since the Unix epoch"))),
         (status = 422, description = "The session has nothing to export in this format", body = super::openapi::ErrorBody)))]
 async fn export(
     State(state): State<AppState>,
@@ -105,12 +111,22 @@ async fn export(
     let prepared = export_session(&state.storage, id, &options, Some(robots))
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no session {id}")))?;
-    // The row formats are written as they are sent, so the text is never held whole.
+    // The row formats are written as they are sent, so the text is never held whole; they say
+    // what their numbers are in as `X-Boothcap-*` headers too (the CSV has no other place).
+    let mut stamp_headers = axum::http::HeaderMap::new();
     let body = match prepared {
         Prepared::Whole(bytes) => Body::from(bytes),
-        Prepared::Rows(rows) => row_body(rows),
+        Prepared::Rows(rows) => {
+            for (name, value) in rows.stamp().map(|s| s.headers()).into_iter().flatten() {
+                if let Ok(value) = header::HeaderValue::from_str(&value) {
+                    stamp_headers.insert(header::HeaderName::from_static(name), value);
+                }
+            }
+            row_body(rows)
+        }
     };
     Ok((
+        stamp_headers,
         [
             (
                 header::CONTENT_TYPE,
