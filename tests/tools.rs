@@ -594,7 +594,8 @@ async fn an_aim_run_finds_the_spray_axis() {
         "spray axis {error_deg:.2}° off the truth; aimed-at point {:.1} mm off",
         target * 1e3
     );
-    // Measured: 0.23° and 1.8 mm (179 poses, 3.9 mm RMS from the lines).
+    // Measured over 14 runs: 0.12–0.64° and 0.1–3.9 mm (about 178 poses, bad ones trimmed;
+    // untrimmed, 0.16–1.58°).
     assert!(error_deg < 1.0, "{error_deg}°: {result}");
     assert!(target < 0.01, "{target} m: {result}");
     let stand_off: [f64; 2] = serde_json::from_value(result["stand_off_m"].clone()).expect("range");
