@@ -181,6 +181,37 @@ async fn a_recorded_session_exports_in_every_format() {
         start_ns.to_string(),
         "{first}"
     );
+    // OpenSim's axes and metres: heights on y, (x, y, z) written (x, z, -y), the stamp says so.
+    let (status, y_up) = get(&export("format=trc&axes=y-up&units=m")).await;
+    assert_eq!(status, 200, "{y_up}");
+    let y_up_trc = trc::read_trc(&y_up).expect("y-up TRC parses");
+    assert_eq!(y_up_trc.units, "m");
+    let y_up_stamp = stamp_of(
+        y_up.lines()
+            .next()
+            .and_then(|l| l.split('\t').nth(4))
+            .expect("a stamp"),
+    );
+    assert_eq!(y_up_stamp["axes"], "y-up");
+    assert_eq!(y_up_stamp["units"], "m");
+    let z_up = parsed.samples(Some("blue")).expect("blue");
+    let turned = y_up_trc.samples(Some("blue")).expect("blue");
+    assert_eq!(turned.len(), z_up.len());
+    for (a, b) in z_up.iter().zip(&turned) {
+        let [x, y, z] = a.position_m;
+        for (got, want) in b.position_m.iter().zip([x, z, -y]) {
+            assert!((got - want).abs() < 2e-9, "{a:?} / {b:?}");
+        }
+    }
+    for (q, says) in [
+        ("format=trc&axes=x-up", "option `axes`"),
+        ("format=trc&units=cm", "option `units`"),
+        ("format=csv&axes=y-up", "applies to trc only"),
+    ] {
+        let (status, body) = get(&export(q)).await;
+        assert_eq!(status, 400, "{q}: {body}");
+        assert!(body.contains(says), "{q}: {body}");
+    }
     assert!(
         (parsed.data_rate_hz - 30.0).abs() < 0.5,
         "{}",

@@ -112,6 +112,12 @@ pub struct Args {
     /// MCAP: whether the cloud keyframes go in (true/false; true by default).
     #[arg(long, env = "BOOTHCAP_CLOUDS")]
     pub clouds: Option<String>,
+    /// TRC: z-up (boothcap's, the default) or y-up (OpenSim's: heights on y).
+    #[arg(long, env = "BOOTHCAP_AXES")]
+    pub axes: Option<String>,
+    /// TRC: m or mm (the default).
+    #[arg(long, env = "BOOTHCAP_UNITS")]
+    pub units: Option<String>,
     /// Most rows resampling may make (targets × span × resample_hz), as the aggregator's flag.
     #[arg(long, env = "BOOTHCAP_MAX_RESAMPLED_ROWS",
           default_value_t = boothcap_aggregator::export::DEFAULT_MAX_RESAMPLED_ROWS)]
@@ -152,6 +158,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         ("base", args.base.as_ref()),
         ("colour", args.colour.as_ref()),
         ("clouds", args.clouds.as_ref()),
+        ("axes", args.axes.as_ref()),
+        ("units", args.units.as_ref()),
     ];
     // The formats of the session's mesh (`boothcap_aggregator::meshes`): only `target` applies.
     let mesh_format = MeshExport::named(&args.format);

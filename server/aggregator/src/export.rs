@@ -55,6 +55,10 @@ pub struct ExportOptions {
     pub colour: CloudColour,
     /// MCAP only: whether the cloud keyframes go in (`clouds=`, true by default).
     pub mcap_clouds: bool,
+    /// TRC only: z up (boothcap's, the default) or y up (`axes=y-up`, as OpenSim expects).
+    pub axes: Axes,
+    /// TRC only: the length unit (`units=m|mm`; millimetres by default).
+    pub units: Option<Units>,
     /// `module=` was given; otherwise robot programs are named after the session.
     pub module_given: bool,
     /// `wobj=` was given; otherwise RAPID uses `wobj0` in the robot frame and `wBooth` in the
@@ -194,6 +198,8 @@ pub const EXPORT_OPTIONS: &[&str] = &[
     "force",
     "robot",
     "base",
+    "axes",
+    "units",
 ];
 
 /// The options of `GET /api/sessions/{id}/compare`.
@@ -211,6 +217,7 @@ impl ExportOptions {
         let mut simplify_given = false;
         let mut colour = None;
         let mut mcap_clouds = None;
+        let (mut axes, mut units) = (None, None);
         let mut robot = None;
         let mut robot_base = None;
         let mut module_given = false;
@@ -264,6 +271,20 @@ impl ExportOptions {
                     })
                 }
                 "clouds" => mcap_clouds = Some(flag(name, value)?),
+                "axes" => {
+                    axes = Some(
+                        value
+                            .parse::<Axes>()
+                            .map_err(|e| ExportError::BadOption(format!("option `axes`: {e}")))?,
+                    )
+                }
+                "units" => {
+                    units = Some(
+                        value
+                            .parse::<Units>()
+                            .map_err(|e| ExportError::BadOption(format!("option `units`: {e}")))?,
+                    )
+                }
                 "tool" => {
                     rapid.tool = value.to_owned();
                     rapid.program.tool.name = value.to_owned();
@@ -423,6 +444,13 @@ impl ExportOptions {
                 "option `clouds` applies to mcap only".into(),
             ));
         }
+        for (name, given) in [("axes", axes.is_some()), ("units", units.is_some())] {
+            if given && format != Format::Trc {
+                return Err(ExportError::BadOption(format!(
+                    "option `{name}` applies to trc only"
+                )));
+            }
+        }
         if !is_program(format) {
             if let Some(name) = program_given.first() {
                 return Err(ExportError::BadOption(format!(
@@ -450,6 +478,8 @@ impl ExportOptions {
             rapid,
             colour: colour.unwrap_or_default(),
             mcap_clouds: mcap_clouds.unwrap_or(true),
+            axes: axes.unwrap_or_default(),
+            units,
             module_given,
             wobj_given,
             robot,
@@ -1324,7 +1354,10 @@ pub fn prepare(
                         RowFormat::Trc {
                             file_name: format!("session-{}.trc", session.id),
                             rate_hz,
-                            stamp: stamp(Units::Mm, TimeBase::Session),
+                            stamp: Stamp {
+                                axes: options.axes,
+                                ..stamp(options.units.unwrap_or(Units::Mm), TimeBase::Session)
+                            },
                         },
                         processed,
                     )
